@@ -1,0 +1,48 @@
+# The two commands of the README are `make test` and `make reproduce`.
+PYTHON ?= python3.11
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+NAME   ?= thesis
+SEEDS  ?= 10
+WORKERS ?= 2
+
+.PHONY: test reproduce lab lock bench clean-venv
+
+# The venv is rebuilt whenever environment.lock or pyproject.toml is newer than it.
+$(STAMP): environment.lock pyproject.toml
+	rm -rf $(VENV)
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --require-hashes -r environment.lock
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	$(BIN)/python -m ipykernel install --prefix $(VENV) --name python3 > /dev/null
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+reproduce: $(STAMP)
+	$(BIN)/fastslam-lite sweep --name $(NAME) --seeds $(SEEDS) --workers $(WORKERS)
+
+lab: $(STAMP)
+	$(BIN)/jupyter lab notebooks/
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_filter.py
+	$(BIN)/python benchmarks/bench_configuration.py
+
+# Regenerate the pinned, hashed lock from pyproject.toml (needs uv: pip install uv).
+lock:
+	uv pip compile pyproject.toml --extra test --extra build --generate-hashes --python-version 3.11 \
+		--output-file environment.lock.tmp --quiet --no-header
+	{ printf '%s\n' \
+	  '# environment.lock: a pip-format requirements lock with hashes for Python 3.11.' \
+	  '# Install: python3.11 -m pip install --require-hashes -r environment.lock' \
+	  '#          then: pip install --no-deps --no-build-isolation -e .' \
+	  '# Regenerate (make lock):' \
+	  '#   uv pip compile pyproject.toml --extra test --extra build --generate-hashes --python-version 3.11 --output-file environment.lock' ; \
+	  cat environment.lock.tmp; } > environment.lock
+	rm -f environment.lock.tmp
+
+clean-venv:
+	rm -rf $(VENV)

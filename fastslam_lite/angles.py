@@ -1,0 +1,34 @@
+"""Angle helpers shared by every model: one wrap, used everywhere."""
+
+import numpy as np
+
+
+def wrap_angle(angle):
+    """Wrap angles to the half-open interval [-pi, pi).
+
+    Parameters
+    ----------
+    angle : float or ndarray
+        Angles in radians, any shape.
+
+    Returns
+    -------
+    float or ndarray
+        ``angle`` shifted by a multiple of 2*pi into [-pi, pi), same shape.
+    """
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def circular_mean(angles, weights, axis=-1):
+    """Weighted circular mean, atan2(sum w sin a, sum w cos a).
+
+    Parameters
+    ----------
+    angles, weights : ndarray
+        Broadcastable arrays; ``weights`` need not be normalised.
+    axis : int
+        Axis to reduce.
+    """
+    s = np.sum(weights * np.sin(angles), axis=axis)
+    c = np.sum(weights * np.cos(angles), axis=axis)
+    return np.arctan2(s, c)

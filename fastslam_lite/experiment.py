@@ -1,0 +1,465 @@
+"""One configuration of the study: a world, its misses, every variant and seed, one tidy table.
+
+A configuration is (environment, landmark density, miss rate) plus the filter and policy parameters
+(:class:`ExperimentConfig`).  :func:`run_configuration` simulates the truth once, draws each seed's
+world randomness (odometry noise, sensor noise, miss draws), and runs every (seed, variant) pair as
+one row of a single batched filter.  Variants of one seed share everything random (common random
+numbers); that is what makes the paired comparisons of :mod:`fastslam_lite.stats` meaningful.
+
+Random streams, per seed ``s``::
+
+    SeedSequence(s) -> world -> odometry, sensor, misses
+                    -> filter -> motion (shared by the seed's variants), resampling (one per variant,
+                                 all identically seeded)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import subprocess
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from .angles import wrap_angle
+from .filter import BatchInput, FilterParams, RESAMPLERS, run_batch
+from .negative import Counter, Ellipse, Original
+from .sensor import SensorParams, in_view, observe
+from .vehicle import VehicleParams, odometry, simulate_truth
+from .world import World
+
+VARIANTS = ("original-nomiss", "original", "counter", "ellipse")
+#: Ablations of method 2: its two effects separately.
+ABLATIONS = ("ellipse-inflate-only", "ellipse-prune-only")
+ALL_VARIANTS = VARIANTS + ABLATIONS
+MISS_MODELS = ("per-pass", "per-observation")
+LANDMARK_DENSITIES = (25, 50, 75)
+#: Refuse a batch whose particle arrays would need more than this share of physical memory.
+MEMORY_SHARE = 0.8
+
+
+class ConfigError(ValueError):
+    """A parameter outside what is allowed; the message names the parameter, its value and the range."""
+
+
+def _check_number(name, value, *, low=None, high=None, low_open=False, integer=False, allow_inf=False):
+    ok_type = (isinstance(value, (int, np.integer)) if integer
+               else isinstance(value, (int, float, np.integer, np.floating)))
+    if isinstance(value, bool) or not ok_type:
+        kind = "an integer" if integer else "a number"
+        raise ConfigError(f"{name}: must be {kind}, got {value!r}")
+    if math.isnan(value) or (math.isinf(value) and not allow_inf):
+        raise ConfigError(f"{name}: must be finite, got {value!r}")
+    if low is not None and (value <= low if low_open else value < low):
+        bound = f"> {low}" if low_open else f">= {low}"
+        raise ConfigError(f"{name}: must be {bound}, got {value!r}")
+    if high is not None and value > high:
+        raise ConfigError(f"{name}: must be <= {high}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Parameters of one configuration (every default is the protocol's).
+
+    Attributes
+    ----------
+    environment : str
+        One of the study's environments ``'1'``..``'6'``; ignored when ``map_path`` is given.
+    landmarks : int
+        Landmark density, one of 25, 50, 75; ignored when ``map_path`` is given.
+    miss_rate : float
+        p in [0, 1]: probability of a miss in laps 2 and onwards.
+    seeds : tuple of int
+        Seeds (>= 0) to run; each gives its own odometry, sensor noise, misses and filter draws.
+    particles : int
+        N, particles per run.
+    variants : tuple of str
+        Any of ``ALL_VARIANTS``.
+    counter_threshold : float
+        Method 1: prune when seen / missed < threshold.
+    ellipse_factor, ellipse_threshold : float
+        Method 2: covariance inflation per miss, and the bound on P[0,0] * P[1,1].
+    miss_model : {'per-pass', 'per-observation'}
+    laps : int
+        Laps driven (>= 2, so that there is a last lap to compare after a lap without misses).
+    map_path : str or None
+        A user's ``kind,x,y`` map file instead of a study environment.
+    sensor_every : int
+        Control steps per observation step (8; Bailey's code in effect uses 9).
+    resampler : {'stratified', 'systematic'}
+    """
+
+    environment: str = "5"
+    landmarks: int = 50
+    miss_rate: float = 0.25
+    seeds: tuple = (0,)
+    particles: int = 100
+    variants: tuple = VARIANTS
+    counter_threshold: float = 1.0
+    ellipse_factor: float = 2.0
+    ellipse_threshold: float = 0.5
+    miss_model: str = "per-pass"
+    laps: int = 3
+    map_path: str | None = None
+    sensor_every: int = 8
+    resampler: str = "stratified"
+
+    def __post_init__(self):
+        from .environments import ENVIRONMENTS
+
+        object.__setattr__(self, "environment", str(self.environment))
+        object.__setattr__(self, "seeds", tuple(self.seeds) if not isinstance(self.seeds, (int, np.integer)) else (self.seeds,))
+        object.__setattr__(self, "variants", tuple(self.variants))
+        if self.map_path is None:
+            if self.environment not in ENVIRONMENTS:
+                raise ConfigError(f"environment: unknown {self.environment!r}; allowed: {', '.join(ENVIRONMENTS)}")
+            if self.landmarks not in LANDMARK_DENSITIES or isinstance(self.landmarks, bool):
+                raise ConfigError(f"landmarks: {self.landmarks!r} is not allowed; allowed: "
+                                  f"{', '.join(map(str, LANDMARK_DENSITIES))}")
+        _check_number("miss_rate", self.miss_rate, low=0.0, high=1.0)
+        if not self.seeds:
+            raise ConfigError("seeds: at least one seed is needed")
+        for s in self.seeds:
+            _check_number("seeds", s, low=0, integer=True)
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ConfigError(f"seeds: must be distinct, got {self.seeds!r}")
+        _check_number("particles", self.particles, low=1, integer=True)
+        if not self.variants:
+            raise ConfigError("variants: at least one variant is needed")
+        for v in self.variants:
+            if v not in ALL_VARIANTS:
+                raise ConfigError(f"variants: unknown {v!r}; allowed: {', '.join(ALL_VARIANTS)}")
+        if len(set(self.variants)) != len(self.variants):
+            raise ConfigError(f"variants: must be distinct, got {self.variants!r}")
+        _check_number("counter_threshold", self.counter_threshold, low=0.0, low_open=True)
+        _check_number("ellipse_factor", self.ellipse_factor, low=0.0, low_open=True)
+        _check_number("ellipse_threshold", self.ellipse_threshold, low=0.0, low_open=True)
+        if self.miss_model not in MISS_MODELS:
+            raise ConfigError(f"miss_model: unknown {self.miss_model!r}; allowed: {', '.join(MISS_MODELS)}")
+        _check_number("laps", self.laps, low=2, integer=True)
+        _check_number("sensor_every", self.sensor_every, low=1, integer=True)
+        if self.resampler not in RESAMPLERS:
+            raise ConfigError(f"resampler: unknown {self.resampler!r}; allowed: {', '.join(RESAMPLERS)}")
+        if self.map_path is not None:
+            object.__setattr__(self, "map_path", str(self.map_path))
+            if not Path(self.map_path).is_file():
+                raise ConfigError(f"map_path: no such file {self.map_path!r}")
+
+    @property
+    def label(self) -> str:
+        """Environment label written into the records: the environment, or the map file's stem."""
+        return Path(self.map_path).stem if self.map_path else self.environment
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def load_world(config: ExperimentConfig) -> World:
+    """The configuration's world: a study environment or the user's map file."""
+    if config.map_path:
+        return World.from_csv(config.map_path)
+    from .environments import make_world
+
+    return make_world(config.environment, config.landmarks)
+
+
+def policy_for(variant: str, config: ExperimentConfig):
+    """The negative-information policy of a variant, and whether misses are injected for it."""
+    if variant == "original-nomiss":
+        return Original(), False
+    if variant == "original":
+        return Original(), True
+    if variant == "counter":
+        return Counter(config.counter_threshold), True
+    if variant == "ellipse":
+        return Ellipse(config.ellipse_factor, config.ellipse_threshold), True
+    if variant == "ellipse-inflate-only":
+        return Ellipse(config.ellipse_factor, math.inf), True
+    if variant == "ellipse-prune-only":
+        return Ellipse(1.0, config.ellipse_threshold), True
+    raise ConfigError(f"variants: unknown {variant!r}; allowed: {', '.join(ALL_VARIANTS)}")
+
+
+def estimate_memory(config: ExperimentConfig, n_landmarks: int) -> int:
+    """Bytes the batch's particle arrays need, with room for resampling's copies.
+
+    Per (row, particle, landmark): mean 16 B, covariance 32 B, existence 1 B, two counters 8 B.
+    """
+    rows = len(config.seeds) * len(config.variants)
+    return int(3 * rows * config.particles * max(n_landmarks, 1) * 57)
+
+
+def check_memory(config: ExperimentConfig, n_landmarks: int) -> None:
+    need = estimate_memory(config, n_landmarks)
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if need > MEMORY_SHARE * total:
+        raise ConfigError(
+            f"particles: {config.particles} particles x {len(config.seeds)} seeds x {len(config.variants)} "
+            f"variants x {n_landmarks} landmarks need about {need / 2**30:.1f} GiB, more than "
+            f"{MEMORY_SHARE:.0%} of this machine's {total / 2**30:.1f} GiB; use fewer particles or seeds"
+        )
+
+
+def seed_streams(seed: int):
+    """The seed's independent streams: odometry, sensor, misses (world) and motion, resampling (filter)."""
+    world, filt = np.random.SeedSequence(seed).spawn(2)
+    odo, sens, miss = world.spawn(3)
+    motion, resample = filt.spawn(2)
+    return {"odometry": odo, "sensor": sens, "misses": miss, "motion": motion, "resample": resample}
+
+
+def draw_misses(rng: np.random.Generator, model: str, p: float, obs_lap, n_landmarks: int):
+    """Which landmarks the sensor drops at each observation step, (J, M) bool.
+
+    Both models draw all their uniforms whatever p is, so that the draws are nested across p: a
+    landmark dropped at p = 0.10 is also dropped at 0.25 and 0.50.  Lap 1 never drops anything.
+
+    ``per-pass``: one uniform per (lap, landmark); the landmark is not detected at all during that
+    lap when it is below p.  ``per-observation``: one uniform per (observation step, landmark).
+    """
+    obs_lap = np.asarray(obs_lap)
+    laps = int(obs_lap.max())
+    per_pass = rng.random((laps, n_landmarks))
+    per_obs = rng.random((len(obs_lap), n_landmarks))
+    u = per_pass[obs_lap - 1] if model == "per-pass" else per_obs
+    return (u < p) & (obs_lap[:, None] >= 2)
+
+
+@lru_cache(maxsize=32)
+def _visibility(world: World, laps: int, vehicle: VehicleParams, sensor: SensorParams):
+    truth = simulate_truth(world, laps, vehicle)
+    obs_step = np.arange(sensor.every, truth.n_steps + 1, sensor.every)
+    poses = truth.poses[obs_step]
+    visible = in_view(poses[:, None, :], world.landmarks[None, :, :], sensor)
+    z_true = observe(poses[:, None, :], world.landmarks[None, :, :])
+    return truth, obs_step, visible, z_true
+
+
+def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = VehicleParams(),
+                      return_result: bool = False):
+    """Run every (seed, variant) of a configuration as one batch; return the tidy per-step table.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per (variant, seed, observation step); columns in ``SCHEMA``.  ``df.attrs`` holds
+        ``config`` (the configuration as a dict), ``seconds`` (wall time of the filter) and, per
+        (variant, seed), the final best-particle map (``final_maps``) and prune counts per landmark.
+    (DataFrame, BatchResult) if ``return_result``.
+    """
+    world = load_world(config)
+    check_memory(config, world.n_landmarks)
+    sensor = SensorParams(every=config.sensor_every)
+    fparams = FilterParams(n_particles=config.particles, resampler=config.resampler)
+    truth, obs_step, visible, z_true = _visibility(world, config.laps, vehicle, sensor)
+    obs_lap = truth.lap[obs_step]
+    M, S, V = world.n_landmarks, len(config.seeds), len(config.variants)
+    sigma_z = np.array([sensor.sigma_range, sensor.sigma_bearing])
+
+    odo, z, dropped, motion_rngs, resample_rngs = [], [], [], [], []
+    for seed in config.seeds:
+        st = seed_streams(seed)
+        odo.append(odometry(truth.controls, vehicle, np.random.default_rng(st["odometry"])))
+        noise = np.random.default_rng(st["sensor"]).standard_normal(z_true.shape)
+        zs = z_true + noise * sigma_z
+        zs[..., 1] = wrap_angle(zs[..., 1])
+        z.append(zs)
+        dropped.append(draw_misses(np.random.default_rng(st["misses"]), config.miss_model,
+                                   config.miss_rate, obs_lap, M))
+        motion_rngs.append(np.random.default_rng(st["motion"]))
+        resample_rngs.extend(np.random.default_rng(st["resample"]) for _ in config.variants)
+
+    specs = [policy_for(v, config) for v in config.variants]
+    detected = np.empty((len(obs_step), S * V, M), dtype=bool)
+    for s in range(S):
+        for v, (_, inject) in enumerate(specs):
+            detected[:, s * V + v] = visible & ~dropped[s] if inject else visible
+    inp = BatchInput(
+        start_pose=truth.poses[0],
+        odometry=np.stack(odo),
+        group=np.repeat(np.arange(S), V),
+        obs_step=obs_step,
+        obs_lap=obs_lap,
+        z=np.stack(z, axis=1),
+        detected=detected,
+        policies=tuple(p for _ in range(S) for p, _ in specs),
+    )
+    tic = time.perf_counter()
+    result = run_batch(inp, motion_rngs, resample_rngs, vehicle, sensor, fparams,
+                       truth_landmarks=world.landmarks)
+    seconds = time.perf_counter() - tic
+
+    df = _tidy(config, truth, obs_step, obs_lap, result, visible, detected, vehicle)
+    df.attrs["config"] = config.to_dict()
+    df.attrs["seconds"] = seconds
+    return (df, result) if return_result else df
+
+
+SCHEMA = {
+    "environment": "environment name, or the map file's stem",
+    "landmarks": "landmark density (number of landmarks in the world)",
+    "miss_rate": "miss probability p in laps 2+",
+    "seed": "seed of the run",
+    "variant": "original-nomiss, original, counter, ellipse (or an ablation)",
+    "step": "control step after which the observation step happened",
+    "time": "seconds since the start",
+    "lap": "1-based lap of the true vehicle",
+    "x_true": "true pose (m, m, rad)", "y_true": "", "heading_true": "",
+    "x_est": "pose of the highest-weight particle (the thesis's estimate)", "y_est": "", "heading_est": "",
+    "x_mean": "weighted mean pose (circular mean heading)", "y_mean": "", "heading_mean": "",
+    "position_error": "Euclidean distance estimate-truth (m)",
+    "heading_error": "wrapped heading difference estimate-truth (rad)",
+    "position_error_mean": "Euclidean error of the weighted mean pose (m)",
+    "map_size": "landmarks per particle map, mean over particles",
+    "map_rmse": "RMSE of the best particle's landmark means against the truth (m; NaN with an empty map)",
+    "pruned": "prunes at this step, summed over particles",
+    "observed": "landmarks observed at this step",
+    "dropped": "landmarks in view that the miss model dropped",
+    "expected": "landmarks expected (in view of the map), mean per particle",
+    "missed": "expected but not observed, mean per particle",
+    "updates": "landmark EKF updates, summed over particles",
+    "checks": "exact expected-set tests (candidate pairs x particles); the rest is ruled out by a bound",
+    "neff": "effective sample size before the resampling test",
+    "resampled": "whether the particles were resampled at this step",
+}
+
+
+def _tidy(config, truth, obs_step, obs_lap, result, visible, detected, vehicle):
+    rec = result.records
+    J, B = rec["neff"].shape
+    S, V = len(config.seeds), len(config.variants)
+    true = truth.poses[obs_step]
+    cols = {
+        "environment": np.full(J * B, config.label, dtype=object),
+        "landmarks": np.full(J * B, visible.shape[1]),
+        "miss_rate": np.full(J * B, float(config.miss_rate)),
+        "seed": np.tile(np.repeat(np.asarray(config.seeds), V), J),
+        "variant": np.tile(np.tile(np.asarray(config.variants, dtype=object), S), J),
+        "step": np.repeat(obs_step, B),
+        "time": np.repeat(obs_step * vehicle.dt, B),
+        "lap": np.repeat(obs_lap, B),
+        "x_true": np.repeat(true[:, 0], B),
+        "y_true": np.repeat(true[:, 1], B),
+        "heading_true": np.repeat(true[:, 2], B),
+    }
+    for name in ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean"):
+        cols[name] = rec[name].ravel()
+    cols["position_error"] = np.hypot(cols["x_est"] - cols["x_true"], cols["y_est"] - cols["y_true"])
+    cols["heading_error"] = wrap_angle(cols["heading_est"] - cols["heading_true"])
+    cols["position_error_mean"] = np.hypot(cols["x_mean"] - cols["x_true"], cols["y_mean"] - cols["y_true"])
+    cols["map_size"] = rec["map_size"].ravel()
+    cols["map_rmse"] = rec["map_rmse"].ravel()
+    for name in ("pruned", "observed", "updates", "checks"):
+        cols[name] = rec[name].ravel().astype(np.int64)
+    cols["dropped"] = (visible[:, None, :] & ~detected).sum(axis=2).ravel()
+    cols["expected"] = rec["expected"].ravel()
+    cols["missed"] = rec["missed"].ravel()
+    cols["neff"] = rec["neff"].ravel()
+    cols["resampled"] = rec["resampled"].ravel()
+    df = pd.DataFrame(cols)
+    # (variant, seed, step) order reads best.
+    df["variant"] = pd.Categorical(df["variant"], categories=list(config.variants))
+    df = df.sort_values(["variant", "seed", "step"], kind="stable").reset_index(drop=True)
+    df["variant"] = df["variant"].astype(str)
+    return df
+
+
+# --------------------------------------------------------------------------- provenance and files
+
+
+def _repo_root() -> Path:
+    return Path(__file__).resolve().parents[1]
+
+
+@lru_cache(maxsize=1)
+def code_hash() -> str:
+    """SHA-256 of the package's source files: the code version a result depends on."""
+    h = hashlib.sha256()
+    for p in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+@lru_cache(maxsize=1)
+def provenance() -> dict:
+    """Package version, code hash, git commit and dirtiness, and the hash of ``environment.lock``."""
+    root = _repo_root()
+    info = {"package_version": __version__, "code_hash": code_hash(), "git_commit": None,
+            "git_dirty": None, "lock_sha256": None}
+    try:
+        info["git_commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                                            text=True, check=True, timeout=10).stdout.strip()
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                                capture_output=True, text=True, check=True, timeout=10).stdout
+        info["git_dirty"] = bool(status.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass
+    lock = root / "environment.lock"
+    if lock.is_file():
+        info["lock_sha256"] = hashlib.sha256(lock.read_bytes()).hexdigest()
+    return info
+
+
+METADATA_KEY = b"fastslam_lite"
+
+
+def check_writable(path) -> Path:
+    """Refuse an output path that cannot be written, before any work (creates missing parents)."""
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"out: {str(path)!r} is a directory; give a file name ending in .parquet")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"out: cannot create the folder {str(path.parent)!r} ({e.strerror})") from None
+    if not os.access(path.parent, os.W_OK):
+        raise ConfigError(f"out: the folder {str(path.parent)!r} is not writable")
+    return path
+
+
+def write_parquet(df: pd.DataFrame, path, extra: dict | None = None) -> Path:
+    """Write a run table with its metadata, atomically (temporary name, then rename).
+
+    The metadata (key ``fastslam_lite``) holds the configuration, the seeds, :func:`provenance` and
+    ``extra``.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    meta = {"config": df.attrs.get("config"), "seconds": df.attrs.get("seconds"), **provenance(), **(extra or {})}
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}), METADATA_KEY: json.dumps(meta).encode()})
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def read_metadata(path) -> dict:
+    """The ``fastslam_lite`` metadata of a run file (raises on a corrupt or foreign file)."""
+    import pyarrow.parquet as pq
+
+    meta = pq.read_schema(path).metadata or {}
+    if METADATA_KEY not in meta:
+        raise ValueError(f"{path}: not a fastslam_lite run file (no metadata)")
+    return json.loads(meta[METADATA_KEY])
+
+
+def read_run(path) -> tuple[pd.DataFrame, dict]:
+    """Read a run file: the table and its metadata."""
+    return pd.read_parquet(path), read_metadata(path)

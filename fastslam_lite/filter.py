@@ -1,0 +1,500 @@
+"""FastSLAM 1.0 with known data association, vectorised over particles and over a batch of runs.
+
+The particle set is a handful of arrays.  A leading *batch* axis ``B`` holds independent runs (the
+variants and seeds of one configuration), so one pass of numpy operations advances all of them::
+
+    poses   (B, N, 3)        x, y, phi of each particle
+    logw    (B, N)           log weights, normalised after every observation step
+    means   (B, N, M, 2)     landmark means, M = number of landmark ids in the world
+    covs    (B, N, M, 2, 2)  landmark covariances, symmetric positive-definite
+    exists  (B, N, M)        which landmarks each particle's map holds
+    seen, missed (B, N, M)   observation and miss counts (negative information)
+
+Every observation step runs, in this order (``../shared/protocol.md``): expected set from the map
+before the update -> weights and EKF updates of the re-observed landmarks -> initialisation of new
+ones -> misses (count, then the policy: inflate and/or prune) -> weight normalisation and the
+resampling test.  No step loops over particles or landmarks in Python: observations are gathered as
+``(K, N)`` blocks of (row, landmark) pairs and the expected set is tested only on candidate pairs
+that a conservative bound cannot rule out.
+
+References
+----------
+M. Montemerlo, S. Thrun, D. Koller, B. Wegbreit, "FastSLAM: A factored solution to the simultaneous
+localization and mapping problem", AAAI 2002.  T. Bailey, J. Nieto, FastSLAM 1.0 MATLAB code (2004).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import negative
+from .angles import circular_mean, wrap_angle
+from .sensor import SensorParams, inverse_observe, jacobian_inverse
+from .vehicle import VehicleParams, propagate
+
+RESAMPLERS = ("stratified", "systematic")
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """FastSLAM 1.0 parameters.
+
+    Attributes
+    ----------
+    n_particles : int
+        N, particles per run.
+    neff_fraction : float
+        Resample when ``Neff < neff_fraction * N``.
+    resampler : {'stratified', 'systematic'}
+    resample_from_lap : int
+        First lap in which resampling may happen; 2 means never in lap 1 (thesis, 2.2.3).
+    """
+
+    n_particles: int = 100
+    neff_fraction: float = 0.75
+    resampler: str = "stratified"
+    resample_from_lap: int = 2
+
+    def __post_init__(self):
+        if isinstance(self.n_particles, bool) or not isinstance(self.n_particles, (int, np.integer)) or self.n_particles < 1:
+            raise ValueError(f"particles: must be an integer >= 1, got {self.n_particles!r}")
+        if not (0.0 <= self.neff_fraction <= 1.0):
+            raise ValueError(f"neff_fraction: must be in [0, 1], got {self.neff_fraction!r}")
+        if self.resampler not in RESAMPLERS:
+            raise ValueError(f"resampler: unknown {self.resampler!r}; allowed: {', '.join(RESAMPLERS)}")
+        if not (isinstance(self.resample_from_lap, int) and self.resample_from_lap >= 1):
+            raise ValueError(f"resample_from_lap: must be an integer >= 1, got {self.resample_from_lap!r}")
+
+
+# --------------------------------------------------------------------------- weights and resampling
+
+
+def log_normalise(logw):
+    """Normalise log weights along the last axis with log-sum-exp; (..., N) -> (..., N)."""
+    top = np.max(logw, axis=-1, keepdims=True)
+    return logw - (top + np.log(np.sum(np.exp(logw - top), axis=-1, keepdims=True)))
+
+
+def neff(logw):
+    """Effective sample size ``1 / sum w^2`` of normalised log weights; (..., N) -> (...), in [1, N]."""
+    return 1.0 / np.sum(np.exp(2.0 * logw), axis=-1)
+
+
+def stratified_resample(weights, uniforms):
+    """Stratified resampling: one uniform draw in each stratum ``[i/N, (i+1)/N)``.
+
+    Parameters
+    ----------
+    weights : (..., N) ndarray
+        Normalised weights.
+    uniforms : (..., N) ndarray
+        U(0, 1) draws.
+
+    Returns
+    -------
+    (..., N) int ndarray
+        Ancestor indices, sorted.
+    """
+    n = weights.shape[-1]
+    points = (np.arange(n) + uniforms) / n
+    return _inverse_cdf(weights, points)
+
+
+def systematic_resample(weights, uniform):
+    """Systematic resampling: ``points = (i + U) / N`` with one U(0, 1) draw ``uniform`` of shape (...)."""
+    n = weights.shape[-1]
+    points = (np.arange(n) + np.asarray(uniform)[..., None]) / n
+    return _inverse_cdf(weights, points)
+
+
+def _inverse_cdf(weights, points):
+    cdf = np.cumsum(weights, axis=-1)
+    flat_cdf = cdf.reshape(-1, cdf.shape[-1])
+    flat_pts = points.reshape(-1, points.shape[-1])
+    idx = np.empty(flat_pts.shape, dtype=np.intp)
+    for row in range(len(flat_cdf)):  # rows are runs (a handful), never particles
+        idx[row] = np.searchsorted(flat_cdf[row], flat_pts[row], side="right")
+    # Rounding can leave cdf[-1] a hair below 1.
+    return np.minimum(idx, weights.shape[-1] - 1).reshape(points.shape)
+
+
+# --------------------------------------------------------------------------- landmark EKF
+
+
+def ekf_update(poses, means, covs, z, R):
+    """EKF update of one landmark per particle, the pose taken as exact, in closed-form 2x2 algebra.
+
+    With ``H = dh/dm`` at the prior mean, innovation ``v = z - h(x, m)`` (bearing wrapped) and
+    ``S = H P H^T + R``::
+
+        log l = -1/2 v^T S^-1 v - 1/2 log det S - log 2 pi     (weight factor, before the update)
+        K     = P H^T S^-1
+        m'    = m + K v
+        P'    = (P^-1 + H^T R^-1 H)^-1
+
+    The information form of the covariance update is symmetric by construction and stays
+    positive-definite without the cancellation ``P - K S K^T`` suffers when P >> R, which happens to
+    landmarks inflated by the ellipse policy.
+
+    Parameters
+    ----------
+    poses : (..., 3) ndarray
+    means : (..., 2) ndarray
+    covs : (..., 2, 2) ndarray
+    z : (..., 2) ndarray
+        Measured ``[range, bearing]``.
+    R : (2, 2) ndarray
+        Diagonal observation noise covariance.
+
+    Returns
+    -------
+    loglik : (...) ndarray
+    means : (..., 2) ndarray
+    covs : (..., 2, 2) ndarray
+    """
+    dx = means[..., 0] - poses[..., 0]
+    dy = means[..., 1] - poses[..., 1]
+    q = dx * dx + dy * dy
+    r = np.sqrt(q)
+    # H = [[a, b], [c, d]] (sensor.jacobian_landmark).
+    a, b, c, d = dx / r, dy / r, -dy / q, dx / q
+    p, s, t = covs[..., 0, 0], covs[..., 0, 1], covs[..., 1, 1]
+    r0, r1 = R[0, 0], R[1, 1]
+    # HP = [[hp00, hp01], [hp10, hp11]]; P H^T is its transpose.
+    hp00, hp01 = a * p + b * s, a * s + b * t
+    hp10, hp11 = c * p + d * s, c * s + d * t
+    s00 = hp00 * a + hp01 * b + r0
+    s01 = hp00 * c + hp01 * d
+    s11 = hp10 * c + hp11 * d + r1
+    det_s = s00 * s11 - s01 * s01
+    v0 = z[..., 0] - r
+    v1 = wrap_angle(z[..., 1] - (np.arctan2(dy, dx) - poses[..., 2]))
+    # S^-1 v
+    w0 = (s11 * v0 - s01 * v1) / det_s
+    w1 = (s00 * v1 - s01 * v0) / det_s
+    loglik = -0.5 * (v0 * w0 + v1 * w1) - 0.5 * np.log(det_s) - LOG_2PI
+    # m' = m + P H^T S^-1 v
+    new_means = np.stack([means[..., 0] + hp00 * w0 + hp10 * w1, means[..., 1] + hp01 * w0 + hp11 * w1], -1)
+    # Information form: J = P^-1 + H^T R^-1 H, P' = J^-1.
+    det_p = p * t - s * s
+    j00 = t / det_p + a * a / r0 + c * c / r1
+    j01 = -s / det_p + a * b / r0 + c * d / r1
+    j11 = p / det_p + b * b / r0 + d * d / r1
+    det_j = j00 * j11 - j01 * j01
+    new_covs = np.stack(
+        [np.stack([j11 / det_j, -j01 / det_j], -1), np.stack([-j01 / det_j, j00 / det_j], -1)], -2
+    )
+    return loglik, new_means, new_covs
+
+
+def initialise_landmark(poses, z, R):
+    """New landmark from one observation: inverse model mean and covariance ``G R G^T``.
+
+    Shapes (..., 3), (..., 2) -> means (..., 2), covs (..., 2, 2).
+    """
+    g = jacobian_inverse(poses, z)
+    covs = g @ R @ np.swapaxes(g, -1, -2)
+    # Exact symmetry: the matmul's two off-diagonal sums can differ in the last bit.
+    covs[..., 1, 0] = covs[..., 0, 1]
+    return inverse_observe(poses, z), covs
+
+
+# --------------------------------------------------------------------------- the particle set
+
+
+@dataclass
+class ParticleSet:
+    """Arrays of a batch of particle filters (shapes in the module docstring)."""
+
+    poses: np.ndarray
+    logw: np.ndarray
+    means: np.ndarray
+    covs: np.ndarray
+    exists: np.ndarray
+    seen: np.ndarray
+    missed: np.ndarray
+    # Conservative bound for the expected-set candidate filter: every particle's mean of landmark m
+    # in row b lies within ``spread[b, m]`` of ``anchor[b, m]``.
+    anchor: np.ndarray = field(repr=False)
+    spread: np.ndarray = field(repr=False)
+
+    @classmethod
+    def start(cls, start_pose, n_rows, n_particles, n_landmarks):
+        """All particles at ``start_pose`` with weight 1/N and an empty map."""
+        B, N, M = n_rows, n_particles, n_landmarks
+        poses = np.broadcast_to(np.asarray(start_pose, float), (B, N, 3)).copy()
+        covs = np.zeros((B, N, M, 2, 2))
+        covs[..., 0, 0] = covs[..., 1, 1] = 1.0
+        return cls(
+            poses=poses,
+            logw=np.full((B, N), -math.log(N)),
+            means=np.zeros((B, N, M, 2)),
+            covs=covs,
+            exists=np.zeros((B, N, M), dtype=bool),
+            seen=np.zeros((B, N, M), dtype=np.int32),
+            missed=np.zeros((B, N, M), dtype=np.int32),
+            anchor=np.zeros((B, M, 2)),
+            spread=np.full((B, M), -np.inf),
+        )
+
+    @property
+    def map_size(self):
+        """Landmarks per particle map, (B, N)."""
+        return self.exists.sum(axis=2)
+
+
+def observe_landmarks(ps: ParticleSet, rows, ids, z, R):
+    """Weights, EKF updates and initialisations for K observations ``(rows[k], ids[k], z[k])``.
+
+    A (row, id) pair occurs at most once per step, so the K blocks of N particles are independent and
+    are written back with one scatter.  Particles whose map holds the landmark are weighted by the
+    innovation likelihood and updated; the others initialise it (no weight factor).
+
+    Returns
+    -------
+    (K, N) bool ndarray
+        True where the landmark was re-observed (updated), False where it was created.
+    """
+    poses = ps.poses[rows]                                        # (K, N, 3)
+    known = ps.exists[rows, :, ids]                               # (K, N)
+    zk = np.broadcast_to(z[:, None, :], known.shape + (2,))
+    new_means, new_covs = initialise_landmark(poses, zk, R)
+    # New landmarks are run through the update too (with themselves as prior) so that every lane
+    # holds finite numbers; their results are discarded below.
+    prior_means = np.where(known[..., None], ps.means[rows, :, ids], new_means)
+    prior_covs = np.where(known[..., None, None], ps.covs[rows, :, ids], new_covs)
+    loglik, post_means, post_covs = ekf_update(poses, prior_means, prior_covs, zk, R)
+    np.add.at(ps.logw, rows, np.where(known, loglik, 0.0))
+    means = np.where(known[..., None], post_means, new_means)
+    ps.means[rows, :, ids] = means
+    ps.covs[rows, :, ids] = np.where(known[..., None, None], post_covs, new_covs)
+    ps.seen[rows, :, ids] = np.where(known, ps.seen[rows, :, ids] + 1, 1)
+    ps.missed[rows, :, ids] = np.where(known, ps.missed[rows, :, ids], 0)
+    ps.exists[rows, :, ids] = True
+    # Widen the candidate bound to cover the new means.
+    first = ps.spread[rows, ids] == -np.inf
+    ps.anchor[rows[first], ids[first]] = means[first, 0]
+    dist = np.sqrt(np.sum((means - ps.anchor[rows, ids][:, None, :]) ** 2, axis=-1)).max(axis=1)
+    ps.spread[rows, ids] = np.maximum(ps.spread[rows, ids], dist)
+    return known
+
+
+def expected_candidates(ps: ParticleSet, params: SensorParams):
+    """Expected set, tested exactly only on (row, landmark) pairs a cheap bound cannot rule out.
+
+    By the triangle inequality a particle's distance to its landmark mean is at least
+    ``|anchor - centre| - spread - radius``, with ``centre`` the row's mean particle position and
+    ``radius`` the largest particle distance from it; pairs for which that exceeds the range cannot
+    be expected by any particle.
+
+    Returns
+    -------
+    rows, ids : (C,) int ndarrays
+        Candidate pairs.
+    expect : (C, N) bool ndarray
+        :func:`negative.expected` on those pairs; every other pair is expected by no particle.
+    """
+    xy = ps.poses[..., :2]
+    centre = xy.mean(axis=1)                                                # (B, 2)
+    radius = np.sqrt(np.max(np.sum((xy - centre[:, None]) ** 2, axis=-1), axis=1))  # (B,)
+    gap = np.sqrt(np.sum((ps.anchor - centre[:, None, :]) ** 2, axis=-1))   # (B, M)
+    near = gap - ps.spread - radius[:, None] <= params.max_range
+    rows, ids = np.nonzero(near)
+    expect = negative.expected(ps.poses[rows], ps.means[rows, :, ids][:, :, None, :],
+                               ps.exists[rows, :, ids][:, :, None], params)[..., 0]
+    return rows, ids, expect
+
+
+def resample_rows(ps: ParticleSet, rows, ancestors):
+    """Replace the particles of ``rows`` by copies of their ``ancestors`` (one gather per array).
+
+    Fancy indexing copies, so after resampling no two particles share map memory.
+    """
+    sel = rows[:, None], ancestors
+    for name in ("poses", "means", "covs", "exists", "seen", "missed"):
+        arr = getattr(ps, name)
+        arr[rows] = arr[sel]
+    ps.logw[rows] = -math.log(ps.logw.shape[1])
+
+
+def estimate(ps: ParticleSet):
+    """Highest-weight particle's pose and the weighted mean pose (circular mean heading), (B, 3) each."""
+    best = np.argmax(ps.logw, axis=1)
+    best_pose = ps.poses[np.arange(len(best)), best]
+    w = np.exp(ps.logw)
+    mean_xy = np.einsum("bn,bnk->bk", w, ps.poses[..., :2])
+    mean_pose = np.concatenate([mean_xy, circular_mean(ps.poses[..., 2], w, axis=1)[:, None]], axis=1)
+    return best, best_pose, mean_pose
+
+
+def map_rmse(ps: ParticleSet, best, truth_landmarks):
+    """RMSE of particle ``best[b]``'s landmark means against the truth, per row, (B,).
+
+    NaN for a row whose particle holds no landmark (the RMSE of nothing is undefined).
+    """
+    B = len(best)
+    if truth_landmarks is None:
+        return np.full(B, np.nan)
+    rows = np.arange(B)
+    held = ps.exists[rows, best]                                                # (B, M)
+    sq = np.sum((ps.means[rows, best] - truth_landmarks) ** 2, axis=-1)         # (B, M)
+    count = held.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, np.sqrt(np.sum(sq * held, axis=1) / np.maximum(count, 1)), np.nan)
+
+
+# --------------------------------------------------------------------------- the run
+
+
+@dataclass(frozen=True)
+class BatchInput:
+    """Everything the filter is given for a batch of B runs that share G odometry streams.
+
+    Attributes
+    ----------
+    start_pose : (3,) ndarray
+        Known start pose of every particle.
+    odometry : (G, T, 2) ndarray
+        Odometry ``[V, G]`` per control step of each group (a group = a seed).
+    group : (B,) int ndarray
+        Group of each row.
+    obs_step : (J,) int ndarray
+        Control step (1-based) after which each observation step happens, increasing.
+    obs_lap : (J,) int ndarray
+        Lap of each observation step (for the no-resampling-in-lap-1 rule).
+    z : (J, G, M, 2) ndarray
+        Measurement of every landmark at every observation step and group (noise drawn for all).
+    detected : (J, B, M) bool ndarray
+        Which landmarks each row observes at each step.
+    policies : tuple of B policy objects
+        Negative-information policy of each row (:mod:`fastslam_lite.negative`).
+    """
+
+    start_pose: np.ndarray
+    odometry: np.ndarray
+    group: np.ndarray
+    obs_step: np.ndarray
+    obs_lap: np.ndarray
+    z: np.ndarray
+    detected: np.ndarray
+    policies: tuple
+
+
+RECORD_FIELDS = ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "map_size",
+                 "map_rmse", "pruned", "observed", "missed", "expected", "updates", "checks", "neff", "resampled")
+
+
+@dataclass
+class BatchResult:
+    """Per observation step and row records ``(J, B)`` and the final particle set.
+
+    ``records`` holds the arrays named in ``RECORD_FIELDS``: best-particle and weighted-mean pose,
+    mean map size per particle, the best particle's map RMSE against ``truth_landmarks`` (NaN when
+    its map is empty or no truth is given), prunes (summed over particles), observations, misses and expected
+    landmarks (means per particle), landmark EKF updates and exact expected-set tests (summed over
+    particles), Neff before the
+    resampling test, and whether the row resampled.  ``pruned_ids`` (B, M) counts prunes per landmark.
+    """
+
+    records: dict
+    pruned_ids: np.ndarray
+    final: ParticleSet
+    best: np.ndarray
+
+
+def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParams = VehicleParams(),
+              sensor: SensorParams = SensorParams(), params: FilterParams = FilterParams(),
+              truth_landmarks=None) -> BatchResult:
+    """Run FastSLAM 1.0 for every row of a batch.
+
+    Parameters
+    ----------
+    inp : BatchInput
+    motion_rngs : sequence of G numpy.random.Generator
+        Prediction noise of each group: per control step one ``(N, 2)`` standard-normal block, shared
+        by the rows of the group (the same draws an identically seeded stream per row would give).
+    resample_rngs : sequence of B numpy.random.Generator
+        Resampling draws of each row: N uniforms (stratified) or 1 (systematic) per resampling.
+    truth_landmarks : (M, 2) ndarray, optional
+        Only to score the best particle's map (``map_rmse``); it never enters the estimate.
+
+    Neither stream's use depends on the size or content of any map.
+    """
+    G, T, _ = inp.odometry.shape
+    J, B, M = inp.detected.shape
+    N = params.n_particles
+    R = sensor.R
+    ps = ParticleSet.start(inp.start_pose, B, N, M)
+    group = np.asarray(inp.group)
+    policy_list = list(dict.fromkeys(inp.policies))
+    policy_of_row = np.array([policy_list.index(p) for p in inp.policies])
+    sigma = np.array([vehicle.sigma_speed, vehicle.sigma_steer])
+    rec = {k: np.zeros((J, B)) for k in RECORD_FIELDS}
+    rec["resampled"] = np.zeros((J, B), dtype=bool)
+    pruned_ids = np.zeros((B, M), dtype=np.int64)
+    rows_all = np.arange(B)
+    done = 0
+    for j in range(J):
+        # Predict through the control steps since the last observation.
+        k = int(inp.obs_step[j])
+        noise = np.stack([rng.standard_normal((k - done, N, 2)) for rng in motion_rngs])  # (G, K, N, 2)
+        controls = inp.odometry[:, done:k][:, None] + noise.transpose(0, 2, 1, 3) * sigma  # (G, N, K, 2)
+        controls = controls[group]
+        ps.poses = propagate(ps.poses, controls[..., 0], controls[..., 1], vehicle.dt, vehicle.wheelbase)
+        done = k
+
+        # Expected set from the map before the update.
+        c_rows, c_ids, expect = expected_candidates(ps, sensor)
+        det = inp.detected[j]
+        # Observations: weights, EKF updates, new landmarks.
+        rows, ids = np.nonzero(det)
+        if len(rows):
+            known = observe_landmarks(ps, rows, ids, inp.z[j, group[rows], ids], R)
+            rec["updates"][j] = np.bincount(rows, weights=known.sum(axis=1), minlength=B)
+        rec["observed"][j] = np.bincount(rows, minlength=B)
+
+        # Misses: expected and not observed.
+        miss = expect & ~det[c_rows, c_ids][:, None]
+        mc, mn = np.nonzero(miss)
+        mb, mm = c_rows[mc], c_ids[mc]
+        ps.missed[mb, mn, mm] += 1
+        prune = np.zeros(len(mb), dtype=bool)
+        for i, policy in enumerate(policy_list):
+            sel = policy_of_row[mb] == i
+            if sel.any():
+                prune[sel] = policy.on_miss(ps.covs, ps.seen, ps.missed, mb[sel], mn[sel], mm[sel])
+        ps.exists[mb[prune], mn[prune], mm[prune]] = False
+        np.add.at(pruned_ids, (mb[prune], mm[prune]), 1)
+        rec["pruned"][j] = np.bincount(mb[prune], minlength=B)
+        rec["missed"][j] = np.bincount(mb, minlength=B) / N
+        rec["expected"][j] = np.bincount(c_rows, weights=expect.sum(axis=1), minlength=B) / N
+        rec["checks"][j] = np.bincount(c_rows, minlength=B) * N
+
+        # Normalise, estimate, and test for resampling.
+        ps.logw = log_normalise(ps.logw)
+        n_eff = neff(ps.logw)
+        rec["neff"][j] = n_eff
+        best, best_pose, mean_pose = estimate(ps)
+        for col, name in enumerate(("x", "y", "heading")):
+            rec[f"{name}_est"][j] = best_pose[:, col]
+            rec[f"{name}_mean"][j] = mean_pose[:, col]
+        rec["map_rmse"][j] = map_rmse(ps, best, truth_landmarks)
+        if inp.obs_lap[j] >= params.resample_from_lap:
+            due = rows_all[n_eff < params.neff_fraction * N]
+            if len(due):
+                w = np.exp(ps.logw[due])
+                if params.resampler == "stratified":
+                    u = np.stack([resample_rngs[b].random(N) for b in due])
+                    anc = stratified_resample(w, u)
+                else:
+                    u = np.array([resample_rngs[b].random() for b in due])
+                    anc = systematic_resample(w, u)
+                resample_rows(ps, due, anc)
+                rec["resampled"][j, due] = True
+        rec["map_size"][j] = ps.map_size.mean(axis=1)
+    best = np.argmax(ps.logw, axis=1)
+    return BatchResult(records=rec, pruned_ids=pruned_ids, final=ps, best=best)

@@ -1,0 +1,48 @@
+"""Metrics of run tables: from the tidy per-step table to one row per (configuration, seed, variant).
+
+Works on DataFrames only (the schema of :data:`fastslam_lite.experiment.SCHEMA`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+#: Columns that identify one run.
+RUN_KEYS = ["environment", "landmarks", "miss_rate", "seed", "variant"]
+
+
+def headline(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per run with the headline metric and its companions.
+
+    ``last_lap_error`` is the thesis's metric: the mean position error of the highest-weight
+    particle over the observation steps of the last lap.  Also: ``last_lap_rmse`` (absolute
+    trajectory error, unaligned), ``run_error`` and ``run_rmse`` over the whole run, heading errors
+    (``*_heading_mae``, ``*_heading_rmse`` in rad, last lap and run), the weighted-mean estimate's
+    ``last_lap_error_mean``, the final ``map_size`` and ``map_rmse``, ``pruned`` in total and per
+    lap (``pruned_lap1``, ...), and the computation counts ``updates`` and ``checks``
+    (landmark EKF updates and exact expected-set tests, summed over particles and steps).
+    """
+    last = df["lap"] == df.groupby(RUN_KEYS, sort=False)["lap"].transform("max")
+    g_all = df.groupby(RUN_KEYS, sort=False)
+    g_last = df[last].groupby(RUN_KEYS, sort=False)
+    out = pd.DataFrame({
+        "last_lap_error": g_last["position_error"].mean(),
+        "last_lap_rmse": np.sqrt(g_last["position_error"].apply(lambda e: np.mean(e ** 2))),
+        "last_lap_error_mean": g_last["position_error_mean"].mean(),
+        "last_lap_heading_mae": g_last["heading_error"].apply(lambda e: np.mean(np.abs(e))),
+        "last_lap_heading_rmse": g_last["heading_error"].apply(lambda e: np.sqrt(np.mean(e ** 2))),
+        "run_error": g_all["position_error"].mean(),
+        "run_rmse": g_all["position_error"].apply(lambda e: np.sqrt(np.mean(e ** 2))),
+        "run_heading_mae": g_all["heading_error"].apply(lambda e: np.mean(np.abs(e))),
+        "run_heading_rmse": g_all["heading_error"].apply(lambda e: np.sqrt(np.mean(e ** 2))),
+        "map_size": g_all["map_size"].last(),
+        "map_rmse": g_all["map_rmse"].last(),
+        "pruned": g_all["pruned"].sum(),
+        "updates": g_all["updates"].sum(),
+        "checks": g_all["checks"].sum(),
+    })
+    per_lap = df.pivot_table(index=RUN_KEYS, columns="lap", values="pruned", aggfunc="sum", observed=True)
+    per_lap.columns = [f"pruned_lap{int(c)}" for c in per_lap.columns]
+    out = out.join(per_lap)
+    return out.reset_index()

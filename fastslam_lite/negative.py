@@ -1,0 +1,105 @@
+"""Negative landmark information: which landmarks were expected but missed, and when to prune.
+
+At every observation step, and separately for every particle, a landmark of that particle's map is
+*expected* when its estimated mean lies in the sensor's field of view from that particle's predicted
+pose (:func:`expected`).  An expected landmark that was not observed is *missed*.  A policy decides
+what a miss does (thesis, section 2.5):
+
+``Original``
+    Nothing: FastSLAM 1.0 as published.
+``Counter`` (method 1)
+    Every landmark counts how often it was seen (1 at creation, +1 per observation) and missed
+    (+1 per miss); it is pruned when ``seen / missed < threshold``.
+``Ellipse`` (method 2)
+    A missed landmark's 2x2 covariance is multiplied by ``factor``; it is pruned when the product of
+    the diagonal, ``P[0,0] * P[1,1]``, exceeds ``threshold``.
+
+A policy only acts on the landmarks missed at this step, so a landmark observed now is never pruned
+now.  Pruning removes the landmark from that one particle's map.  Policies are small frozen
+dataclasses; the filter hands each one the missed entries of the batch rows that use it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .sensor import SensorParams, in_view
+
+
+def _positive_finite(name, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Original:
+    """FastSLAM 1.0 without negative information: a miss changes nothing."""
+
+    name = "original"
+
+    def on_miss(self, cov, seen, missed, b, n, m):
+        """Apply a miss to entries ``(b, n, m)``; return a bool mask of the entries to prune."""
+        return np.zeros(len(b), dtype=bool)
+
+
+@dataclass(frozen=True)
+class Counter:
+    """Method 1: prune when ``seen / missed < threshold`` (default 1: missed more often than seen).
+
+    The counts themselves are kept by the filter for every variant, so that they can be reported;
+    this policy only reads them.
+    """
+
+    threshold: float = 1.0
+    name = "counter"
+
+    def __post_init__(self):
+        _positive_finite("counter_threshold", self.threshold)
+
+    def on_miss(self, cov, seen, missed, b, n, m):
+        return seen[b, n, m] / missed[b, n, m] < self.threshold
+
+
+@dataclass(frozen=True)
+class Ellipse:
+    """Method 2: inflate a missed landmark's covariance by ``factor``; prune past ``threshold``.
+
+    ``factor = 1`` gives pruning without inflation and ``threshold = inf`` inflation without pruning
+    (the ablations of :mod:`fastslam_lite.experiment`).
+    """
+
+    factor: float = 2.0
+    threshold: float = 0.5
+    name = "ellipse"
+
+    def __post_init__(self):
+        _positive_finite("ellipse_factor", self.factor)
+        if not (isinstance(self.threshold, (int, float)) and self.threshold > 0 and not math.isnan(self.threshold)):
+            raise ValueError(f"ellipse_threshold: must be a positive number (inf allowed), got {self.threshold!r}")
+
+    def on_miss(self, cov, seen, missed, b, n, m):
+        if self.factor != 1.0:
+            cov[b, n, m] *= self.factor
+        return cov[b, n, m, 0, 0] * cov[b, n, m, 1, 1] > self.threshold
+
+
+def expected(poses, means, exists, params: SensorParams):
+    """Expected set: landmarks of each particle's map in view from that particle's pose.
+
+    Parameters
+    ----------
+    poses : (..., N, 3) ndarray
+        Predicted particle poses.
+    means : (..., N, M, 2) ndarray
+        Landmark means of each particle's map.
+    exists : (..., N, M) bool ndarray
+        Which landmarks each particle's map holds.
+
+    Returns
+    -------
+    (..., N, M) bool ndarray
+    """
+    return exists & in_view(poses[..., None, :], means, params)
