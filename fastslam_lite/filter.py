@@ -32,7 +32,7 @@ import numpy as np
 
 from . import negative
 from .angles import circular_mean, wrap_angle
-from .sensor import SensorParams, inverse_observe, jacobian_inverse
+from .sensor import SensorParams
 from .vehicle import VehicleParams, propagate
 
 RESAMPLERS = ("stratified", "systematic")
@@ -75,8 +75,9 @@ class FilterParams:
 
 def log_normalise(logw):
     """Normalise log weights along the last axis with log-sum-exp; (..., N) -> (..., N)."""
-    top = np.max(logw, axis=-1, keepdims=True)
-    return logw - (top + np.log(np.sum(np.exp(logw - top), axis=-1, keepdims=True)))
+    # Shift first: subtracting the large maximum and the small log-sum separately keeps full precision.
+    shifted = logw - np.max(logw, axis=-1, keepdims=True)
+    return shifted - np.log(np.sum(np.exp(shifted), axis=-1, keepdims=True))
 
 
 def neff(logw):
@@ -192,15 +193,20 @@ def ekf_update(poses, means, covs, z, R):
 
 
 def initialise_landmark(poses, z, R):
-    """New landmark from one observation: inverse model mean and covariance ``G R G^T``.
+    """New landmark from one observation: inverse-model mean and covariance ``G R G^T``.
+
+    With ``a = phi + b`` and ``G = [[cos a, -r sin a], [sin a, r cos a]]`` (sensor.jacobian_inverse)
+    and diagonal ``R``, ``G R G^T`` is written out in closed form.
 
     Shapes (..., 3), (..., 2) -> means (..., 2), covs (..., 2, 2).
     """
-    g = jacobian_inverse(poses, z)
-    covs = g @ R @ np.swapaxes(g, -1, -2)
-    # Exact symmetry: the matmul's two off-diagonal sums can differ in the last bit.
-    covs[..., 1, 0] = covs[..., 0, 1]
-    return inverse_observe(poses, z), covs
+    a = poses[..., 2] + z[..., 1]
+    c, s, r = np.cos(a), np.sin(a), z[..., 0]
+    r0, r1 = R[0, 0], R[1, 1] * r * r
+    means = np.stack([poses[..., 0] + r * c, poses[..., 1] + r * s], -1)
+    off = c * s * (r0 - r1)
+    covs = np.stack([np.stack([c * c * r0 + s * s * r1, off], -1), np.stack([off, s * s * r0 + c * c * r1], -1)], -2)
+    return means, covs
 
 
 # --------------------------------------------------------------------------- the particle set
@@ -406,6 +412,88 @@ class BatchResult:
     best: np.ndarray
 
 
+def predict(ps: ParticleSet, odometry, noise, sigma, vehicle: VehicleParams):
+    """Sample every particle's next pose through K control steps.
+
+    Parameters
+    ----------
+    odometry : (B, K, 2) ndarray
+        Odometry ``[V, G]`` of each row for the K steps.
+    noise : (B, K, N, 2) ndarray
+        Standard-normal draws; particle n of row b moves with ``odometry + sigma * noise``.
+    sigma : (2,) ndarray
+        Prediction noise standard deviations ``[sigma_V, sigma_G]``.
+    """
+    speeds = odometry[:, None, :, 0] + sigma[0] * np.swapaxes(noise[..., 0], 1, 2)
+    steers = odometry[:, None, :, 1] + sigma[1] * np.swapaxes(noise[..., 1], 1, 2)
+    ps.poses = propagate(ps.poses, speeds, steers, vehicle.dt, vehicle.wheelbase)
+
+
+def observation_step(ps: ParticleSet, detected, z, policies, sensor: SensorParams):
+    """One observation step for every row: expected set, updates, new landmarks, misses, pruning.
+
+    Parameters
+    ----------
+    detected : (B, M) bool ndarray
+        Landmarks each row observes now.
+    z : (B, M, 2) ndarray
+        Their measurements (entries of undetected landmarks are ignored).
+    policies : sequence of B policy objects
+        Negative-information policy of each row; rows sharing an equal policy are handled together.
+
+    Returns
+    -------
+    dict of (B,) arrays
+        ``observed``, ``updates``, ``expected``, ``checks``, ``missed``, ``pruned`` (see BatchResult),
+        and ``pruned_pairs``: the (row, landmark id) of each prune.
+    """
+    B, N, M = ps.exists.shape
+    # The expected set comes from the map before the update.
+    c_rows, c_ids, expect = expected_candidates(ps, sensor)
+    rows, ids = np.nonzero(detected)
+    updates = np.zeros(B)
+    if len(rows):
+        known = observe_landmarks(ps, rows, ids, z[rows, ids], sensor.R)
+        updates = np.bincount(rows, weights=known.sum(axis=1), minlength=B)
+    # Missed: expected and not observed.
+    mc, mn = np.nonzero(expect & ~detected[c_rows, c_ids][:, None])
+    mb, mm = c_rows[mc], c_ids[mc]
+    ps.missed[mb, mn, mm] += 1
+    prune = np.zeros(len(mb), dtype=bool)
+    unique = list(dict.fromkeys(policies))
+    which = np.array([unique.index(p) for p in policies])[mb]
+    for i, policy in enumerate(unique):
+        sel = which == i
+        if sel.any():
+            prune[sel] = policy.on_miss(ps.covs, ps.seen, ps.missed, mb[sel], mn[sel], mm[sel])
+    ps.exists[mb[prune], mn[prune], mm[prune]] = False
+    return {
+        "observed": np.bincount(rows, minlength=B),
+        "updates": updates,
+        "expected": np.bincount(c_rows, weights=expect.sum(axis=1), minlength=B) / N,
+        "checks": np.bincount(c_rows, minlength=B) * N,
+        "missed": np.bincount(mb, minlength=B) / N,
+        "pruned": np.bincount(mb[prune], minlength=B),
+        "pruned_pairs": (mb[prune], mm[prune]),
+    }
+
+
+def resample_due(ps: ParticleSet, n_eff, params: FilterParams, resample_rngs):
+    """Resample the rows whose ``Neff < neff_fraction * N``; returns the (B,) bool mask of those rows."""
+    B, N = ps.logw.shape
+    due = np.flatnonzero(n_eff < params.neff_fraction * N)
+    if len(due):
+        w = np.exp(ps.logw[due])
+        if params.resampler == "stratified":
+            ancestors = stratified_resample(w, np.stack([resample_rngs[b].random(N) for b in due]))
+        else:
+            ancestors = systematic_resample(w, np.array([resample_rngs[b].random() for b in due]))
+        resample_rows(ps, due, ancestors)
+    mask = np.zeros(B, dtype=bool)
+    mask[due] = True
+    return mask
+
+
 def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParams = VehicleParams(),
               sensor: SensorParams = SensorParams(), params: FilterParams = FilterParams(),
               truth_landmarks=None) -> BatchResult:
@@ -422,59 +510,29 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     truth_landmarks : (M, 2) ndarray, optional
         Only to score the best particle's map (``map_rmse``); it never enters the estimate.
 
-    Neither stream's use depends on the size or content of any map.
+    Neither stream's use depends on the size or content of any map.  The estimate of a step is taken
+    from the weighted particles just before the resampling test: after a resampling every weight is
+    1/N and "the highest-weight particle" would be an arbitrary one.
     """
     G, T, _ = inp.odometry.shape
     J, B, M = inp.detected.shape
     N = params.n_particles
-    R = sensor.R
     ps = ParticleSet.start(inp.start_pose, B, N, M)
     group = np.asarray(inp.group)
-    policy_list = list(dict.fromkeys(inp.policies))
-    policy_of_row = np.array([policy_list.index(p) for p in inp.policies])
     sigma = np.array([vehicle.sigma_speed, vehicle.sigma_steer])
     rec = {k: np.zeros((J, B)) for k in RECORD_FIELDS}
     rec["resampled"] = np.zeros((J, B), dtype=bool)
     pruned_ids = np.zeros((B, M), dtype=np.int64)
-    rows_all = np.arange(B)
     done = 0
     for j in range(J):
-        # Predict through the control steps since the last observation.
         k = int(inp.obs_step[j])
         noise = np.stack([rng.standard_normal((k - done, N, 2)) for rng in motion_rngs])  # (G, K, N, 2)
-        controls = inp.odometry[:, done:k][:, None] + noise.transpose(0, 2, 1, 3) * sigma  # (G, N, K, 2)
-        controls = controls[group]
-        ps.poses = propagate(ps.poses, controls[..., 0], controls[..., 1], vehicle.dt, vehicle.wheelbase)
+        predict(ps, inp.odometry[group, done:k], noise[group], sigma, vehicle)
         done = k
-
-        # Expected set from the map before the update.
-        c_rows, c_ids, expect = expected_candidates(ps, sensor)
-        det = inp.detected[j]
-        # Observations: weights, EKF updates, new landmarks.
-        rows, ids = np.nonzero(det)
-        if len(rows):
-            known = observe_landmarks(ps, rows, ids, inp.z[j, group[rows], ids], R)
-            rec["updates"][j] = np.bincount(rows, weights=known.sum(axis=1), minlength=B)
-        rec["observed"][j] = np.bincount(rows, minlength=B)
-
-        # Misses: expected and not observed.
-        miss = expect & ~det[c_rows, c_ids][:, None]
-        mc, mn = np.nonzero(miss)
-        mb, mm = c_rows[mc], c_ids[mc]
-        ps.missed[mb, mn, mm] += 1
-        prune = np.zeros(len(mb), dtype=bool)
-        for i, policy in enumerate(policy_list):
-            sel = policy_of_row[mb] == i
-            if sel.any():
-                prune[sel] = policy.on_miss(ps.covs, ps.seen, ps.missed, mb[sel], mn[sel], mm[sel])
-        ps.exists[mb[prune], mn[prune], mm[prune]] = False
-        np.add.at(pruned_ids, (mb[prune], mm[prune]), 1)
-        rec["pruned"][j] = np.bincount(mb[prune], minlength=B)
-        rec["missed"][j] = np.bincount(mb, minlength=B) / N
-        rec["expected"][j] = np.bincount(c_rows, weights=expect.sum(axis=1), minlength=B) / N
-        rec["checks"][j] = np.bincount(c_rows, minlength=B) * N
-
-        # Normalise, estimate, and test for resampling.
+        out = observation_step(ps, inp.detected[j], inp.z[j, group], inp.policies, sensor)
+        np.add.at(pruned_ids, out.pop("pruned_pairs"), 1)
+        for name, value in out.items():
+            rec[name][j] = value
         ps.logw = log_normalise(ps.logw)
         n_eff = neff(ps.logw)
         rec["neff"][j] = n_eff
@@ -484,17 +542,6 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             rec[f"{name}_mean"][j] = mean_pose[:, col]
         rec["map_rmse"][j] = map_rmse(ps, best, truth_landmarks)
         if inp.obs_lap[j] >= params.resample_from_lap:
-            due = rows_all[n_eff < params.neff_fraction * N]
-            if len(due):
-                w = np.exp(ps.logw[due])
-                if params.resampler == "stratified":
-                    u = np.stack([resample_rngs[b].random(N) for b in due])
-                    anc = stratified_resample(w, u)
-                else:
-                    u = np.array([resample_rngs[b].random() for b in due])
-                    anc = systematic_resample(w, u)
-                resample_rows(ps, due, anc)
-                rec["resampled"][j, due] = True
+            rec["resampled"][j] = resample_due(ps, n_eff, params, resample_rngs)
         rec["map_size"][j] = ps.map_size.mean(axis=1)
-    best = np.argmax(ps.logw, axis=1)
-    return BatchResult(records=rec, pruned_ids=pruned_ids, final=ps, best=best)
+    return BatchResult(records=rec, pruned_ids=pruned_ids, final=ps, best=np.argmax(ps.logw, axis=1))
