@@ -222,16 +222,17 @@ def draw_misses(rng: np.random.Generator, model: str, p: float, obs_lap, n_landm
 
     Both models draw all their uniforms whatever p is, so that the draws are nested across p: a
     landmark dropped at p = 0.10 is also dropped at 0.25 and 0.50.  Lap 1 never drops anything.
+    Draws are landmark-major, so landmark m's draws do not change when landmarks are appended.
 
-    ``per-pass``: one uniform per (lap, landmark); the landmark is not detected at all during that
-    lap when it is below p.  ``per-observation``: one uniform per (observation step, landmark).
+    ``per-pass``: one uniform per (landmark, lap); the landmark is not detected at all during that
+    lap when it is below p.  ``per-observation``: one uniform per (landmark, observation step).
     """
     obs_lap = np.asarray(obs_lap)
     laps = int(obs_lap.max())
-    per_pass = rng.random((laps, n_landmarks))
-    per_obs = rng.random((len(obs_lap), n_landmarks))
-    u = per_pass[obs_lap - 1] if model == "per-pass" else per_obs
-    return (u < p) & (obs_lap[:, None] >= 2)
+    per_pass = rng.random((n_landmarks, laps))
+    per_obs = rng.random((n_landmarks, len(obs_lap)))
+    u = per_pass[:, obs_lap - 1] if model == "per-pass" else per_obs
+    return (u.T < p) & (obs_lap[:, None] >= 2)
 
 
 @lru_cache(maxsize=32)
@@ -269,7 +270,8 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     for seed in config.seeds:
         st = seed_streams(seed)
         odo.append(odometry(truth.controls, vehicle, np.random.default_rng(st["odometry"])))
-        noise = np.random.default_rng(st["sensor"]).standard_normal(z_true.shape)
+        # Landmark-major draws: a landmark's noise does not depend on how many others the world has.
+        noise = np.random.default_rng(st["sensor"]).standard_normal((M, len(obs_step), 2)).swapaxes(0, 1)
         zs = z_true + noise * sigma_z
         zs[..., 1] = wrap_angle(zs[..., 1])
         z.append(zs)
