@@ -179,17 +179,16 @@ def ekf_update(poses, means, covs, z, R):
     w1 = (s00 * v1 - s01 * v0) / det_s
     loglik = -0.5 * (v0 * w0 + v1 * w1) - 0.5 * np.log(det_s) - LOG_2PI
     # m' = m + P H^T S^-1 v
-    new_means = np.stack([means[..., 0] + hp00 * w0 + hp10 * w1, means[..., 1] + hp01 * w0 + hp11 * w1], -1)
+    new_means = np.empty(means.shape)
+    new_means[..., 0] = means[..., 0] + hp00 * w0 + hp10 * w1
+    new_means[..., 1] = means[..., 1] + hp01 * w0 + hp11 * w1
     # Information form: J = P^-1 + H^T R^-1 H, P' = J^-1.
     det_p = p * t - s * s
     j00 = t / det_p + a * a / r0 + c * c / r1
     j01 = -s / det_p + a * b / r0 + c * d / r1
     j11 = p / det_p + b * b / r0 + d * d / r1
     det_j = j00 * j11 - j01 * j01
-    new_covs = np.stack(
-        [np.stack([j11 / det_j, -j01 / det_j], -1), np.stack([-j01 / det_j, j00 / det_j], -1)], -2
-    )
-    return loglik, new_means, new_covs
+    return loglik, new_means, _symmetric(j11 / det_j, -j01 / det_j, j00 / det_j)
 
 
 def initialise_landmark(poses, z, R):
@@ -203,10 +202,20 @@ def initialise_landmark(poses, z, R):
     a = poses[..., 2] + z[..., 1]
     c, s, r = np.cos(a), np.sin(a), z[..., 0]
     r0, r1 = R[0, 0], R[1, 1] * r * r
-    means = np.stack([poses[..., 0] + r * c, poses[..., 1] + r * s], -1)
-    off = c * s * (r0 - r1)
-    covs = np.stack([np.stack([c * c * r0 + s * s * r1, off], -1), np.stack([off, s * s * r0 + c * c * r1], -1)], -2)
-    return means, covs
+    means = np.empty(z.shape)
+    means[..., 0] = poses[..., 0] + r * c
+    means[..., 1] = poses[..., 1] + r * s
+    cc, ss = c * c, s * s
+    return means, _symmetric(cc * r0 + ss * r1, c * s * (r0 - r1), ss * r0 + cc * r1)
+
+
+def _symmetric(p, s, t):
+    """The (..., 2, 2) matrices ``[[p, s], [s, t]]`` (exactly symmetric by construction)."""
+    out = np.empty(p.shape + (2, 2))
+    out[..., 0, 0] = p
+    out[..., 0, 1] = out[..., 1, 0] = s
+    out[..., 1, 1] = t
+    return out
 
 
 # --------------------------------------------------------------------------- the particle set
