@@ -306,6 +306,23 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     return (df, result) if return_result else df
 
 
+def time_variants(config: ExperimentConfig, repeats: int = 3) -> pd.DataFrame:
+    """Filter seconds of each variant run on its own (the batch hides per-variant cost).
+
+    Returns one row per (variant, seed) with the median ``seconds`` over ``repeats`` runs and the
+    run's ``updates`` and ``checks`` counts, to weigh the thesis's claim that pruning saves work.
+    """
+    rows = []
+    for seed in config.seeds:
+        for v in config.variants:
+            single = dataclasses.replace(config, seeds=(seed,), variants=(v,))
+            runs = [run_configuration(single) for _ in range(repeats)]
+            rows.append({"variant": v, "seed": seed,
+                         "seconds": float(np.median([r.attrs["seconds"] for r in runs])),
+                         "updates": int(runs[0]["updates"].sum()), "checks": int(runs[0]["checks"].sum())})
+    return pd.DataFrame(rows)
+
+
 SCHEMA = {
     "environment": "environment name, or the map file's stem",
     "landmarks": "landmark density (number of landmarks in the world)",
@@ -329,7 +346,7 @@ SCHEMA = {
     "expected": "landmarks expected (in view of the map), mean per particle",
     "missed": "expected but not observed, mean per particle",
     "updates": "landmark EKF updates, summed over particles",
-    "checks": "exact expected-set tests (candidate pairs x particles); the rest is ruled out by a bound",
+    "checks": "map entries tested exactly for the expected set, summed over particles (others ruled out by a bound)",
     "neff": "effective sample size before the resampling test",
     "resampled": "whether the particles were resampled at this step",
 }

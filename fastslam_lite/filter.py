@@ -410,8 +410,8 @@ class BatchResult:
     ``records`` holds the arrays named in ``RECORD_FIELDS``: best-particle and weighted-mean pose,
     mean map size per particle, the best particle's map RMSE against ``truth_landmarks`` (NaN when
     its map is empty or no truth is given), prunes (summed over particles), observations, misses and expected
-    landmarks (means per particle), landmark EKF updates and exact expected-set tests (summed over
-    particles), Neff before the
+    landmarks (means per particle), landmark EKF updates and exact expected-set tests of map
+    entries (summed over particles), Neff before the
     resampling test, and whether the row resampled.  ``pruned_ids`` (B, M) counts prunes per landmark.
     """
 
@@ -459,6 +459,8 @@ def observation_step(ps: ParticleSet, detected, z, policies, sensor: SensorParam
     B, N, M = ps.exists.shape
     # The expected set comes from the map before the update.
     c_rows, c_ids, expect = expected_candidates(ps, sensor)
+    # The work of the expected set: map entries that had to be tested exactly.
+    tested = ps.exists[c_rows, :, c_ids]
     rows, ids = np.nonzero(detected)
     updates = np.zeros(B)
     if len(rows):
@@ -480,7 +482,7 @@ def observation_step(ps: ParticleSet, detected, z, policies, sensor: SensorParam
         "observed": np.bincount(rows, minlength=B),
         "updates": updates,
         "expected": np.bincount(c_rows, weights=expect.sum(axis=1), minlength=B) / N,
-        "checks": np.bincount(c_rows, minlength=B) * N,
+        "checks": np.bincount(c_rows, weights=tested.sum(axis=1), minlength=B),
         "missed": np.bincount(mb, minlength=B) / N,
         "pruned": np.bincount(mb[prune], minlength=B),
         "pruned_pairs": (mb[prune], mm[prune]),
