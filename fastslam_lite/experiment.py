@@ -189,21 +189,23 @@ def policy_for(variant: str, config: ExperimentConfig):
     raise ConfigError(f"variants: unknown {variant!r}; allowed: {', '.join(ALL_VARIANTS)}")
 
 
-def estimate_memory(config: ExperimentConfig, n_landmarks: int) -> int:
+def estimate_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | None = None) -> int:
     """Bytes the batch's particle arrays need, with room for resampling's copies.
 
     Per (row, particle, landmark): mean 16 B, covariance 32 B, existence 1 B, two counters 8 B.
     """
-    rows = len(config.seeds) * len(config.variants)
+    rows = len(config.seeds) * (n_variants or len(config.variants))
     return int(3 * rows * config.particles * max(n_landmarks, 1) * 57)
 
 
-def check_memory(config: ExperimentConfig, n_landmarks: int) -> None:
-    need = estimate_memory(config, n_landmarks)
+def check_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | None = None) -> None:
+    """Refuse, before any work, a batch whose arrays would not fit in memory (message with the estimate)."""
+    n_variants = n_variants or len(config.variants)
+    need = estimate_memory(config, n_landmarks, n_variants)
     total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     if need > MEMORY_SHARE * total:
         raise ConfigError(
-            f"particles: {config.particles} particles x {len(config.seeds)} seeds x {len(config.variants)} "
+            f"particles: {config.particles} particles x {len(config.seeds)} seeds x {n_variants} "
             f"variants x {n_landmarks} landmarks need about {need / 2**30:.1f} GiB, more than "
             f"{MEMORY_SHARE:.0%} of this machine's {total / 2**30:.1f} GiB; use fewer particles or seeds"
         )
@@ -246,24 +248,40 @@ def _visibility(world: World, laps: int, vehicle: VehicleParams, sensor: SensorP
 
 
 def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = VehicleParams(),
-                      return_result: bool = False):
+                      return_result: bool = False, policies=None):
     """Run every (seed, variant) of a configuration as one batch; return the tidy per-step table.
+
+    Parameters
+    ----------
+    config : ExperimentConfig
+    vehicle : VehicleParams
+        Vehicle and odometry noise (also the filter's prediction noise).
+    return_result : bool
+        Also return the :class:`~fastslam_lite.filter.BatchResult` (final particle sets, prune
+        counts per landmark); its rows are seed-major: ``b = seed_index * n_variants + variant_index``.
+    policies : sequence of (label, policy, inject_misses), optional
+        Run these variants instead of ``config.variants`` (e.g. a grid of thresholds in one batch,
+        :mod:`fastslam_lite.sensitivity`); ``label`` goes into the ``variant`` column.
 
     Returns
     -------
     pandas.DataFrame
         One row per (variant, seed, observation step); columns in ``SCHEMA``.  ``df.attrs`` holds
-        ``config`` (the configuration as a dict), ``seconds`` (wall time of the filter) and, per
-        (variant, seed), the final best-particle map (``final_maps``) and prune counts per landmark.
+        ``config`` (the configuration as a dict) and ``seconds`` (wall time of the filter).
     (DataFrame, BatchResult) if ``return_result``.
     """
+    if policies is None:
+        policies = [(v, *policy_for(v, config)) for v in config.variants]
+    labels = [label for label, _, _ in policies]
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"variants: labels must be distinct, got {labels}")
     world = load_world(config)
-    check_memory(config, world.n_landmarks)
+    check_memory(config, world.n_landmarks, len(labels))
     sensor = SensorParams(every=config.sensor_every)
     fparams = FilterParams(n_particles=config.particles, resampler=config.resampler)
     truth, obs_step, visible, z_true = _visibility(world, config.laps, vehicle, sensor)
     obs_lap = truth.lap[obs_step]
-    M, S, V = world.n_landmarks, len(config.seeds), len(config.variants)
+    M, S, V = world.n_landmarks, len(config.seeds), len(labels)
     sigma_z = np.array([sensor.sigma_range, sensor.sigma_bearing])
 
     odo, z, dropped, motion_rngs, resample_rngs = [], [], [], [], []
@@ -278,9 +296,9 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
         dropped.append(draw_misses(np.random.default_rng(st["misses"]), config.miss_model,
                                    config.miss_rate, obs_lap, M))
         motion_rngs.append(np.random.default_rng(st["motion"]))
-        resample_rngs.extend(np.random.default_rng(st["resample"]) for _ in config.variants)
+        resample_rngs.extend(np.random.default_rng(st["resample"]) for _ in labels)
 
-    specs = [policy_for(v, config) for v in config.variants]
+    specs = [(policy, inject) for _, policy, inject in policies]
     detected = np.empty((len(obs_step), S * V, M), dtype=bool)
     for s in range(S):
         for v, (_, inject) in enumerate(specs):
@@ -300,7 +318,7 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
                        truth_landmarks=world.landmarks)
     seconds = time.perf_counter() - tic
 
-    df = _tidy(config, truth, obs_step, obs_lap, result, visible, detected, vehicle)
+    df = _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, vehicle)
     df.attrs["config"] = config.to_dict()
     df.attrs["seconds"] = seconds
     return (df, result) if return_result else df
@@ -352,17 +370,17 @@ SCHEMA = {
 }
 
 
-def _tidy(config, truth, obs_step, obs_lap, result, visible, detected, vehicle):
+def _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, vehicle):
     rec = result.records
     J, B = rec["neff"].shape
-    S, V = len(config.seeds), len(config.variants)
+    S, V = len(config.seeds), len(labels)
     true = truth.poses[obs_step]
     cols = {
         "environment": np.full(J * B, config.label, dtype=object),
         "landmarks": np.full(J * B, visible.shape[1]),
         "miss_rate": np.full(J * B, float(config.miss_rate)),
         "seed": np.tile(np.repeat(np.asarray(config.seeds), V), J),
-        "variant": np.tile(np.tile(np.asarray(config.variants, dtype=object), S), J),
+        "variant": np.tile(np.tile(np.asarray(labels, dtype=object), S), J),
         "step": np.repeat(obs_step, B),
         "time": np.repeat(obs_step * vehicle.dt, B),
         "lap": np.repeat(obs_lap, B),
@@ -386,7 +404,7 @@ def _tidy(config, truth, obs_step, obs_lap, result, visible, detected, vehicle):
     cols["resampled"] = rec["resampled"].ravel()
     df = pd.DataFrame(cols)
     # (variant, seed, step) order reads best.
-    df["variant"] = pd.Categorical(df["variant"], categories=list(config.variants))
+    df["variant"] = pd.Categorical(df["variant"], categories=labels)
     df = df.sort_values(["variant", "seed", "step"], kind="stable").reset_index(drop=True)
     df["variant"] = df["variant"].astype(str)
     return df
