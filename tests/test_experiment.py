@@ -246,3 +246,11 @@ def test_headline_metric_is_the_last_lap_mean(default_runs):
     assert row["last_lap_error"].item() == pytest.approx(direct, rel=1e-12)
     assert row["pruned"].item() == g["pruned"].sum()
     assert len(h) == 12
+
+
+def test_readme_documents_every_schema_column():
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    for column, meaning in experiment.SCHEMA.items():
+        assert f"| `{column}` | {meaning} |" in readme, column
