@@ -16,7 +16,9 @@ def wrap_angle(angle):
     float or ndarray
         ``angle`` shifted by a multiple of 2*pi into [-pi, pi), same shape.
     """
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+    wrapped = (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+    # For inputs a hair below -pi the modulo rounds up to 2 pi and gives +pi: fold it back.
+    return np.where(wrapped >= np.pi, -np.pi, wrapped)
 
 
 def circular_mean(angles, weights, axis=-1):

@@ -171,24 +171,44 @@ def ekf_update(poses, means, covs, z, R):
     s00 = hp00 * a + hp01 * b + r0
     s01 = hp00 * c + hp01 * d
     s11 = hp10 * c + hp11 * d + r1
-    det_s = s00 * s11 - s01 * s01
+    i00, i01, i11, logdet_s = _inverse_symmetric(s00, s01, s11)
     v0 = z[..., 0] - r
     v1 = wrap_angle(z[..., 1] - (np.arctan2(dy, dx) - poses[..., 2]))
     # S^-1 v
-    w0 = (s11 * v0 - s01 * v1) / det_s
-    w1 = (s00 * v1 - s01 * v0) / det_s
-    loglik = -0.5 * (v0 * w0 + v1 * w1) - 0.5 * np.log(det_s) - LOG_2PI
+    w0 = i00 * v0 + i01 * v1
+    w1 = i01 * v0 + i11 * v1
+    loglik = -0.5 * (v0 * w0 + v1 * w1) - 0.5 * logdet_s - LOG_2PI
     # m' = m + P H^T S^-1 v
     new_means = np.empty(means.shape)
     new_means[..., 0] = means[..., 0] + hp00 * w0 + hp10 * w1
     new_means[..., 1] = means[..., 1] + hp01 * w0 + hp11 * w1
     # Information form: J = P^-1 + H^T R^-1 H, P' = J^-1.
-    det_p = p * t - s * s
-    j00 = t / det_p + a * a / r0 + c * c / r1
-    j01 = -s / det_p + a * b / r0 + c * d / r1
-    j11 = p / det_p + b * b / r0 + d * d / r1
-    det_j = j00 * j11 - j01 * j01
-    return loglik, new_means, _symmetric(j11 / det_j, -j01 / det_j, j00 / det_j)
+    q00, q01, q11, _ = _inverse_symmetric(p, s, t)
+    j00 = q00 + a * a / r0 + c * c / r1
+    j01 = q01 + a * b / r0 + c * d / r1
+    j11 = q11 + b * b / r0 + d * d / r1
+    n00, n01, n11, _ = _inverse_symmetric(j00, j01, j11)
+    return loglik, new_means, _symmetric(n00, n01, n11)
+
+
+def _inverse_symmetric(p, s, t):
+    """Inverse and log-determinant of symmetric positive-definite ``[[p, s], [s, t]]``.
+
+    The matrix is scaled by ``c = max(p, t)`` first, so that the determinant neither underflows nor
+    overflows for covariances far from 1 (a landmark inflated by hundreds of misses, or shrunk).
+
+    Returns
+    -------
+    i00, i01, i11 : ndarray
+        Entries of the inverse.
+    logdet : ndarray
+        ``log det``.
+    """
+    c = np.maximum(p, t)
+    pn, sn, tn = p / c, s / c, t / c
+    det = pn * tn - sn * sn
+    k = 1.0 / (det * c)
+    return tn * k, -sn * k, pn * k, np.log(det) + 2.0 * np.log(c)
 
 
 def initialise_landmark(poses, z, R):
