@@ -185,17 +185,17 @@ def policy_for(variant: str, config: ExperimentConfig):
     if variant == "ellipse-inflate-only":
         return Ellipse(config.ellipse_factor, math.inf), True
     if variant == "ellipse-prune-only":
-        return Ellipse(1.0, config.ellipse_threshold), True
+        return Ellipse(config.ellipse_factor, config.ellipse_threshold, inflate=False), True
     raise ConfigError(f"variants: unknown {variant!r}; allowed: {', '.join(ALL_VARIANTS)}")
 
 
 def estimate_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | None = None) -> int:
     """Bytes the batch's particle arrays need, with room for resampling's copies.
 
-    Per (row, particle, landmark): mean 16 B, covariance 32 B, existence 1 B, two counters 8 B.
+    Per (row, particle, landmark): mean 16 B, covariance 32 B, existence 1 B, three counters 12 B.
     """
     rows = len(config.seeds) * (n_variants or len(config.variants))
-    return int(3 * rows * config.particles * max(n_landmarks, 1) * 57)
+    return int(3 * rows * config.particles * max(n_landmarks, 1) * 61)
 
 
 def check_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | None = None) -> None:

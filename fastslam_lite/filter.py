@@ -9,6 +9,7 @@ variants and seeds of one configuration), so one pass of numpy operations advanc
     covs    (B, N, M, 2, 2)  landmark covariances, symmetric positive-definite
     exists  (B, N, M)        which landmarks each particle's map holds
     seen, missed (B, N, M)   observation and miss counts (negative information)
+    streak  (B, N, M)        misses since the landmark was last observed
 
 Every observation step runs, in this order (``../shared/protocol.md``): expected set from the map
 before the update -> weights and EKF updates of the re-observed landmarks -> initialisation of new
@@ -252,6 +253,7 @@ class ParticleSet:
     exists: np.ndarray
     seen: np.ndarray
     missed: np.ndarray
+    streak: np.ndarray
     # Conservative bound for the expected-set candidate filter: every particle's mean of landmark m
     # in row b lies within ``spread[b, m]`` of ``anchor[b, m]``.
     anchor: np.ndarray = field(repr=False)
@@ -272,6 +274,7 @@ class ParticleSet:
             exists=np.zeros((B, N, M), dtype=bool),
             seen=np.zeros((B, N, M), dtype=np.int32),
             missed=np.zeros((B, N, M), dtype=np.int32),
+            streak=np.zeros((B, N, M), dtype=np.int32),
             anchor=np.zeros((B, M, 2)),
             spread=np.full((B, M), -np.inf),
         )
@@ -309,6 +312,7 @@ def observe_landmarks(ps: ParticleSet, rows, ids, z, R):
     ps.covs[rows, :, ids] = np.where(known[..., None, None], post_covs, new_covs)
     ps.seen[rows, :, ids] = np.where(known, ps.seen[rows, :, ids] + 1, 1)
     ps.missed[rows, :, ids] = np.where(known, ps.missed[rows, :, ids], 0)
+    ps.streak[rows, :, ids] = 0
     ps.exists[rows, :, ids] = True
     # Widen the candidate bound to cover the new means.
     first = ps.spread[rows, ids] == -np.inf
@@ -350,7 +354,7 @@ def resample_rows(ps: ParticleSet, rows, ancestors):
     Fancy indexing copies, so after resampling no two particles share map memory.
     """
     sel = rows[:, None], ancestors
-    for name in ("poses", "means", "covs", "exists", "seen", "missed"):
+    for name in ("poses", "means", "covs", "exists", "seen", "missed", "streak"):
         arr = getattr(ps, name)
         arr[rows] = arr[sel]
     ps.logw[rows] = -math.log(ps.logw.shape[1])
@@ -490,13 +494,14 @@ def observation_step(ps: ParticleSet, detected, z, policies, sensor: SensorParam
     mc, mn = np.nonzero(expect & ~detected[c_rows, c_ids][:, None])
     mb, mm = c_rows[mc], c_ids[mc]
     ps.missed[mb, mn, mm] += 1
+    ps.streak[mb, mn, mm] += 1
     prune = np.zeros(len(mb), dtype=bool)
     unique = list(dict.fromkeys(policies))
     which = np.array([unique.index(p) for p in policies])[mb]
     for i, policy in enumerate(unique):
         sel = which == i
         if sel.any():
-            prune[sel] = policy.on_miss(ps.covs, ps.seen, ps.missed, mb[sel], mn[sel], mm[sel])
+            prune[sel] = policy.on_miss(ps, mb[sel], mn[sel], mm[sel])
     ps.exists[mb[prune], mn[prune], mm[prune]] = False
     return {
         "observed": np.bincount(rows, minlength=B),

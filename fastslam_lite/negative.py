@@ -16,7 +16,8 @@ what a miss does (thesis, section 2.5):
 
 A policy only acts on the landmarks missed at this step, so a landmark observed now is never pruned
 now.  Pruning removes the landmark from that one particle's map.  Policies are small frozen
-dataclasses; the filter hands each one the missed entries of the batch rows that use it.
+dataclasses; the filter hands each one its particle set (``covs``, ``seen``, ``missed``, ``streak``
+arrays of shape (B, N, M[, 2, 2])) and the missed entries ``(b, n, m)`` of the rows that use it.
 """
 
 from __future__ import annotations
@@ -40,8 +41,8 @@ class Original:
 
     name = "original"
 
-    def on_miss(self, cov, seen, missed, b, n, m):
-        """Apply a miss to entries ``(b, n, m)``; return a bool mask of the entries to prune."""
+    def on_miss(self, ps, b, n, m):
+        """Apply a miss to entries ``(b, n, m)`` of particle set ``ps``; return a bool mask of those to prune."""
         return np.zeros(len(b), dtype=bool)
 
 
@@ -59,20 +60,24 @@ class Counter:
     def __post_init__(self):
         _positive_finite("counter_threshold", self.threshold)
 
-    def on_miss(self, cov, seen, missed, b, n, m):
-        return seen[b, n, m] / missed[b, n, m] < self.threshold
+    def on_miss(self, ps, b, n, m):
+        return ps.seen[b, n, m] / ps.missed[b, n, m] < self.threshold
 
 
 @dataclass(frozen=True)
 class Ellipse:
     """Method 2: inflate a missed landmark's covariance by ``factor``; prune past ``threshold``.
 
-    ``factor = 1`` gives pruning without inflation and ``threshold = inf`` inflation without pruning
-    (the ablations of :mod:`fastslam_lite.experiment`).
+    The two effects can be separated (the ablations of :mod:`fastslam_lite.experiment`):
+    ``threshold = inf`` inflates without pruning; ``inflate = False`` prunes without inflating: the
+    covariance the filter uses is left alone and the bound is applied to the covariance the method
+    *would* have, ``P[0,0] * P[1,1] * factor^(2 k)`` after ``k`` consecutive misses.  With no
+    observation between the misses that is exactly the product the inflating method tests.
     """
 
     factor: float = 2.0
     threshold: float = 0.5
+    inflate: bool = True
     name = "ellipse"
 
     def __post_init__(self):
@@ -80,10 +85,13 @@ class Ellipse:
         if not (isinstance(self.threshold, (int, float)) and self.threshold > 0 and not math.isnan(self.threshold)):
             raise ValueError(f"ellipse_threshold: must be a positive number (inf allowed), got {self.threshold!r}")
 
-    def on_miss(self, cov, seen, missed, b, n, m):
+    def on_miss(self, ps, b, n, m):
+        if not self.inflate:
+            virtual = self.factor ** (2.0 * ps.streak[b, n, m])
+            return ps.covs[b, n, m, 0, 0] * ps.covs[b, n, m, 1, 1] * virtual > self.threshold
         if self.factor != 1.0:
-            cov[b, n, m] *= self.factor
-        return cov[b, n, m, 0, 0] * cov[b, n, m, 1, 1] > self.threshold
+            ps.covs[b, n, m] *= self.factor
+        return ps.covs[b, n, m, 0, 0] * ps.covs[b, n, m, 1, 1] > self.threshold
 
 
 def expected(poses, means, exists, params: SensorParams):

@@ -10,7 +10,9 @@ The documented ranges (defaults below):
 - ellipse threshold on P[0,0] P[1,1] (m^4): 1e-3 ... 10 (the thesis: 0.5); a fresh landmark's
   product is about 1e-4 and shrinks with updates, each miss multiplies it by factor^2;
 - ellipse inflation factor per miss: 1.25 ... 4 (the thesis: 2), at the thesis threshold;
-- ablations: inflation without pruning (threshold inf) and pruning without inflation (factor 1).
+- ablations: inflation without pruning (threshold inf) and pruning without inflation (the bound
+  applied to the covariance the method would have after its consecutive misses, the filter's own
+  covariance left alone; :class:`fastslam_lite.negative.Ellipse`).
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def policy_grid(counter_thresholds=COUNTER_THRESHOLDS, ellipse_thresholds=ELLIPS
              for t in ellipse_thresholds]
     grid += [(f"ellipse f={f:g}", Ellipse(f, ellipse_threshold), True, "ellipse_factor", f) for f in ellipse_factors]
     grid += [("ellipse-inflate-only", Ellipse(ellipse_factor, math.inf), True, "ablation", 0.0),
-             ("ellipse-prune-only", Ellipse(1.0, ellipse_threshold), True, "ablation", 1.0)]
+             ("ellipse-prune-only", Ellipse(ellipse_factor, ellipse_threshold, inflate=False), True, "ablation", 1.0)]
     return grid
 
 

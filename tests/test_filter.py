@@ -236,3 +236,32 @@ def test_a_pruned_landmark_observed_again_is_created_anew():
     np.testing.assert_array_equal(ps.covs[0, 0, 0], cov)
     # New landmarks carry no weight factor; re-observed ones do.
     assert ps.logw[0, 0] == logw[0, 0] and ps.logw[0, 1] != logw[0, 1]
+
+
+def test_prune_only_ablation_prunes_when_the_ellipse_would_but_leaves_the_covariance():
+    none = np.zeros((1, 2), dtype=bool)
+    z = np.zeros((1, 2, 2))
+    ps_inflate, ps_virtual = _single_landmark_set(), _single_landmark_set()
+    p0 = ps_virtual.covs[0, :, 0].copy()
+    threshold = p0[0, 0, 0] * p0[0, 1, 1] * 4.0 ** 4 * 1.5  # crossed at the 5th consecutive miss
+    inflating, virtual = Ellipse(2.0, threshold), Ellipse(2.0, threshold, inflate=False)
+    for k in range(1, 8):
+        observation_step(ps_inflate, none, z, [inflating], SensorParams())
+        observation_step(ps_virtual, none, z, [virtual], SensorParams())
+        assert np.array_equal(ps_inflate.exists, ps_virtual.exists), k
+        np.testing.assert_array_equal(ps_virtual.covs[0, :, 0], p0)
+    assert not ps_virtual.exists[0, :, 0].any() and ps_virtual.streak[0, 0, 0] == 5
+
+
+def test_an_observation_resets_the_miss_streak():
+    ps = _single_landmark_set()
+    none = np.zeros((1, 2), dtype=bool)
+    observation_step(ps, none, np.zeros((1, 2, 2)), [Original()], SensorParams())
+    observation_step(ps, none, np.zeros((1, 2, 2)), [Original()], SensorParams())
+    assert ps.streak[0, :, 0].tolist() == [2, 2, 2] and ps.missed[0, :, 0].tolist() == [2, 2, 2]
+    det = np.zeros((1, 2), dtype=bool)
+    det[0, 0] = True
+    z = np.zeros((1, 2, 2))
+    z[0, 0] = [3.0, 0.0]
+    observation_step(ps, det, z, [Original()], SensorParams())
+    assert ps.streak[0, :, 0].tolist() == [0, 0, 0] and ps.missed[0, :, 0].tolist() == [2, 2, 2]

@@ -25,7 +25,7 @@ def test_grid_labels_are_distinct_and_cover_the_ablations():
     assert params == {"reference", "counter_threshold", "ellipse_threshold", "ellipse_factor", "ablation"}
     inflate_only = next(g for g in grid if g[0] == "ellipse-inflate-only")[1]
     prune_only = next(g for g in grid if g[0] == "ellipse-prune-only")[1]
-    assert inflate_only.threshold == math.inf and prune_only.factor == 1.0
+    assert inflate_only.threshold == math.inf and prune_only.inflate is False and prune_only.factor == 2.0
 
 
 def test_grid_value_equals_the_same_variant_run_alone(sweep):
