@@ -103,3 +103,19 @@ def miss_model_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0
                 jobs.append((cfg, [(v, *policy_for(v, cfg), "variant", math.nan) for v in cfg.variants]))
     parts = [_normalise(part).assign(miss_model=cfg.miss_model) for part, (cfg, _) in zip(_map(jobs, workers), jobs)]
     return pd.concat(parts, ignore_index=True)
+
+
+def summarise(grid: pd.DataFrame) -> pd.DataFrame:
+    """One row per grid variant: median normalised error, the share of runs worse than ``original``,
+    mean final map size and prunes per run."""
+    g = grid.groupby(["parameter", "value", "variant"], dropna=False, sort=True)
+    out = pd.DataFrame({
+        "runs": g["normalised"].size(),
+        "median_normalised": g["normalised"].median(),
+        "share_worse": g["normalised"].apply(lambda r: float((r > 1).mean())),
+        "map_size": g["map_size"].mean(),
+        "pruned": g["pruned"].mean(),
+    }).reset_index()
+    order = {"reference": 0, "counter_threshold": 1, "ellipse_threshold": 2, "ellipse_factor": 3, "ablation": 4}
+    return out.sort_values(["parameter", "value"], key=lambda c: c.map(order) if c.name == "parameter" else c,
+                           ignore_index=True)
