@@ -361,6 +361,7 @@ SCHEMA = {
     "map_size": "landmarks per particle map, mean over particles",
     "map_rmse": "RMSE of the best particle's landmark means against the truth (m; NaN with an empty map)",
     "pruned": "prunes at this step, summed over particles",
+    "pruned_streak": "consecutive misses of the landmarks pruned at this step, at their prune, summed",
     "observed": "landmarks observed at this step",
     "dropped": "landmarks in view that the miss model dropped",
     "expected": "landmarks expected (in view of the map), mean per particle",
@@ -397,7 +398,7 @@ def _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, v
     cols["position_error_mean"] = np.hypot(cols["x_mean"] - cols["x_true"], cols["y_mean"] - cols["y_true"])
     cols["map_size"] = rec["map_size"].ravel()
     cols["map_rmse"] = rec["map_rmse"].ravel()
-    for name in ("pruned", "observed", "updates", "checks"):
+    for name in ("pruned", "pruned_streak", "observed", "updates", "checks"):
         cols[name] = rec[name].ravel().astype(np.int64)
     cols["dropped"] = (visible[:, None, :] & ~detected).sum(axis=2).ravel()
     cols["expected"] = rec["expected"].ravel()

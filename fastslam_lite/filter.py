@@ -424,7 +424,7 @@ class BatchInput:
 
 
 RECORD_FIELDS = ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "map_size",
-                 "map_rmse", "pruned", "observed", "missed", "expected", "updates", "checks", "neff", "resampled")
+                 "map_rmse", "pruned", "pruned_streak", "observed", "missed", "expected", "updates", "checks", "neff", "resampled")
 
 
 @dataclass
@@ -433,7 +433,8 @@ class BatchResult:
 
     ``records`` holds the arrays named in ``RECORD_FIELDS``: best-particle and weighted-mean pose,
     mean map size per particle, the best particle's map RMSE against ``truth_landmarks`` (NaN when
-    its map is empty or no truth is given), prunes (summed over particles), observations, misses and expected
+    its map is empty or no truth is given), prunes and the consecutive misses of the pruned landmarks
+    (both summed over particles), (summed over particles), observations, misses and expected
     landmarks (means per particle), landmark EKF updates and exact expected-set tests of map
     entries (summed over particles), Neff before the
     resampling test, and whether the row resampled.  ``pruned_ids`` (B, M) counts prunes per landmark.
@@ -510,6 +511,7 @@ def observation_step(ps: ParticleSet, detected, z, policies, sensor: SensorParam
         "checks": np.bincount(c_rows, weights=tested.sum(axis=1), minlength=B),
         "missed": np.bincount(mb, minlength=B) / N,
         "pruned": np.bincount(mb[prune], minlength=B),
+        "pruned_streak": np.bincount(mb[prune], weights=ps.streak[mb[prune], mn[prune], mm[prune]], minlength=B),
         "pruned_pairs": (mb[prune], mm[prune]),
     }
 

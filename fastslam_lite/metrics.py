@@ -20,7 +20,10 @@ def headline(df: pd.DataFrame) -> pd.DataFrame:
     trajectory error, unaligned), ``run_error`` and ``run_rmse`` over the whole run, heading errors
     (``*_heading_mae``, ``*_heading_rmse`` in rad, last lap and run), the weighted-mean estimate's
     ``last_lap_error_mean``, the final ``map_size`` and ``map_rmse``, ``pruned`` in total and per
-    lap (``pruned_lap1``, ...), and the computation counts ``updates`` and ``checks``
+    lap (``pruned_lap1``, ...), ``misses_at_prune`` (mean consecutive misses of a landmark when it
+    was pruned; NaN without prunes), ``steps_in_view_per_pass`` (observations per landmark in lap 1,
+    the length of one pass in observation steps), ``first_prune_time`` and
+    ``identical_before_prune`` (:func:`prune_onset`), and the computation counts ``updates`` and ``checks``
     (landmark EKF updates and exact expected-set tests, summed over particles and steps).
     """
     last = df["lap"] == df.groupby(RUN_KEYS, sort=False)["lap"].transform("max")
@@ -39,10 +42,40 @@ def headline(df: pd.DataFrame) -> pd.DataFrame:
         "map_size": g_all["map_size"].last(),
         "map_rmse": g_all["map_rmse"].last(),
         "pruned": g_all["pruned"].sum(),
+        "misses_at_prune": g_all["pruned_streak"].sum() / g_all["pruned"].sum().replace(0, np.nan),
+        "steps_in_view_per_pass": df[df["lap"] == 1].groupby(RUN_KEYS, sort=False)["observed"].sum()
+        / g_all["landmarks"].first(),
         "updates": g_all["updates"].sum(),
         "checks": g_all["checks"].sum(),
     })
     per_lap = df.pivot_table(index=RUN_KEYS, columns="lap", values="pruned", aggfunc="sum", observed=True)
     per_lap.columns = [f"pruned_lap{int(c)}" for c in per_lap.columns]
-    out = out.join(per_lap)
+    out = out.join(per_lap).join(prune_onset(df))
     return out.reset_index()
+
+
+def prune_onset(df: pd.DataFrame, reference: str = "original") -> pd.DataFrame:
+    """When each run first prunes, and whether it matched ``reference`` exactly until then.
+
+    Returns
+    -------
+    DataFrame indexed by ``RUN_KEYS`` with ``first_prune_time`` (s; NaN if the run never prunes) and
+    ``identical_before_prune``: whether the run's estimated poses equal the reference run's
+    (same configuration and seed) bit for bit at every observation step before its first prune, or
+    over the whole run if it never prunes.  NaN for the reference itself or without a reference run.
+    """
+    pose = ["x_est", "y_est", "heading_est"]
+    ref = {key[:4]: g[pose].to_numpy() for key, g in df[df["variant"] == reference].groupby(RUN_KEYS[:4] + ["variant"], sort=False)}
+    rows = {}
+    for key, g in df.groupby(RUN_KEYS, sort=False):
+        pruned = g["pruned"].to_numpy() > 0
+        first = int(np.argmax(pruned)) if pruned.any() else len(g)
+        other = ref.get(key[:4])
+        same = np.nan
+        if key[4] != reference and other is not None and len(other) == len(g):
+            same = bool(np.array_equal(g[pose].to_numpy()[:first], other[:first]))
+        rows[key] = {"first_prune_time": g["time"].iloc[first] if pruned.any() else np.nan,
+                     "identical_before_prune": same}
+    out = pd.DataFrame.from_dict(rows, orient="index")
+    out.index = pd.MultiIndex.from_tuples(out.index, names=RUN_KEYS)
+    return out

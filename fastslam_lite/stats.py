@@ -582,3 +582,104 @@ def one_seed_protocol(
     out["_rank"] = out["method"].map(method_rank)
     out = out.sort_values(["seed", "_rank"], kind="stable").drop(columns="_rank")
     return out.reset_index(drop=True)
+
+
+#: The thesis's table 1.
+THESIS_P = {"counter": 0.002, "ellipse": 0.422}
+
+
+def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0):
+    """Each claim of the thesis next to what the data say, with the numbers.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Headline metrics (module docstring) with, in addition, ``identical_before_prune``,
+        ``pruned``, ``pruned_lap2``, ``pruned_lap3``, ``misses_at_prune``, ``steps_in_view_per_pass``,
+        ``updates`` and ``checks``
+        (:func:`fastslam_lite.metrics.headline`).
+    timing : pandas.DataFrame, optional
+        Filter seconds per variant run alone (``variant``, ``seconds``;
+        :func:`fastslam_lite.experiment.time_variants`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``claim``, ``thesis``, ``reproduction`` (``'confirmed'``, ``'not confirmed'`` or
+        ``'partly'``) and ``evidence``.
+    """
+    kw = dict(methods=("counter", "ellipse"), n_resamples=n_resamples, rng=rng, alpha=alpha)
+    per_seed = paired_table(df, unit="seed", **kw).set_index("method")
+    primary = paired_table(df, unit="configuration", **kw).set_index("method")
+    rows = []
+
+    def tests(m):
+        s, p = per_seed.loc[m], primary.loc[m]
+        return (f"thesis pairing (n = {s.n}): t-test p = {s.t_p:.3g}; primary pairing (n = {p.n} configurations): "
+                f"t-test p = {p.t_p:.3g}, Holm log-ratio p = {p.holm_log_t_p:.3g}, geometric-mean ratio "
+                f"{p.gm_ratio:.4f} [{p.gm_ci_low:.4f}, {p.gm_ci_high:.4f}], worse in {p.share_worse:.0%} of "
+                f"configurations, equivalence (±5 %) p = {p.tost_p:.3g}")
+
+    c = primary.loc["counter"]
+    worse = c.holm_log_t_p < alpha and c.gm_ratio > 1
+    rows.append({"claim": "Method 1 (counter) performs significantly worse than the original",
+                 "thesis": f"worse, t-test p = {THESIS_P['counter']}",
+                 "reproduction": "confirmed" if worse else ("partly" if per_seed.loc["counter"].t_p < alpha else "not confirmed"),
+                 "evidence": tests("counter")})
+    e = primary.loc["ellipse"]
+    same = not (e.holm_log_t_p < alpha)
+    rows.append({"claim": "Method 2 (ellipse) is not significantly different from the original",
+                 "thesis": f"not different, t-test p = {THESIS_P['ellipse']}",
+                 "reproduction": ("confirmed" if same and e.equivalent else "partly" if same else "not confirmed"),
+                 "evidence": tests("ellipse") + (" (a difference ruled out within ±5 %)" if e.equivalent else "")})
+
+    ident = df.loc[df["variant"] == "counter", "identical_before_prune"].dropna().astype(bool)
+    ident_e = df.loc[df["variant"] == "ellipse", "identical_before_prune"].dropna().astype(bool)
+    rows.append({"claim": "Method 1 has exactly the original's errors until it prunes; method 2 differs from the start",
+                 "thesis": "identical before pruning (figure 3)",
+                 "reproduction": "confirmed" if len(ident) and ident.all() and not ident_e.all() else "not confirmed",
+                 "evidence": f"counter identical to original before its first prune in {ident.mean():.0%} of "
+                             f"{len(ident)} runs; ellipse in {ident_e.mean():.0%} of {len(ident_e)} runs"})
+
+    def lap3_share(m):
+        g = df[df["variant"] == m]
+        total = g["pruned_lap2"].sum() + g["pruned_lap3"].sum()
+        return (g["pruned_lap3"].sum() / total if total else np.nan), int(total)
+
+    def passes(m):
+        g = df[df["variant"] == m]
+        weights = g["pruned"].to_numpy()
+        if weights.sum() == 0:
+            return np.nan
+        per_pass = np.average(g["steps_in_view_per_pass"], weights=weights)
+        return np.average(g["misses_at_prune"].fillna(0), weights=weights) / per_pass
+
+    share_e, n_e = lap3_share("ellipse")
+    share_c, n_c = lap3_share("counter")
+    passes_e, passes_c = passes("ellipse"), passes("counter")
+    rows.append({"claim": "Method 2 prunes a landmark after about two missed passes",
+                 "thesis": "most landmarks removed after two passes without seeing them",
+                 # More than one pass of misses, all prunes in lap 3: pruned during the second missed pass.
+                 "reproduction": "confirmed" if 1.0 < passes_e <= 2.5 and share_e >= 0.9 else "not confirmed",
+                 "evidence": f"consecutive misses at a prune, in passes (a pass = the observation steps a landmark "
+                             f"is in view per lap): ellipse {passes_e:.2f}, counter {passes_c:.2f}; "
+                             f"{share_e:.0%} of the ellipse method's {n_e} prunes fall in lap 3 "
+                             f"(counter: {share_c:.0%} of {n_c})"})
+
+    ratios = {}
+    for m in ("counter", "ellipse"):
+        w = df.pivot_table(index=list(RUN_KEYS), columns="variant", values=["updates", "checks"])
+        ratios[m] = (float((w["updates"][m] / w["updates"]["original"]).mean()),
+                     float((w["checks"][m] / w["checks"]["original"]).mean()))
+    evidence = "; ".join(f"{m}: {u:.1%} of the original's landmark updates, {k:.1%} of its expected-set tests"
+                         for m, (u, k) in ratios.items())
+    if timing is not None:
+        sec = timing.groupby("variant")["seconds"].median()
+        evidence += "; filter seconds run alone: " + ", ".join(f"{v} {sec[v]:.3f}" for v in sec.index)
+    fewer = all(u < 1 for u, _ in ratios.values())
+    rows.append({"claim": "Pruning reduces computation",
+                 "thesis": "fewer landmarks, fewer calculations (discussion)",
+                 "reproduction": "confirmed" if fewer and all(u < 0.95 for u, _ in ratios.values()) else
+                                 ("partly" if fewer else "not confirmed"),
+                 "evidence": evidence})
+    return pd.DataFrame(rows)

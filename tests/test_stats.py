@@ -432,3 +432,39 @@ def test_one_seed_protocol_shows_flip():
     out = one_seed_protocol(pd.concat([d0, d1], ignore_index=True), methods=("counter",))
     assert list(out["conclusion"]) == ["worse", "better"]
     assert out["significant"].all()
+
+
+def _claims_frame(counter_ratio, ellipse_ratio, seeds=2):
+    """Headline rows of 12 configurations in which the methods' errors are exact multiples of original's."""
+    rows = []
+    rng = np.random.default_rng(42)
+    for e in range(4):
+        for p in (0.1, 0.25, 0.5):
+            for s in range(seeds):
+                base = rng.uniform(0.5, 1.5)
+                for v, ratio in (("original", 1.0), ("counter", counter_ratio), ("ellipse", ellipse_ratio)):
+                    prunes = 0 if v == "original" else 10
+                    rows.append({"environment": str(e), "landmarks": 50, "miss_rate": p, "seed": s, "variant": v,
+                                 "last_lap_error": base * ratio * rng.uniform(0.999, 1.001),
+                                 "identical_before_prune": {"counter": True, "ellipse": False}.get(v, np.nan),
+                                 "pruned": prunes, "pruned_lap2": 0 if v == "ellipse" else prunes // 2,
+                                 "pruned_lap3": prunes if v == "ellipse" else prunes // 2,
+                                 "misses_at_prune": {"counter": 7.0, "ellipse": 11.0}.get(v, np.nan),
+                                 "steps_in_view_per_pass": 7.0,
+                                 "updates": 1000 * (0.9 if v != "original" else 1.0), "checks": 500})
+    return pd.DataFrame(rows)
+
+
+def test_thesis_claims_follow_the_data():
+    from fastslam_lite.stats import thesis_claims
+
+    worse = thesis_claims(_claims_frame(1.10, 1.0), n_resamples=199)
+    verdict = dict(zip(worse["claim"].str[:8], worse["reproduction"]))
+    assert verdict["Method 1"] == "confirmed"                  # counter 10 % worse in every pair
+    assert worse.loc[1, "reproduction"] == "confirmed"         # ellipse equivalent to original
+    assert worse.loc[2, "reproduction"] == "confirmed"         # identical before prune, ellipse not
+    assert worse.loc[3, "reproduction"] == "confirmed"         # 11 / 7 = 1.57 passes, all in lap 3
+    assert "1.57" in worse.loc[3, "evidence"]
+    assert worse.loc[4, "reproduction"] == "confirmed"         # 90 % of the updates
+    same = thesis_claims(_claims_frame(1.0, 1.10), n_resamples=199)
+    assert same.loc[0, "reproduction"] == "not confirmed" and same.loc[1, "reproduction"] == "not confirmed"
