@@ -81,7 +81,7 @@ def test_no_nan_in_a_ten_lap_run():
 
 def test_counter_is_bit_identical_to_original_until_its_first_prune(default_runs):
     df = default_runs
-    cols = [c for c in df.columns if c not in ("variant", "pruned", "map_size", "missed", "map_rmse")]
+    cols = [c for c in df.columns if c not in ("variant", "pruned", "pruned_streak", "map_size", "missed", "map_rmse")]
     checked = 0
     for seed, g in df.groupby("seed"):
         orig = g[g.variant == "original"].drop(columns="variant").reset_index(drop=True)
