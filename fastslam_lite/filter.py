@@ -380,10 +380,12 @@ def map_rmse(ps: ParticleSet, best, truth_landmarks):
         return np.full(B, np.nan)
     rows = np.arange(B)
     held = ps.exists[rows, best]                                                # (B, M)
-    sq = np.sum((ps.means[rows, best] - truth_landmarks) ** 2, axis=-1)         # (B, M)
+    err = ps.means[rows, best] - truth_landmarks                                # (B, M, 2)
+    sq = (err * err).sum(axis=-1)
     count = held.sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(count > 0, np.sqrt(np.sum(sq * held, axis=1) / np.maximum(count, 1)), np.nan)
+    rmse = np.sqrt((sq * held).sum(axis=1) / np.maximum(count, 1))
+    rmse[count == 0] = np.nan
+    return rmse
 
 
 # --------------------------------------------------------------------------- the run
