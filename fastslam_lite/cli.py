@@ -1,4 +1,4 @@
-"""Command line: ``fastslam-lite run`` (one configuration) and ``fastslam-lite sweep`` (the grid).
+"""Command line: ``fastslam-lite run`` (one configuration), ``sweep`` (the grid) and ``status`` (a run set).
 
 Bad input is refused before any work with exit status 2 and a message that names the parameter.
 """
@@ -9,6 +9,7 @@ import argparse
 import sys
 
 from .experiment import ALL_VARIANTS, MISS_MODELS, ConfigError, ExperimentConfig
+from .sweep import add_commands
 from .world import MapFormatError
 
 EXIT_USAGE = 2
@@ -68,6 +69,33 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _add_tum(sub):
+    p = sub.add_parser("tum", help="export one run's true and estimated trajectories in TUM format (for evo)")
+    p.add_argument("run", help="a run parquet file")
+    p.add_argument("--variant", default="original", help="variant to export (default original)")
+    p.add_argument("--seed", type=int, default=0, help="seed to export (default 0)")
+    p.add_argument("--estimate", default="est", help="est: highest-weight particle; mean: weighted mean")
+    p.add_argument("--out-dir", default=".", help="folder for the two .tum files")
+    p.set_defaults(func=_cmd_tum)
+
+
+def _cmd_tum(args) -> int:
+    from .experiment import read_run
+    from .export import write_tum
+
+    try:
+        df, _ = read_run(args.run)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"run: cannot read {args.run!r} as a run file ({e})") from None
+    try:
+        paths = write_tum(df, args.out_dir, args.variant, args.seed, args.estimate)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fastslam-lite",
@@ -75,12 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
-    try:
-        from .sweep import add_commands
-    except ImportError:  # the sweep front end is optional while it is being built
-        add_commands = None
-    if add_commands is not None:
-        add_commands(sub)
+    _add_tum(sub)
+    add_commands(sub)
     return parser
 
 
@@ -92,6 +116,9 @@ def main(argv=None) -> int:
     except (ConfigError, MapFormatError) as e:
         print(f"fastslam-lite {args.command}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"fastslam-lite {args.command}: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -1,0 +1,318 @@
+"""Figures of the study, drawn with matplotlib and seaborn from worlds and tidy frames.
+
+Every function returns a :class:`matplotlib.figure.Figure` and changes no global style.  The
+functions take plain data (a :class:`~fastslam_lite.world.World`, the tidy per-step table of
+:func:`~fastslam_lite.experiment.run_configuration`, the headline table of
+:func:`~fastslam_lite.metrics.headline` with the ``normalised`` column of
+:func:`~fastslam_lite.stats.normalise`); they never run a filter.
+
+==========================  ==================================================================
+:func:`environments_figure`  thesis figures 1 and 2: paths, landmarks, the sensor's 5 m half-disc
+:func:`error_over_time`      thesis figure 3: position error per variant, lap boundaries marked
+:func:`map_figure`           true landmarks, the best particle's kept landmarks, pruned landmarks
+:func:`figure4`              thesis figure 4: normalised last-lap error per miss rate
+:func:`save_figure`          PNG and SVG, each written atomically
+==========================  ==================================================================
+
+Outside a Jupyter kernel the non-interactive Agg backend is selected at import (unless
+``MPLBACKEND`` says otherwise), so that the functions work on machines without a display.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from pathlib import Path
+
+import matplotlib
+
+if "ipykernel" not in sys.modules and not os.environ.get("MPLBACKEND"):
+    matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+from matplotlib.patches import Wedge  # noqa: E402
+
+from .sensor import SensorParams  # noqa: E402
+
+#: One colour per variant, the same in every figure.
+VARIANT_COLOURS = {
+    "original-nomiss": "#7f7f7f",
+    "original": "#1f77b4",
+    "counter": "#d62728",
+    "ellipse": "#2ca02c",
+    "ellipse-inflate-only": "#98df8a",
+    "ellipse-prune-only": "#17becf",
+}
+#: The variants of the thesis's figure 4, in its order.
+FIGURE4_VARIANTS = ("original-nomiss", "counter", "ellipse")
+
+
+def _colour(variant):
+    return VARIANT_COLOURS.get(variant, "#9467bd")
+
+
+def start_pose(world):
+    """The vehicle's start pose: on the first waypoint, heading to the second, (3,) [x, y, phi]."""
+    (x0, y0), (x1, y1) = world.waypoints[0], world.waypoints[1]
+    return np.array([x0, y0, math.atan2(y1 - y0, x1 - x0)])
+
+
+def draw_world(ax, world, sensor: SensorParams = SensorParams(), pose=None, title=None):
+    """Draw a world on ``ax``: the closed path, the landmarks and the sensor's field of view.
+
+    The field of view (range ``sensor.max_range``, half-angle ``sensor.fov_half_angle``) is drawn to
+    scale at ``pose`` (default: the start pose); the axes have equal aspect.
+    """
+    pose = start_pose(world) if pose is None else np.asarray(pose, float)
+    loop = np.vstack([world.waypoints, world.waypoints[:1]])
+    ax.plot(loop[:, 0], loop[:, 1], "-", color="0.35", lw=1.0, label="path")
+    ax.plot(world.landmarks[:, 0], world.landmarks[:, 1], "k+", ms=5, mew=1.0, label="landmarks")
+    half = math.degrees(sensor.fov_half_angle)
+    heading = math.degrees(pose[2])
+    ax.add_patch(Wedge(pose[:2], sensor.max_range, heading - half, heading + half,
+                       facecolor="tab:orange", alpha=0.35, edgecolor="tab:orange",
+                       label=f"sensor ({sensor.max_range:g} m)"))
+    ax.plot(*pose[:2], marker=(3, 0, heading - 90.0), color="tab:orange", ms=9, ls="none")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    if title is not None:
+        ax.set_title(title)
+    return ax
+
+
+def environments_figure(worlds, titles=None, ncols=3, sensor: SensorParams = SensorParams(), panel_size=4.0):
+    """A grid of worlds, one panel each (thesis figure 1: the six environments; figure 2: densities).
+
+    Parameters
+    ----------
+    worlds : sequence of World
+    titles : sequence of str, optional
+        Panel titles; default ``world.name`` with its landmark count.
+    ncols : int
+        Panels per row.
+    """
+    worlds = list(worlds)
+    if not worlds:
+        raise ValueError("worlds: at least one world is needed")
+    titles = list(titles) if titles is not None else [f"{w.name} ({w.n_landmarks} landmarks)" for w in worlds]
+    ncols = min(ncols, len(worlds))
+    nrows = math.ceil(len(worlds) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size * ncols, panel_size * nrows), squeeze=False,
+                             layout="constrained")
+    for ax, world, title in zip(axes.flat, worlds, titles):
+        draw_world(ax, world, sensor=sensor, title=title)
+    for ax in list(axes.flat)[len(worlds):]:
+        ax.set_visible(False)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), frameon=False)
+    return fig
+
+
+def environment_table(worlds, laps: int = 3):
+    """The table beside figures 1 and 2: per world its loop, lap lengths and landmarks in view.
+
+    Columns: ``environment`` (the world's name), ``landmarks``, ``loop_length_m`` (waypoint
+    polygon), ``lap_length_m`` (mean true-path length of a lap), ``lap_length_spread`` (max/min - 1
+    over the laps), ``mean_in_view`` (landmarks in view per observation step, from
+    :func:`fastslam_lite.environments.visibility_stats`) and ``min_separation_m``.
+    """
+    from .environments import visibility_stats
+
+    rows = []
+    for w in worlds:
+        s = visibility_stats(w, laps=laps)
+        lengths = np.asarray(s["lap_lengths"], float)
+        rows.append({
+            "environment": w.name,
+            "landmarks": w.n_landmarks,
+            "loop_length_m": w.loop_length,
+            "lap_length_m": float(lengths.mean()),
+            "lap_length_spread": float(lengths.max() / lengths.min() - 1.0),
+            "mean_in_view": float(s["mean_in_view"]),
+            "min_separation_m": float(s["min_separation"]),
+        })
+    return pd.DataFrame(rows)
+
+
+def lap_boundaries(df):
+    """Times (s) at which a new lap starts in a tidy run table (first observation of laps 2, 3, ...)."""
+    first = df.groupby("lap", sort=True)["time"].min()
+    return first.iloc[1:].to_numpy()
+
+
+def error_over_time(df, seed=None, variants=None, value="position_error", ax=None):
+    """Thesis figure 3: a variant's position error over time for one seed, lap boundaries dashed.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Tidy per-step table of one configuration.
+    seed : int, optional
+        Seed to draw; default the first seed in ``df``.
+    variants : sequence of str, optional
+        Variants to draw, in order; default all in ``df`` in order of appearance.
+    value : str
+        Column to draw (``position_error`` or ``heading_error``, ...).
+    """
+    seed = int(df["seed"].iloc[0]) if seed is None else seed
+    variants = list(pd.unique(df["variant"])) if variants is None else list(variants)
+    run = df[df["seed"] == seed]
+    if run.empty:
+        raise ValueError(f"seed: no rows for seed {seed}; available: {sorted(pd.unique(df['seed']))}")
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(10, 4), layout="constrained")
+    else:
+        fig = ax.figure
+    for variant in variants:
+        r = run[run["variant"] == variant]
+        ax.plot(r["time"], r[value], lw=1.0, color=_colour(variant), label=variant)
+    for t in lap_boundaries(run):
+        ax.axvline(t, color="0.3", ls="--", lw=0.8)
+    top = ax.get_ylim()[1]
+    starts = np.concatenate([[run["time"].min()], lap_boundaries(run)])
+    for lap, t in enumerate(starts, start=1):
+        ax.text(t, top, f" lap {lap}", va="top", ha="left", fontsize=8, color="0.3")
+    env, lm, p = run["environment"].iloc[0], int(run["landmarks"].iloc[0]), float(run["miss_rate"].iloc[0])
+    ax.set_title(f"environment {env}, {lm} landmarks, p = {p:g}, seed {seed}")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel({"position_error": "position error (m)"}.get(value, value))
+    ax.set_ylim(bottom=0)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
+    return fig
+
+
+def final_map(result, config, seed, variant):
+    """Final map of run (seed, variant): what its highest-weight particle holds, and what was pruned.
+
+    Parameters
+    ----------
+    result : fastslam_lite.filter.BatchResult
+        From ``run_configuration(config, return_result=True)``; its rows are seed-major,
+        ``b = seed_index * len(config.variants) + variant_index``.
+    config : ExperimentConfig
+    seed : int
+    variant : str
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per landmark id: ``kept`` (in the best particle's final map), ``x_est``, ``y_est``
+        (its mean there, NaN when not kept) and ``pruned`` (prunes of that landmark in the run,
+        summed over particles).
+    """
+    seeds, variants = list(config.seeds), list(config.variants)
+    if seed not in seeds:
+        raise ValueError(f"seed: {seed!r} is not in the configuration's seeds {seeds}")
+    if variant not in variants:
+        raise ValueError(f"variant: {variant!r} is not in the configuration's variants {variants}")
+    b = seeds.index(seed) * len(variants) + variants.index(variant)
+    best = int(result.best[b])
+    kept = np.asarray(result.final.exists[b, best], dtype=bool)
+    means = np.where(kept[:, None], result.final.means[b, best], np.nan)
+    return pd.DataFrame({
+        "landmark": np.arange(len(kept)),
+        "kept": kept,
+        "x_est": means[:, 0],
+        "y_est": means[:, 1],
+        "pruned": np.asarray(result.pruned_ids[b], dtype=np.int64),
+    })
+
+
+def map_figure(world, df, result, config, seed=None, variants=None, panel_size=5.0):
+    """True landmarks and paths beside each variant's final map, one panel per variant.
+
+    Each panel shows the true path (grey), the estimated path of the run (the variant's colour),
+    the true landmarks (black +), the best particle's kept landmark means (dots) and the true
+    positions of landmarks pruned at least once in the run (red rings, larger for more prunes).
+    """
+    seed = config.seeds[0] if seed is None else seed
+    variants = list(config.variants) if variants is None else list(variants)
+    ncols = min(len(variants), 2)
+    nrows = math.ceil(len(variants) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size * ncols, panel_size * nrows), squeeze=False,
+                             layout="constrained")
+    for ax, variant in zip(axes.flat, variants):
+        run = df[(df["seed"] == seed) & (df["variant"] == variant)]
+        fm = final_map(result, config, seed, variant)
+        ax.plot(run["x_true"], run["y_true"], "-", color="0.6", lw=0.8, label="true path")
+        ax.plot(run["x_est"], run["y_est"], "-", color=_colour(variant), lw=0.8, label="estimated path")
+        ax.plot(world.landmarks[:, 0], world.landmarks[:, 1], "k+", ms=6, label="true landmarks")
+        ax.plot(fm["x_est"], fm["y_est"], "o", color=_colour(variant), ms=3.5, ls="none",
+                label=f"kept by best particle ({int(fm['kept'].sum())})")
+        pr = fm[fm["pruned"] > 0]
+        if len(pr):
+            size = 20 + 80 * pr["pruned"] / pr["pruned"].max()
+            ax.scatter(world.landmarks[pr["landmark"], 0], world.landmarks[pr["landmark"], 1], s=size,
+                       facecolors="none", edgecolors="red", lw=0.8, label=f"pruned at least once ({len(pr)})")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(f"{variant}, seed {seed}")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.legend(loc="best", fontsize=7, frameon=False)
+    for ax in list(axes.flat)[len(variants):]:
+        ax.set_visible(False)
+    return fig
+
+
+def figure4(normalised, variants=FIGURE4_VARIANTS, value="normalised", panel_size=4.0):
+    """Thesis figure 4: per miss rate, boxplots of the last-lap error normalised to ``original``.
+
+    Parameters
+    ----------
+    normalised : pandas.DataFrame
+        Headline table with the column ``value`` (:func:`fastslam_lite.stats.normalise`), one row
+        per (environment, landmarks, miss_rate, seed, variant).
+    variants : sequence of str
+        Boxes per panel, in order.
+    """
+    import seaborn as sns
+
+    data = normalised[normalised["variant"].isin(variants)]
+    if data.empty:
+        raise ValueError(f"variants: none of {list(variants)} is in the table")
+    rates = sorted(pd.unique(data["miss_rate"]))
+    fig, axes = plt.subplots(1, len(rates), figsize=(panel_size * len(rates), panel_size), squeeze=False,
+                             sharey=True, layout="constrained")
+    for ax, p in zip(axes.flat, rates):
+        part = data[data["miss_rate"] == p]
+        order = [v for v in variants if v in set(part["variant"])]
+        sns.boxplot(data=part, x="variant", y=value, hue="variant", order=order, hue_order=order,
+                    palette={v: _colour(v) for v in order}, legend=False, fliersize=2, linewidth=0.8, ax=ax)
+        ax.axhline(1.0, color="0.3", ls="--", lw=0.8)
+        n = part.groupby("variant")[value].size().reindex(order)
+        ax.set_title(f"p = {p:g} (n = {int(n.max())} runs per box)")
+        ax.set_xlabel("")
+        ax.set_ylabel("last-lap error / original's")
+    return fig
+
+
+def save_figure(fig, directory, name, formats=("png", "svg"), dpi=150):
+    """Save ``fig`` as ``directory/name.png`` and ``.svg``, each to a temporary name and renamed.
+
+    The SVG is written without a date and with a fixed id salt, so that the same figure gives the
+    same file.  Returns the paths written.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for fmt in formats:
+        path = directory / f"{name}.{fmt}"
+        tmp = directory / f".{path.name}.tmp{os.getpid()}"
+        try:
+            if fmt == "svg":
+                with matplotlib.rc_context({"svg.hashsalt": "fastslam_lite"}):
+                    fig.savefig(tmp, format="svg", metadata={"Date": None})
+            elif fmt == "png":
+                fig.savefig(tmp, format="png", dpi=dpi, metadata={"Software": None})
+            else:
+                fig.savefig(tmp, format=fmt, dpi=dpi)
+            os.replace(tmp, path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+        paths.append(path)
+    return paths
