@@ -87,7 +87,8 @@ class ExperimentConfig:
     counter_threshold : float
         Method 1: prune when seen / missed < threshold.
     ellipse_factor, ellipse_threshold : float
-        Method 2: covariance inflation per miss, and the bound on P[0,0] * P[1,1].
+        Method 2: covariance inflation per miss (>= 1; 1 inflates nothing), and the bound on
+        P[0,0] * P[1,1].
     miss_model : {'per-pass', 'per-observation'}
     laps : int
         Laps driven (>= 2, so that there is a last lap to compare after a lap without misses).
@@ -141,7 +142,7 @@ class ExperimentConfig:
         if len(set(self.variants)) != len(self.variants):
             raise ConfigError(f"variants: must be distinct, got {self.variants!r}")
         _check_number("counter_threshold", self.counter_threshold, low=0.0, low_open=True)
-        _check_number("ellipse_factor", self.ellipse_factor, low=0.0, low_open=True)
+        _check_number("ellipse_factor", self.ellipse_factor, low=1.0)
         _check_number("ellipse_threshold", self.ellipse_threshold, low=0.0, low_open=True)
         if self.miss_model not in MISS_MODELS:
             raise ConfigError(f"miss_model: unknown {self.miss_model!r}; allowed: {', '.join(MISS_MODELS)}")

@@ -31,9 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import negative
 from .angles import circular_mean, wrap_angle
-from .sensor import SensorParams
+from .sensor import SensorParams, in_view_offsets
 from .vehicle import VehicleParams, propagate
 
 RESAMPLERS = ("stratified", "systematic")
@@ -343,8 +342,13 @@ def expected_candidates(ps: ParticleSet, params: SensorParams):
     gap = np.sqrt(np.sum((ps.anchor - centre[:, None, :]) ** 2, axis=-1))   # (B, M)
     near = gap - ps.spread - radius[:, None] <= params.max_range
     rows, ids = np.nonzero(near)
-    expect = negative.expected(ps.poses[rows], ps.means[rows, :, ids][:, :, None, :],
-                               ps.exists[rows, :, ids][:, :, None], params)[..., 0]
+    # negative.expected on the candidates, with the heading's trigonometry done once per particle.
+    heading = ps.poses[..., 2]
+    cos_h, sin_h = np.cos(heading)[rows], np.sin(heading)[rows]               # (C, N)
+    means = ps.means[rows, :, ids]                                          # (C, N, 2)
+    dx = means[..., 0] - ps.poses[rows, :, 0]
+    dy = means[..., 1] - ps.poses[rows, :, 1]
+    expect = ps.exists[rows, :, ids] & in_view_offsets(dx, dy, cos_h, sin_h, params)
     return rows, ids, expect
 
 
@@ -455,13 +459,14 @@ def predict(ps: ParticleSet, odometry, noise, sigma, vehicle: VehicleParams):
     ----------
     odometry : (B, K, 2) ndarray
         Odometry ``[V, G]`` of each row for the K steps.
-    noise : (B, K, N, 2) ndarray
-        Standard-normal draws; particle n of row b moves with ``odometry + sigma * noise``.
+    noise : (B, 2, N, K) ndarray
+        Standard-normal draws for speed and steering; particle n of row b moves at step k with
+        ``odometry[b, k] + sigma * noise[b, :, n, k]``.
     sigma : (2,) ndarray
         Prediction noise standard deviations ``[sigma_V, sigma_G]``.
     """
-    speeds = odometry[:, None, :, 0] + sigma[0] * np.swapaxes(noise[..., 0], 1, 2)
-    steers = odometry[:, None, :, 1] + sigma[1] * np.swapaxes(noise[..., 1], 1, 2)
+    speeds = odometry[:, None, :, 0] + sigma[0] * noise[:, 0]
+    steers = odometry[:, None, :, 1] + sigma[1] * noise[:, 1]
     ps.poses = propagate(ps.poses, speeds, steers, vehicle.dt, vehicle.wheelbase)
 
 
@@ -543,8 +548,9 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     ----------
     inp : BatchInput
     motion_rngs : sequence of G numpy.random.Generator
-        Prediction noise of each group: per control step one ``(N, 2)`` standard-normal block, shared
-        by the rows of the group (the same draws an identically seeded stream per row would give).
+        Prediction noise of each group: per observation interval of K control steps one
+        ``(2, N, K)`` standard-normal block, shared by the rows of the group (the same draws an
+        identically seeded stream per row would give).
     resample_rngs : sequence of B numpy.random.Generator
         Resampling draws of each row: N uniforms (stratified) or 1 (systematic) per resampling.
     truth_landmarks : (M, 2) ndarray, optional
@@ -566,7 +572,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     done = 0
     for j in range(J):
         k = int(inp.obs_step[j])
-        noise = np.stack([rng.standard_normal((k - done, N, 2)) for rng in motion_rngs])  # (G, K, N, 2)
+        noise = np.stack([rng.standard_normal((2, N, k - done)) for rng in motion_rngs])  # (G, 2, N, K)
         predict(ps, inp.odometry[group, done:k], noise[group], sigma, vehicle)
         done = k
         out = observation_step(ps, inp.detected[j], inp.z[j, group], inp.policies, sensor)

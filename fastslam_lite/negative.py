@@ -82,6 +82,9 @@ class Ellipse:
 
     def __post_init__(self):
         _positive_finite("ellipse_factor", self.factor)
+        if self.factor < 1.0:
+            raise ValueError(f"ellipse_factor: must be >= 1 (a miss cannot make a landmark more certain), "
+                             f"got {self.factor!r}")
         if not (isinstance(self.threshold, (int, float)) and self.threshold > 0 and not math.isnan(self.threshold)):
             raise ValueError(f"ellipse_threshold: must be a positive number (inf allowed), got {self.threshold!r}")
 

@@ -145,10 +145,18 @@ def in_view(poses, landmarks, params: SensorParams):
     -------
     (...) bool ndarray
     """
-    dx = landmarks[..., 0] - poses[..., 0]
-    dy = landmarks[..., 1] - poses[..., 1]
+    return in_view_offsets(landmarks[..., 0] - poses[..., 0], landmarks[..., 1] - poses[..., 1],
+                           np.cos(poses[..., 2]), np.sin(poses[..., 2]), params)
+
+
+def in_view_offsets(dx, dy, cos_heading, sin_heading, params: SensorParams):
+    """:func:`in_view` from the landmark offsets ``(dx, dy)`` and the heading's cosine and sine.
+
+    For callers that test many landmarks from the same poses and compute the trigonometry once.
+    All arguments broadcast; returns a bool array.
+    """
     q = dx * dx + dy * dy
-    along = dx * np.cos(poses[..., 2]) + dy * np.sin(poses[..., 2])
+    along = dx * cos_heading + dy * sin_heading
     inside = q <= params.max_range ** 2
     if params.fov_half_angle == math.pi / 2:
         # The default half-disc: strictly in front.

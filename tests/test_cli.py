@@ -42,6 +42,7 @@ BAD = [
     (["--counter-threshold", "0"], "counter_threshold"),
     (["--counter-threshold", "inf"], "counter_threshold"),
     (["--ellipse-factor", "-2"], "ellipse_factor"),
+    (["--ellipse-factor", "0.5"], "ellipse_factor"),
     (["--ellipse-threshold", "nan"], "ellipse_threshold"),
     (["--particles", "0"], "particles"),
     (["--particles", "2000000000"], "particles"),

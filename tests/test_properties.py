@@ -112,7 +112,7 @@ def test_random_observation_sequences_keep_every_invariant(seed, n_particles, n_
         if kind == "predict":
             K = int(rng.integers(1, 10))
             odo = np.stack([rng.uniform(0.0, 3.0, (B, K)), rng.uniform(-0.5, 0.5, (B, K))], axis=-1)
-            predict(ps, odo, rng.standard_normal((B, K, N, 2)), SIGMA, VEHICLE)
+            predict(ps, odo, rng.standard_normal((B, 2, N, K)), SIGMA, VEHICLE)
         elif kind == "teleport":
             ps.poses[..., :2] += rng.normal(0.0, 1.0, (B, N, 2))
             ps.poses[..., 2] = wrap_angle(ps.poses[..., 2] + rng.uniform(-20.0, 20.0, (B, N)))
@@ -270,16 +270,17 @@ def test_inflation_then_update_stays_finite_and_spd(seed, n_rows, n_particles, n
     assert_particle_invariants(ps)
 
 
-@pytest.mark.parametrize("factor, misses", [(1e-200, 1), (2.0, 530)])
-def test_update_after_extreme_rescaling_stays_finite(factor, misses):
-    # Guards the scaled 2x2 inverses of ekf_update: ExperimentConfig accepts any ellipse_factor > 0 and
-    # Ellipse(2, inf) inflates without bound.  With det(P) formed unscaled, one miss with factor 1e-200
-    # (det underflows to 0 -> 0/0) or 530 misses with factor 2 (det overflows -> inf - inf) made the
-    # next update return a NaN covariance and the one after that a NaN log weight for the whole row.
+@pytest.mark.parametrize("scale, misses", [(1e-200, 1), (1.0, 530)])
+def test_update_after_extreme_rescaling_stays_finite(scale, misses):
+    # Guards the scaled 2x2 inverses of ekf_update: Ellipse(2, inf) inflates without bound, and a
+    # long-observed landmark's covariance only shrinks.  With det(P) formed unscaled, a covariance of
+    # 1e-200 x its initial size (det underflows to 0 -> 0/0) or 530 misses with factor 2 (det overflows
+    # -> inf - inf) made the next update return a NaN covariance, then a NaN log weight for the row.
     rng = np.random.default_rng(0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        ps, z, policies = _map_then_miss(rng, 1, 2, 1, factor, misses)
+        ps, z, policies = _map_then_miss(rng, 1, 2, 1, 2.0, misses)
+        ps.covs *= scale
         for _ in range(2):
             observation_step(ps, np.ones((1, 1), bool), z, policies, SENSOR)
     assert_particle_invariants(ps, normalised=False)
@@ -316,7 +317,7 @@ def assert_run_table_is_finite(df: pd.DataFrame, particles: int, n_landmarks: in
     landmarks=st.sampled_from([25, 50, 75]),
     miss_rate=st.floats(0.0, 1.0),
     counter_threshold=st.floats(0.0, 10.0, exclude_min=True),
-    ellipse_factor=st.one_of(st.floats(0.0, 1.0, exclude_min=True), st.floats(1.0, 8.0)),
+    ellipse_factor=st.floats(1.0, 8.0),
     ellipse_threshold=st.floats(0.0, 10.0, exclude_min=True),
     miss_model=st.sampled_from(MISS_MODELS),
     particles=st.integers(1, 20),
