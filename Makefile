@@ -22,7 +22,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 reproduce: $(STAMP)
-	$(BIN)/fastslam-lite sweep --name $(NAME) --seeds $(SEEDS) --workers $(WORKERS)
+	$(BIN)/fastslam-lite sweep --name $(NAME) --seeds $(SEEDS) --workers $(WORKERS) --sensitivity
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks/

@@ -79,3 +79,24 @@ def prune_onset(df: pd.DataFrame, reference: str = "original") -> pd.DataFrame:
     out = pd.DataFrame.from_dict(rows, orient="index")
     out.index = pd.MultiIndex.from_tuples(out.index, names=RUN_KEYS)
     return out
+
+
+#: Columns of :func:`variant_summary`, in reading order.
+SUMMARY_METRICS = ["last_lap_error", "last_lap_rmse", "last_lap_error_mean", "last_lap_heading_mae",
+                   "last_lap_heading_rmse", "run_error", "run_rmse", "run_heading_mae", "map_rmse", "map_size",
+                   "pruned_lap1", "pruned_lap2", "pruned_lap3", "misses_at_prune", "updates", "checks"]
+
+
+def variant_summary(head: pd.DataFrame, by=("variant",)) -> pd.DataFrame:
+    """Mean of every headline metric per variant (and ``by`` groups); headings in degrees.
+
+    ``head`` is :func:`headline` output, possibly of many run files.
+    """
+    cols = [c for c in SUMMARY_METRICS if c in head.columns]
+    out = head.groupby(list(by), sort=False)[cols].mean()
+    for c in cols:
+        if "heading" in c:
+            out[c] = np.degrees(out[c])
+    out = out.rename(columns={c: f"{c}_deg" for c in cols if "heading" in c})
+    out.insert(0, "runs", head.groupby(list(by), sort=False).size())
+    return out.reset_index()

@@ -11,6 +11,8 @@ functions take plain data (a :class:`~fastslam_lite.world.World`, the tidy per-s
 :func:`error_over_time`      thesis figure 3: position error per variant, lap boundaries marked
 :func:`map_figure`           true landmarks, the best particle's kept landmarks, pruned landmarks
 :func:`figure4`              thesis figure 4: normalised last-lap error per miss rate
+:func:`sensitivity_figure`   normalised error and map size against each method parameter
+:func:`miss_model_figure`    normalised error per miss model and miss rate
 :func:`save_figure`          PNG and SVG, each written atomically
 ==========================  ==================================================================
 
@@ -26,6 +28,7 @@ import sys
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 if "ipykernel" not in sys.modules and not os.environ.get("MPLBACKEND"):
     matplotlib.use("Agg")
@@ -286,6 +289,68 @@ def figure4(normalised, variants=FIGURE4_VARIANTS, value="normalised", panel_siz
         n = part.groupby("variant")[value].size().reindex(order)
         ax.set_title(f"p = {p:g} (n = {int(n.max())} runs per box)")
         ax.set_xlabel("")
+        ax.set_ylabel("last-lap error / original's")
+    return fig
+
+
+SENSITIVITY_PANELS = (("counter_threshold", "counter: threshold on seen / missed", True),
+                      ("ellipse_threshold", "ellipse: threshold on P00 P11 (m$^4$)", True),
+                      ("ellipse_factor", "ellipse: inflation factor per miss", False))
+
+
+def sensitivity_figure(grid, panel_size=3.6, seed=0):
+    """Median normalised last-lap error (95 % bootstrap band) and mean map size against each parameter.
+
+    Parameters
+    ----------
+    grid : pandas.DataFrame
+        :func:`fastslam_lite.sensitivity.parameter_sweep` output (``parameter``, ``value``,
+        ``normalised``, ``map_size``).
+    seed : int
+        Seed of seaborn's bootstrap, so that the band is the same on every run.
+    """
+    import seaborn as sns
+
+    fig, axes = plt.subplots(2, len(SENSITIVITY_PANELS), figsize=(panel_size * len(SENSITIVITY_PANELS), 2 * panel_size),
+                             squeeze=False, sharex="col", layout="constrained")
+    for col, (param, label, log) in enumerate(SENSITIVITY_PANELS):
+        part = grid[grid["parameter"] == param]
+        top, bottom = axes[0, col], axes[1, col]
+        sns.lineplot(data=part, x="value", y="normalised", estimator="median", errorbar=("ci", 95), seed=seed,
+                     marker="o", color=_colour("counter" if param.startswith("counter") else "ellipse"), ax=top)
+        top.axhline(1.0, color="0.3", ls="--", lw=0.8)
+        top.set_ylabel("last-lap error / original's (median)")
+        top.set_title(label, fontsize=10)
+        sns.lineplot(data=part, x="value", y="map_size", estimator="mean", errorbar=None, marker="o",
+                     color="0.35", ax=bottom)
+        bottom.set_ylabel("final map size (landmarks per particle)")
+        bottom.set_xlabel(param)
+        if log:
+            top.set_xscale("log")
+        values = sorted(part["value"].unique())
+        bottom.set_xticks(values, [f"{v:g}" for v in values])
+        bottom.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+    return fig
+
+
+def miss_model_figure(models, variants=FIGURE4_VARIANTS, panel_size=4.0):
+    """Per miss model, boxplots of the normalised last-lap error against the miss rate and variant.
+
+    ``models`` is :func:`fastslam_lite.sensitivity.miss_model_comparison` output.
+    """
+    import seaborn as sns
+
+    kinds = list(dict.fromkeys(models["miss_model"]))
+    fig, axes = plt.subplots(1, len(kinds), figsize=(1.3 * panel_size * len(kinds), panel_size), squeeze=False,
+                             sharey=True, layout="constrained")
+    data = models[models["variant"].isin(variants)]
+    for ax, kind in zip(axes.flat, kinds):
+        sns.boxplot(data=data[data["miss_model"] == kind], x="miss_rate", y="normalised", hue="variant",
+                    hue_order=list(variants), palette={v: _colour(v) for v in variants}, fliersize=2,
+                    linewidth=0.8, ax=ax)
+        ax.axhline(1.0, color="0.3", ls="--", lw=0.8)
+        ax.set_title(f"misses {kind}")
+        ax.set_xlabel("miss rate p")
         ax.set_ylabel("last-lap error / original's")
     return fig
 

@@ -25,6 +25,10 @@ paired_table
 one_seed_protocol
     The thesis's single-seed analysis repeated for every seed, to show how often a one-seed
     conclusion flips.
+table1
+    The thesis's table 1 in both pairings, beside its p-values.
+thesis_claims
+    Each claim of the thesis next to what the data say.
 holm
     Holm-Bonferroni adjusted p-values.
 """
@@ -44,6 +48,8 @@ __all__ = [
     "normalise",
     "one_seed_protocol",
     "paired_table",
+    "table1",
+    "thesis_claims",
 ]
 
 #: Columns that identify a configuration.
@@ -584,8 +590,32 @@ def one_seed_protocol(
     return out.reset_index(drop=True)
 
 
-#: The thesis's table 1.
+#: The thesis's table 1 (paired t-test against `original`, over all configurations, one seed).
 THESIS_P = {"counter": 0.002, "ellipse": 0.422}
+#: Pairings of table 1: the thesis's (every run a pair) and the primary one (seeds averaged).
+PAIRINGS = {
+    "seed": "configuration x seed (the thesis's pairing; it had one seed)",
+    "configuration": "configuration, seeds averaged (primary)",
+}
+#: The columns of table 1 worth reading first (its Markdown file has these; the CSV has all).
+TABLE1_COLUMNS = ["pairing", "method", "n", "mean_reference", "mean_method", "t_stat", "t_p", "thesis_p",
+                  "gm_ratio", "gm_ci_low", "gm_ci_high", "wilcoxon_p", "holm_p", "conclusion"]
+
+
+def table1(df, value="last_lap_error", **kwargs):
+    """Thesis table 1 reproduced: paired t-tests of ``counter`` and ``ellipse`` against ``original``.
+
+    One row per (pairing, method), beside the thesis's p-value; the other columns come from
+    :func:`paired_table` (``kwargs`` are passed on).
+    """
+    parts = []
+    for unit, label in PAIRINGS.items():
+        t = paired_table(df, methods=tuple(THESIS_P), reference="original", value=value, unit=unit, **kwargs)
+        t.insert(0, "pairing", label)
+        parts.append(t)
+    table = pd.concat(parts, ignore_index=True)
+    table.insert(table.columns.get_loc("t_p") + 1, "thesis_p", table["method"].map(THESIS_P))
+    return table
 
 
 def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0):
@@ -595,7 +625,7 @@ def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0):
     ----------
     df : pandas.DataFrame
         Headline metrics (module docstring) with, in addition, ``identical_before_prune``,
-        ``pruned``, ``pruned_lap2``, ``pruned_lap3``, ``misses_at_prune``, ``steps_in_view_per_pass``,
+        ``pruned``, ``pruned_lap1``... (per lap), ``misses_at_prune``, ``steps_in_view_per_pass``,
         ``updates`` and ``checks``
         (:func:`fastslam_lite.metrics.headline`).
     timing : pandas.DataFrame, optional
@@ -641,10 +671,14 @@ def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0):
                  "evidence": f"counter identical to original before its first prune in {ident.mean():.0%} of "
                              f"{len(ident)} runs; ellipse in {ident_e.mean():.0%} of {len(ident_e)} runs"})
 
+    lap_cols = {int(c[len("pruned_lap"):]): c for c in df.columns if c.startswith("pruned_lap")}
+
     def lap3_share(m):
+        """Share of the prunes from lap 2 on that happen in lap 3 or later (after a second missed pass)."""
         g = df[df["variant"] == m]
-        total = g["pruned_lap2"].sum() + g["pruned_lap3"].sum()
-        return (g["pruned_lap3"].sum() / total if total else np.nan), int(total)
+        total = sum(g[c].sum() for lap, c in lap_cols.items() if lap >= 2)
+        later = sum(g[c].sum() for lap, c in lap_cols.items() if lap >= 3)
+        return (later / total if total else np.nan), int(total)
 
     def passes(m):
         g = df[df["variant"] == m]
@@ -663,7 +697,7 @@ def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0):
                  "reproduction": "confirmed" if 1.0 < passes_e <= 2.5 and share_e >= 0.9 else "not confirmed",
                  "evidence": f"consecutive misses at a prune, in passes (a pass = the observation steps a landmark "
                              f"is in view per lap): ellipse {passes_e:.2f}, counter {passes_c:.2f}; "
-                             f"{share_e:.0%} of the ellipse method's {n_e} prunes fall in lap 3 "
+                             f"{share_e:.0%} of the ellipse method's {n_e} prunes fall in lap 3 or later "
                              f"(counter: {share_c:.0%} of {n_c})"})
 
     ratios = {}

@@ -68,6 +68,7 @@ NOTEBOOKS = REPO / "notebooks"
 CONFIGURATION_NOTEBOOK = NOTEBOOKS / "10_configuration.ipynb"
 AGGREGATE_NOTEBOOK = NOTEBOOKS / "20_aggregate.ipynb"
 ENVIRONMENTS_NOTEBOOK = NOTEBOOKS / "00_environments.ipynb"
+SENSITIVITY_NOTEBOOK = NOTEBOOKS / "30_sensitivity.ipynb"
 KERNEL_NAME = "python3"
 #: Notebook parameters that the sweep sets per configuration.
 GRID_PARAMETERS = ("environment", "landmarks", "miss_rate")
@@ -781,7 +782,8 @@ def render_html(notebooks) -> list:
 
 
 def run_sweep(plan: SweepPlan, workers: int = 2, scheduler: str | None = None, executor=None, retries: int = 1,
-              reports: bool = True, allow_mixed: bool = False, progress: bool = True, log=print) -> SweepSummary:
+              reports: bool = True, allow_mixed: bool = False, progress: bool = True, log=print,
+              sensitivity: bool = False) -> SweepSummary:
     """Run every configuration of ``plan`` that is not done, then (``reports``) the reports.
 
     Parameters
@@ -801,6 +803,9 @@ def run_sweep(plan: SweepPlan, workers: int = 2, scheduler: str | None = None, e
         The aggregate is skipped when a configuration failed.
     allow_mixed : bool
         Passed to the aggregate notebook.
+    sensitivity : bool
+        Also execute ``30_sensitivity`` (with ``workers`` local processes and the set's particle
+        count) into ``reports/NAME/sensitivity.ipynb``; part of ``make reproduce``.
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers: must be an integer >= 1, got {workers!r}")
@@ -826,12 +831,12 @@ def run_sweep(plan: SweepPlan, workers: int = 2, scheduler: str | None = None, e
                                         executor_retries=retries - client_retries)
         summary.seconds["sweep"] = time.perf_counter() - tic
         if reports:
-            _reports(plan, summary, allow_mixed, log)
+            _reports(plan, summary, allow_mixed, log, sensitivity_workers=workers if sensitivity else 0)
     summary.seconds["total"] = time.perf_counter() - tic
     return summary
 
 
-def _reports(plan, summary, allow_mixed, log):
+def _reports(plan, summary, allow_mixed, log, sensitivity_workers=0):
     t0 = time.perf_counter()
     out = plan.reports_dir
     executed = [plan.executed(c) for c in plan.configurations if plan.executed(c).is_file()]
@@ -857,6 +862,16 @@ def _reports(plan, summary, allow_mixed, log):
             log(f"sweep {plan.name}: the aggregate notebook failed: {error} (see {out / 'summary.ipynb'})")
         executed.append(out / "summary.ipynb")
         summary.seconds["aggregate"] = time.perf_counter() - t0
+    if sensitivity_workers:
+        t0 = time.perf_counter()
+        error = execute_local(SENSITIVITY_NOTEBOOK, out / "sensitivity.ipynb",
+                              {"reports_dir": str(out), "workers": sensitivity_workers,
+                               "particles": plan.settings["particles"]}, plan.root)
+        if error:
+            summary.failed["sensitivity"] = error
+            log(f"sweep {plan.name}: the sensitivity notebook failed: {error} (see {out / 'sensitivity.ipynb'})")
+        executed.append(out / "sensitivity.ipynb")
+        summary.seconds["sensitivity"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     render_html([p for p in executed if p.is_file()])
     summary.seconds["html"] = time.perf_counter() - t0
@@ -948,39 +963,6 @@ def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
     return RunSet(directory, files, headline)
 
 
-#: The thesis's table 1 (paired t-test against `original`, over all configurations, one seed).
-THESIS_P = {"counter": 0.002, "ellipse": 0.422}
-#: Pairings of table 1: the thesis's (every run a pair) and the primary one (seeds averaged).
-PAIRINGS = {
-    "seed": "configuration x seed (the thesis's pairing; it had one seed)",
-    "configuration": "configuration, seeds averaged (primary)",
-}
-
-
-#: The columns of table 1 worth reading first (its Markdown file has these; the CSV has all).
-TABLE1_COLUMNS = ["pairing", "method", "n", "mean_reference", "mean_method", "t_stat", "t_p", "thesis_p",
-                  "gm_ratio", "gm_ci_low", "gm_ci_high", "wilcoxon_p", "holm_p", "conclusion"]
-
-
-def table1(headline: pd.DataFrame, value: str = "last_lap_error", **kwargs) -> pd.DataFrame:
-    """Thesis table 1 reproduced: paired t-tests of ``counter`` and ``ellipse`` against ``original``.
-
-    One row per (pairing, method), beside the thesis's p-value; the other columns come from
-    :func:`fastslam_lite.stats.paired_table` (``kwargs`` are passed on).
-    """
-    from . import stats
-
-    parts = []
-    for unit, label in PAIRINGS.items():
-        t = stats.paired_table(headline, methods=tuple(THESIS_P), reference="original", value=value,
-                               unit=unit, **kwargs)
-        t.insert(0, "pairing", label)
-        parts.append(t)
-    table = pd.concat(parts, ignore_index=True)
-    table.insert(table.columns.get_loc("t_p") + 1, "thesis_p", table["method"].map(THESIS_P))
-    return table
-
-
 def markdown_table(df: pd.DataFrame, digits: int = 4) -> str:
     """A GitHub pipe table of ``df`` (floats with ``digits`` significant digits)."""
     def cell(v):
@@ -1049,6 +1031,8 @@ def add_commands(sub):
                    help="let the aggregate analyse run files of different parameters or code versions")
     p.add_argument("--no-reports", action="store_true",
                    help="only compute the run files; skip the environments and aggregate notebooks and HTML")
+    p.add_argument("--sensitivity", action="store_true",
+                   help="also run notebooks/30_sensitivity.ipynb (thresholds, ablation, miss models) into the reports")
     p.add_argument("--root", default=".", metavar="DIR",
                    help="folder holding data/ and reports/ (default: the current folder)")
     p.add_argument("--notebook", default=str(CONFIGURATION_NOTEBOOK), metavar="PATH",
@@ -1078,7 +1062,7 @@ def _cmd_sweep(args) -> int:
     print(f"sweep {plan.name}: {len(plan.configurations)} configurations x {plan.settings['seeds']} seeds, "
           f"{plan.settings['particles']} particles, on {where} with {args.workers} worker(s)", flush=True)
     summary = run_sweep(plan, workers=args.workers, scheduler=scheduler, reports=not args.no_reports,
-                        allow_mixed=args.allow_mixed)
+                        allow_mixed=args.allow_mixed, sensitivity=args.sensitivity)
     for cid, error in summary.failed.items():
         print(f"FAILED {cid}: {error}", file=sys.stderr)
     print(summary.line(), flush=True)

@@ -17,7 +17,7 @@ import papermill as pm
 import pytest
 from scipy import stats as st
 
-from fastslam_lite import experiment, metrics, sweep
+from fastslam_lite import experiment, metrics, stats, sweep
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
@@ -36,7 +36,8 @@ def _outputs(nb, kind):
 
 
 def test_the_three_notebooks_are_there():
-    assert [p.name for p in NOTEBOOKS] == ["00_environments.ipynb", "10_configuration.ipynb", "20_aggregate.ipynb"]
+    assert [p.name for p in NOTEBOOKS] == ["00_environments.ipynb", "10_configuration.ipynb", "20_aggregate.ipynb",
+                                           "30_sensitivity.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -145,14 +146,14 @@ def test_table1_equals_scipy_ttest_rel(executed):
     wide = head.pivot_table(index=["environment", "landmarks", "miss_rate", "seed"], columns="variant",
                             values="last_lap_error")
     by_config = wide.groupby(level=["environment", "landmarks", "miss_rate"]).mean()
-    for pairing, data in ((sweep.PAIRINGS["seed"], wide), (sweep.PAIRINGS["configuration"], by_config)):
+    for pairing, data in ((stats.PAIRINGS["seed"], wide), (stats.PAIRINGS["configuration"], by_config)):
         for method in ("counter", "ellipse"):
             row = table[(table["pairing"] == pairing) & (table["method"] == method)].iloc[0]
             with np.errstate(all="ignore"):
                 ref = st.ttest_rel(data[method], data["original"])
             assert row["n"] == len(data)
             np.testing.assert_allclose([row["t_stat"], row["t_p"]], [ref.statistic, ref.pvalue], rtol=1e-12)
-            assert row["thesis_p"] == sweep.THESIS_P[method]
+            assert row["thesis_p"] == stats.THESIS_P[method]
 
 
 def test_environments_notebook(tmp_path):
@@ -162,3 +163,21 @@ def test_environments_notebook(tmp_path):
         assert (tmp_path / "figs" / f"{name}.png").is_file() and (tmp_path / "figs" / f"{name}.svg").is_file()
     assert len(_outputs(nb, "image/png")) == 2
     assert any("mean_in_view" in o["data"].get("text/plain", "") for o in _outputs(nb, "text/plain"))
+
+
+def test_sensitivity_notebook_writes_what_the_package_computes(tmp_path):
+    from fastslam_lite import sensitivity
+
+    params = dict(environments=["3"], seeds=1, particles=6, counter_thresholds=[0.5, 2.0],
+                  ellipse_thresholds=[0.01, 0.5], ellipse_factors=[1.5, 3.0], miss_rates=[0.5], workers=1)
+    _execute("30_sensitivity.ipynb", tmp_path / "s.ipynb", NOTEBOOK_DIR, reports_dir=str(tmp_path / "rep"), **params)
+    for name in ("sensitivity", "miss_models"):
+        assert (tmp_path / "rep" / "figures" / f"{name}.png").stat().st_size > 0
+        assert (tmp_path / "rep" / "tables" / f"{name}.md").is_file()
+    table = pd.read_csv(tmp_path / "rep" / "tables" / "sensitivity.csv")
+    direct = sensitivity.summarise(sensitivity.parameter_sweep(
+        environments=("3",), seeds=(0,), particles=6, counter_thresholds=(0.5, 2.0),
+        ellipse_thresholds=(0.01, 0.5), ellipse_factors=(1.5, 3.0)))
+    merged = table.merge(direct, on="variant", suffixes=("_nb", "_direct"))
+    assert len(merged) == len(direct) == 1 + 2 + 2 + 2 + 2
+    np.testing.assert_allclose(merged["median_normalised_nb"], merged["median_normalised_direct"], rtol=1e-3)
