@@ -299,20 +299,27 @@ def observe_landmarks(ps: ParticleSet, rows, ids, z, R):
     poses = ps.poses[rows]                                        # (K, N, 3)
     known = ps.exists[rows, :, ids]                               # (K, N)
     zk = np.broadcast_to(z[:, None, :], known.shape + (2,))
-    new_means, new_covs = initialise_landmark(poses, zk, R)
-    # New landmarks are run through the update too (with themselves as prior) so that every lane
-    # holds finite numbers; their results are discarded below.
-    prior_means = np.where(known[..., None], ps.means[rows, :, ids], new_means)
-    prior_covs = np.where(known[..., None, None], ps.covs[rows, :, ids], new_covs)
-    loglik, post_means, post_covs = ekf_update(poses, prior_means, prior_covs, zk, R)
-    np.add.at(ps.logw, rows, np.where(known, loglik, 0.0))
-    means = np.where(known[..., None], post_means, new_means)
+    if known.all():
+        # The common case after lap 1: every particle holds every observed landmark.
+        loglik, means, covs = ekf_update(poses, ps.means[rows, :, ids], ps.covs[rows, :, ids], zk, R)
+        np.add.at(ps.logw, rows, loglik)
+        ps.seen[rows, :, ids] += 1
+    else:
+        new_means, new_covs = initialise_landmark(poses, zk, R)
+        # New landmarks are run through the update too (with themselves as prior) so that every lane
+        # holds finite numbers; their results are discarded below.
+        prior_means = np.where(known[..., None], ps.means[rows, :, ids], new_means)
+        prior_covs = np.where(known[..., None, None], ps.covs[rows, :, ids], new_covs)
+        loglik, post_means, post_covs = ekf_update(poses, prior_means, prior_covs, zk, R)
+        np.add.at(ps.logw, rows, np.where(known, loglik, 0.0))
+        means = np.where(known[..., None], post_means, new_means)
+        covs = np.where(known[..., None, None], post_covs, new_covs)
+        ps.seen[rows, :, ids] = np.where(known, ps.seen[rows, :, ids] + 1, 1)
+        ps.missed[rows, :, ids] = np.where(known, ps.missed[rows, :, ids], 0)
+        ps.exists[rows, :, ids] = True
     ps.means[rows, :, ids] = means
-    ps.covs[rows, :, ids] = np.where(known[..., None, None], post_covs, new_covs)
-    ps.seen[rows, :, ids] = np.where(known, ps.seen[rows, :, ids] + 1, 1)
-    ps.missed[rows, :, ids] = np.where(known, ps.missed[rows, :, ids], 0)
+    ps.covs[rows, :, ids] = covs
     ps.streak[rows, :, ids] = 0
-    ps.exists[rows, :, ids] = True
     # Widen the candidate bound to cover the new means.
     first = ps.spread[rows, ids] == -np.inf
     ps.anchor[rows[first], ids[first]] = means[first, 0]
