@@ -31,6 +31,7 @@ import pandas as pd
 
 from . import __version__
 from .angles import wrap_angle
+from .files import atomic_target
 from .filter import BatchInput, FilterParams, RESAMPLERS, run_batch
 from .negative import Counter, Ellipse, Original
 from .sensor import SensorParams, in_view, observe
@@ -481,13 +482,8 @@ def write_parquet(df: pd.DataFrame, path, extra: dict | None = None) -> Path:
     meta = {"config": df.attrs.get("config"), "seconds": df.attrs.get("seconds"), **provenance(), **(extra or {})}
     table = pa.Table.from_pandas(df, preserve_index=False)
     table = table.replace_schema_metadata({**(table.schema.metadata or {}), METADATA_KEY: json.dumps(meta).encode()})
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
+    with atomic_target(path) as tmp:
         pq.write_table(table, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 

@@ -7,11 +7,12 @@ Compare with, for example, ``evo_ape tum truth.tum estimate.tum``.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from .files import atomic_target
 
 
 def tum_lines(time, x, y, heading):
@@ -48,8 +49,7 @@ def write_tum(df: pd.DataFrame, directory, variant: str, seed: int, estimate: st
                        (estimate, (f"x_{estimate}", f"y_{estimate}", f"heading_{estimate}"))):
         path = directory / f"{stem}_{kind}.tum"
         lines = tum_lines(run["time"].to_numpy(), *(run[c].to_numpy() for c in cols))
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        tmp.write_text("\n".join(lines) + "\n")
-        os.replace(tmp, path)
+        with atomic_target(path) as tmp:
+            tmp.write_text("\n".join(lines) + "\n")
         paths.append(path)
     return paths[0], paths[1]

@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.patches import Wedge  # noqa: E402
 
+from .files import atomic_target  # noqa: E402
 from .sensor import SensorParams  # noqa: E402
 
 #: One colour per variant, the same in every figure.
@@ -366,8 +367,7 @@ def save_figure(fig, directory, name, formats=("png", "svg"), dpi=150):
     paths = []
     for fmt in formats:
         path = directory / f"{name}.{fmt}"
-        tmp = directory / f".{path.name}.tmp{os.getpid()}"
-        try:
+        with atomic_target(path) as tmp:
             if fmt == "svg":
                 with matplotlib.rc_context({"svg.hashsalt": "fastslam_lite"}):
                     fig.savefig(tmp, format="svg", metadata={"Date": None})
@@ -375,9 +375,5 @@ def save_figure(fig, directory, name, formats=("png", "svg"), dpi=150):
                 fig.savefig(tmp, format="png", dpi=dpi, metadata={"Software": None})
             else:
                 fig.savefig(tmp, format=fmt, dpi=dpi)
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
         paths.append(path)
     return paths

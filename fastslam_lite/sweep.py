@@ -62,6 +62,7 @@ import pandas as pd
 
 from . import experiment, metrics
 from .experiment import ConfigError, ExperimentConfig
+from .files import atomic_target, atomic_write_bytes
 
 REPO = Path(__file__).resolve().parents[1]
 NOTEBOOKS = REPO / "notebooks"
@@ -86,27 +87,6 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
 # --------------------------------------------------------------------------- atomic files
-
-
-def atomic_write_bytes(path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary name in the same folder and a rename.
-
-    A crash at any point leaves either the old file or the new one under ``path``, never half of
-    one (leftover temporaries are named ``.<name>.tmp<pid>``).
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
 
 
 def atomic_write_text(path, text: str) -> Path:
@@ -746,20 +726,12 @@ def execute_local(notebook, output, parameters, cwd) -> str | None:
     """
     from papermill.exceptions import PapermillExecutionError
 
-    output = Path(output)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    tmp = output.with_name(f".{output.name}.tmp{os.getpid()}.ipynb")
     error = None
-    try:
+    with atomic_target(output, suffix=".ipynb") as tmp:
         try:
             _execute_notebook(notebook, tmp, parameters, cwd)
         except PapermillExecutionError as e:
             error = f"cell {e.exec_count}: {e.ename}: {e.evalue}"
-        if tmp.exists():
-            os.replace(tmp, output)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return error
 
 

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .files import atomic_target
+
 #: Landmarks farther than this from every waypoint are refused as a probable unit error (m).
 MAX_LANDMARK_DISTANCE = 1000.0
 
@@ -83,16 +85,13 @@ class World:
 
     def to_csv(self, path: str | os.PathLike) -> None:
         """Write the world in the ``kind,x,y`` map format (atomically: temp file, then rename)."""
-        path = Path(path)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        with open(tmp, "w", newline="") as f:
+        with atomic_target(path) as tmp, open(tmp, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["kind", "x", "y"])
             for x, y in self.waypoints:
                 w.writerow(["waypoint", repr(float(x)), repr(float(y))])
             for x, y in self.landmarks:
                 w.writerow(["landmark", repr(float(x)), repr(float(y))])
-        os.replace(tmp, path)
 
     @classmethod
     def from_csv(cls, path: str | os.PathLike, name: str | None = None) -> "World":

@@ -1,6 +1,5 @@
 """TUM export: the poses read back from the files are the run's poses."""
 
-import math
 
 import numpy as np
 import pytest
