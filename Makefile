@@ -7,7 +7,7 @@ NAME   ?= thesis
 SEEDS  ?= 10
 WORKERS ?= 2
 
-.PHONY: test reproduce lab lock bench clean-venv
+.PHONY: test reproduce lab lock bench bench-study clean-venv
 
 # The venv is rebuilt whenever environment.lock or pyproject.toml is newer than it.
 $(STAMP): environment.lock pyproject.toml
@@ -27,9 +27,14 @@ reproduce: $(STAMP)
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks/
 
+# Timings go to benchmarks/results.md (about 8 minutes; bench-study runs the whole study, minutes more).
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_filter.py
 	$(BIN)/python benchmarks/bench_configuration.py
+	$(BIN)/python benchmarks/bench_scaling.py
+
+bench-study: $(STAMP)
+	$(BIN)/python benchmarks/bench_study.py
 
 # Regenerate the pinned, hashed lock from pyproject.toml (needs uv: pip install uv).
 lock:
