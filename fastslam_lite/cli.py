@@ -1,4 +1,5 @@
-"""Command line: ``fastslam-lite run`` (one configuration), ``sweep`` (the grid) and ``status`` (a run set).
+"""Command line: ``fastslam-lite run`` (one configuration), ``sweep`` (the grid), ``status`` (a run set)
+and ``tum`` (trajectories for evo).
 
 Bad input is refused before any work with exit status 2 and a message that names the parameter.
 """
