@@ -31,6 +31,7 @@ import pandas as pd
 
 from . import __version__
 from .angles import wrap_angle
+from .environments import ENVIRONMENTS, make_world
 from .files import atomic_target
 from .filter import BatchInput, FilterParams, RESAMPLERS, run_batch
 from .negative import Counter, Ellipse, Original
@@ -116,8 +117,6 @@ class ExperimentConfig:
     resampler: str = "stratified"
 
     def __post_init__(self):
-        from .environments import ENVIRONMENTS
-
         object.__setattr__(self, "environment", str(self.environment))
         object.__setattr__(self, "seeds", tuple(self.seeds) if not isinstance(self.seeds, (int, np.integer)) else (self.seeds,))
         object.__setattr__(self, "variants", tuple(self.variants))
@@ -169,8 +168,6 @@ def load_world(config: ExperimentConfig) -> World:
     """The configuration's world: a study environment or the user's map file."""
     if config.map_path:
         return World.from_csv(config.map_path)
-    from .environments import make_world
-
     return make_world(config.environment, config.landmarks)
 
 

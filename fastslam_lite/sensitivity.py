@@ -26,6 +26,7 @@ from .environments import ENVIRONMENTS
 from .experiment import MISS_MODELS, ExperimentConfig, policy_for, run_configuration
 from .metrics import headline
 from .negative import Counter, Ellipse, Original
+from .stats import normalise
 
 COUNTER_THRESHOLDS = (0.25, 0.5, 1.0, 2.0, 4.0)
 ELLIPSE_THRESHOLDS = (1e-3, 1e-2, 0.1, 0.5, 2.0, 10.0)
@@ -60,14 +61,6 @@ def _run_one(args):
     return h.merge(meta, on="variant", how="left")
 
 
-def _normalise(h):
-    keys = ["environment", "landmarks", "miss_rate", "seed"]
-    ref = h.loc[h["variant"] == "original", keys + ["last_lap_error"]].rename(columns={"last_lap_error": "ref"})
-    out = h.merge(ref, on=keys, how="left")
-    out["normalised"] = out["last_lap_error"] / out["ref"]
-    return out.drop(columns="ref")
-
-
 def _map(jobs, workers):
     if workers <= 1:
         return [_run_one(j) for j in jobs]
@@ -88,7 +81,7 @@ def parameter_sweep(environments=ENVIRONMENTS, landmarks=50, miss_rate=0.25, see
     grid = policy_grid(**grid_kwargs)
     jobs = [(ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=miss_rate, seeds=tuple(seeds),
                               particles=particles, miss_model=miss_model), grid) for e in environments]
-    return _normalise(pd.concat(_map(jobs, workers), ignore_index=True))
+    return normalise(pd.concat(_map(jobs, workers), ignore_index=True), reference="original")
 
 
 def miss_model_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0.1, 0.25, 0.5), seeds=(0, 1, 2),
@@ -101,7 +94,7 @@ def miss_model_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0
                 cfg = ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=p, seeds=tuple(seeds),
                                        particles=particles, miss_model=model)
                 jobs.append((cfg, [(v, *policy_for(v, cfg), "variant", math.nan) for v in cfg.variants]))
-    parts = [_normalise(part).assign(miss_model=cfg.miss_model) for part, (cfg, _) in zip(_map(jobs, workers), jobs)]
+    parts = [normalise(part, reference="original").assign(miss_model=cfg.miss_model) for part, (cfg, _) in zip(_map(jobs, workers), jobs)]
     return pd.concat(parts, ignore_index=True)
 
 

@@ -700,9 +700,9 @@ def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0):
                              f"{share_e:.0%} of the ellipse method's {n_e} prunes fall in lap 3 or later "
                              f"(counter: {share_c:.0%} of {n_c})"})
 
+    w = df.pivot_table(index=list(RUN_KEYS), columns="variant", values=["updates", "checks"])
     ratios = {}
     for m in ("counter", "ellipse"):
-        w = df.pivot_table(index=list(RUN_KEYS), columns="variant", values=["updates", "checks"])
         ratios[m] = (float((w["updates"][m] / w["updates"]["original"]).mean()),
                      float((w["checks"][m] / w["checks"]["original"]).mean()))
     evidence = "; ".join(f"{m}: {u:.1%} of the original's landmark updates, {k:.1%} of its expected-set tests"
