@@ -7,12 +7,14 @@ Everything here works on a tidy :class:`pandas.DataFrame` of headline metrics, o
 ``variant`` (str: ``'original-nomiss'``, ``'original'``, ``'counter'``, ``'ellipse'``, ...),
 ``last_lap_error`` (float > 0: the mean position error over the last lap of one run).
 
-A *configuration* is (environment, landmarks, miss_rate); a *run* is a configuration and a seed.
-The module imports nothing from the rest of :mod:`fastslam_lite`; every statistical test is a
-thin wrapper around :mod:`scipy.stats` (``ttest_rel``, ``ttest_1samp``, ``wilcoxon``,
-``bootstrap``). Only Holm's step-down correction is implemented here, because scipy has none
-(``scipy.stats.false_discovery_control`` is Benjamini-Hochberg/Yekutieli, a different
-error rate) and statsmodels is not a dependency.
+A *configuration* is (environment, landmarks, miss_rate); a *run* is a configuration and a seed;
+a *layout* is (environment, landmarks), the cluster of the three nested miss rates.
+The module imports only :mod:`fastslam_lite.files` (atomic writes) from the rest of the package;
+every statistical test is a thin wrapper around :mod:`scipy.stats` (``ttest_rel``,
+``ttest_1samp``, ``wilcoxon``, ``bootstrap``). Implemented here: Holm's step-down correction,
+because scipy has none (``scipy.stats.false_discovery_control`` is Benjamini-Hochberg/Yekutieli,
+a different error rate), and the two-stage cluster bootstrap; statsmodels (``MixedLM``) is not a
+dependency.
 
 Functions
 ---------
@@ -25,29 +27,49 @@ paired_table
 one_seed_protocol
     The thesis's single-seed analysis repeated for every seed, to show how often a one-seed
     conclusion flips.
+cluster_table
+    The layouts as the independent units: a two-stage cluster bootstrap (layouts, then seeds
+    within them) of the geometric-mean and median ratios, and layout-level paired t-tests.
+first_difference, first_difference_summary
+    From the per-step records: the first step at which each method differs from ``original``.
 table1
-    The thesis's table 1 in both pairings, beside its p-values.
+    The thesis's table 1 in three pairings (run, configuration, layout), beside its p-values.
 thesis_claims
     Each claim of the thesis next to what the data say.
 holm
     Holm-Bonferroni adjusted p-values.
+format_table, markdown, save_table, show
+    Report tables: short headers, p-values in scientific notation, intervals beside estimates.
 """
 
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from scipy import stats as _st
 
+from .files import atomic_write_bytes
+
 __all__ = [
     "CONFIG_KEYS",
+    "DIVERGENCE",
+    "LAYOUT_KEYS",
     "RUN_KEYS",
+    "cluster_table",
+    "first_difference",
+    "first_difference_summary",
+    "format_p",
+    "format_table",
     "holm",
+    "markdown",
     "normalise",
     "one_seed_protocol",
     "paired_table",
+    "save_table",
+    "show",
     "table1",
     "thesis_claims",
 ]
@@ -56,6 +78,10 @@ __all__ = [
 CONFIG_KEYS = ("environment", "landmarks", "miss_rate")
 #: Columns that identify a run (a configuration and a seed).
 RUN_KEYS = CONFIG_KEYS + ("seed",)
+#: Columns that identify a layout, the cluster of the nested miss rates (and their shared seeds).
+LAYOUT_KEYS = ("environment", "landmarks")
+#: A run *diverges* when its last-lap error exceeds this multiple of the reference run's.
+DIVERGENCE = 3.0
 
 _TABLE_COLUMNS = [
     "method",
@@ -72,6 +98,8 @@ _TABLE_COLUMNS = [
     "gm_ci_low",
     "gm_ci_high",
     "gm_ci_method",
+    "median_ratio",
+    "share_diverged",
     "cohen_dz",
     "share_worse",
     "tost_p_lower",
@@ -343,8 +371,25 @@ def _pair_stats(ref, met, *, margin, n_resamples, rng, confidence_level, ci_meth
             tost_p=max(p_lower, p_upper),
         )
     low, high, used = _bootstrap_gm(log_ratio, n_resamples, rng, confidence_level, ci_method)
-    row.update(gm_ci_low=low, gm_ci_high=high, gm_ci_method=used)
+    row.update(gm_ci_low=low, gm_ci_high=high, gm_ci_method=used,
+               median_ratio=float(np.median(met / ref)) if n else np.nan)
     return row
+
+
+def _share_diverged(runs, divergence):
+    """Share of runs (rows of a run-level paired frame) whose ratio method / reference exceeds ``divergence``."""
+    ratio = runs["method"].to_numpy(dtype=float) / runs["reference"].to_numpy(dtype=float)
+    return float(np.mean(ratio > divergence)) if ratio.size else np.nan
+
+
+def _rows_of_group(frame, group_cols, key):
+    """The rows of ``frame`` (indexed by key columns) whose ``group_cols`` levels equal ``key``."""
+    if not group_cols:
+        return frame
+    mask = np.ones(len(frame), dtype=bool)
+    for col, value in zip(group_cols, key):
+        mask &= frame.index.get_level_values(col) == value
+    return frame[mask]
 
 
 def paired_table(
@@ -360,6 +405,7 @@ def paired_table(
     alpha=0.05,
     confidence_level=0.95,
     ci_method="BCa",
+    divergence=DIVERGENCE,
 ):
     """Paired comparison of each method with the reference variant.
 
@@ -396,6 +442,12 @@ def paired_table(
         pairs, bias-corrected and accelerated (BCa) by default). If BCa is undefined (tiny,
         tied samples) the percentile interval is used; if all l_i are equal the interval
         collapses to gm_ratio (``'degenerate'``). ``gm_ci_method`` records which was used.
+    ``median_ratio``
+        median_i x_i / r_i, the ratio of the typical pair, insensitive to rare blow-ups.
+    ``share_diverged``
+        share of the *runs* (configuration and seed, whatever the pairing unit) whose ratio
+        method / reference exceeds ``divergence``: a run that diverges (default: last-lap error
+        more than 3 times the reference's).
     ``cohen_dz``
         standardised mean difference of the pairs, mean(d) / sd(d, ddof=1).
     ``share_worse``
@@ -444,6 +496,8 @@ def paired_table(
         Level of the bootstrap interval.
     ci_method : {'BCa', 'percentile', 'basic'}
         Bootstrap interval method passed to ``scipy.stats.bootstrap``.
+    divergence : float
+        Ratio above which a run counts as diverged (``share_diverged``); > 1.
 
     Returns
     -------
@@ -457,6 +511,8 @@ def paired_table(
         methods = (methods,)
     if not 0 < margin:
         raise ValueError("margin must be positive")
+    if not divergence > 1:
+        raise ValueError(f"divergence must be > 1, got {divergence!r}")
     group_cols = _as_list(by)
     allowed = list(CONFIG_KEYS) + (["seed"] if unit == "seed" else [])
     bad = [c for c in group_cols if c not in allowed]
@@ -466,7 +522,8 @@ def paired_table(
 
     rows = []
     for method in methods:
-        wide = _paired_wide(df, method, reference, value, unit)
+        runs = _paired_wide(df, method, reference, value, "seed")
+        wide = runs if unit == "seed" else _paired_wide(df, method, reference, value, unit)
         if group_cols:
             groups = wide.groupby(level=group_cols, sort=True)
         else:
@@ -487,6 +544,7 @@ def paired_table(
                     ci_method=ci_method,
                 )
             )
+            row["share_diverged"] = _share_diverged(_rows_of_group(runs, group_cols, key), divergence)
             rows.append(row)
 
     table = pd.DataFrame(rows)
@@ -505,6 +563,301 @@ def paired_table(
     table["conclusion"] = table.apply(verdict, axis=1)
     order = ["method"] + group_cols + [c for c in _TABLE_COLUMNS if c != "method"]
     return table[order].reset_index(drop=True)
+
+
+# --------------------------------------------------------------------------------------------
+# cluster_table: layouts as the independent units
+# --------------------------------------------------------------------------------------------
+
+
+def _cluster_cube(runs, cluster):
+    """Run-level pairs as two (G, M, S) arrays: clusters x configurations within a cluster x seeds.
+
+    ``runs`` is indexed by RUN_KEYS with columns ``reference`` and ``method``. The design must be
+    balanced and crossed: every cluster holds the same number M of configurations, and every
+    configuration of a cluster was run with the same S seeds, so that resampling a seed of a
+    cluster takes that seed's runs of all its configurations together (the nested miss rates of a
+    layout share their seeds' random streams).
+    """
+    inner = [k for k in CONFIG_KEYS if k not in cluster]
+    frame = runs.reset_index()
+    ref_cube, met_cube = [], []
+    shape = None
+    for key, part in frame.groupby(list(cluster), sort=True):
+        wide_r = part.pivot_table(index=inner, columns="seed", values="reference", aggfunc="first")
+        wide_m = part.pivot_table(index=inner, columns="seed", values="method", aggfunc="first")
+        if wide_r.isna().any().any():
+            raise ValueError(f"cluster {key}: not every configuration was run with the seeds "
+                             f"{list(wide_r.columns)}; a cluster bootstrap needs a crossed design")
+        if shape is not None and wide_r.shape != shape:
+            raise ValueError(f"cluster {key}: {wide_r.shape[0]} configurations x {wide_r.shape[1]} seeds, "
+                             f"others have {shape[0]} x {shape[1]}; a cluster bootstrap needs a balanced design")
+        shape = wide_r.shape
+        ref_cube.append(wide_r.to_numpy(dtype=float))
+        met_cube.append(wide_m.to_numpy(dtype=float))
+    return np.stack(ref_cube), np.stack(met_cube)
+
+
+def _cube_statistics(ref, met):
+    """Primary-pairing statistics of resampled cubes, shapes (..., G, M, S) -> (...) each.
+
+    gm: exp(mean_{g,m} log(mean_s x / mean_s r)), the geometric-mean ratio of the seed-averaged
+    configurations; median: median_{g,m} of mean_s x / mean_s r.
+    """
+    ratio = met.mean(axis=-1) / ref.mean(axis=-1)
+    flat = ratio.reshape(ratio.shape[:-2] + (-1,))
+    return np.exp(np.mean(np.log(flat), axis=-1)), np.median(flat, axis=-1)
+
+
+def _cluster_bootstrap(ref, met, n_resamples, rng, confidence_level, resample_seeds, chunk=1000):
+    """Percentile intervals of the gm and median ratio from a two-stage bootstrap of (G, M, S) cubes."""
+    g, m, s = ref.shape
+    gm, med = np.empty(n_resamples), np.empty(n_resamples)
+    inner = np.arange(m)[None, None, :, None]
+    for start in range(0, n_resamples, chunk):
+        b = min(chunk, n_resamples - start)
+        layouts = rng.integers(0, g, size=(b, g))
+        seeds = rng.integers(0, s, size=(b, g, s)) if resample_seeds else np.broadcast_to(np.arange(s), (b, g, s))
+        index = (layouts[:, :, None, None], inner, seeds[:, :, None, :])
+        gm[start:start + b], med[start:start + b] = _cube_statistics(ref[index], met[index])
+    tail = 100 * (1 - confidence_level) / 2
+    return np.percentile(gm, [tail, 100 - tail]), np.percentile(med, [tail, 100 - tail])
+
+
+def cluster_table(
+    df,
+    methods=("counter", "ellipse"),
+    reference="original",
+    value="last_lap_error",
+    by=None,
+    cluster=LAYOUT_KEYS,
+    n_resamples=9999,
+    rng=0,
+    alpha=0.05,
+    confidence_level=0.95,
+    resample_seeds=True,
+    divergence=DIVERGENCE,
+    margin=0.05,
+):
+    """Cluster-aware comparison with the reference: the layouts, not the configurations, are independent.
+
+    The configurations of one layout (environment, landmarks) differ only in the miss rate, whose
+    misses are nested (a landmark missed at p = 0.10 is missed at 0.25 and 0.50) and drawn from the
+    same seeds' streams, so they are correlated; treating the 54 configurations as independent
+    pairs makes p-values and intervals optimistic. Here the G layouts are the independent units.
+
+    With x_{g,m,s} and r_{g,m,s} the method's and the reference's value in layout g, configuration
+    m of that layout (a miss rate) and seed s:
+
+    ``n``, ``configurations``, ``seeds``
+        G layouts, G x M configurations, S seeds.
+    ``mean_reference``, ``mean_method``
+        mean_g r_g and mean_g x_g, with one pair per layout, x_g = mean_{m,s} x_{g,m,s}, r_g likewise.
+    ``t_stat``, ``t_p``, ``log_t_stat``, ``log_t_p``
+        paired tests on the G layout pairs: ``scipy.stats.ttest_rel(x_g, r_g)`` (the thesis's
+        test) and the one-sample t-test of log(x_g / r_g) against 0 (G - 1 degrees of freedom,
+        two-sided).
+    ``gm_ratio``, ``median_ratio``
+        the primary pairing's point estimates, exp(mean_{g,m} l_{g,m}) and median_{g,m} of
+        exp(l_{g,m}), with l_{g,m} = log(mean_s x_{g,m,s} / mean_s r_{g,m,s}) (equal to
+        :func:`paired_table`'s ``gm_ratio`` and ``median_ratio`` with ``unit='configuration'``).
+    ``gm_ci_low``, ``gm_ci_high``, ``median_ci_low``, ``median_ci_high``, ``gm_ci_method``
+        percentile intervals from a two-stage cluster bootstrap (Davison & Hinkley 1997, sec.
+        3.8): draw G layouts with replacement, then within each drawn layout S seeds with
+        replacement, a seed carrying its runs of all the layout's configurations; recompute the
+        statistic; ``n_resamples`` times. Resampling at both stages counts the seed-to-seed
+        variation twice, so the interval errs on the wide side (``resample_seeds=False``: layouts
+        only, ``gm_ci_method = 'layout bootstrap'``).
+    ``share_diverged``, ``share_worse``
+        share of runs with x / r > ``divergence``; share of layouts with x_g > r_g.
+    ``tost_p``, ``equivalent``
+        the equivalence test of :func:`paired_table` on the layout log ratios, margin ``margin``.
+    ``holm_p``, ``holm_log_t_p``, ``conclusion``
+        Holm-corrected ``t_p`` and ``log_t_p`` over the rows of the table; ``'worse'`` /
+        ``'better'`` if ``holm_log_t_p`` < ``alpha`` (direction from ``gm_ratio``), else
+        ``'equivalent (±5 %)'`` if ``equivalent``, else ``'inconclusive'``.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Tidy headline metrics (module docstring); a balanced, crossed design (every
+        configuration of a layout with the same seeds, every layout with the same number of
+        configurations), else ``ValueError``.
+    methods, reference, value
+        As in :func:`paired_table`.
+    by : None or str
+        A configuration column that is not a cluster column (``'miss_rate'``): one row per method
+        and value, each with its G layouts (then M = 1).
+    cluster : sequence of str
+        The columns of a cluster; default the layout.
+    n_resamples : int
+        Bootstrap resamples (>= 1).
+    rng : numpy.random.Generator, int or None
+        Source of the bootstrap draws (``numpy.random.default_rng(rng)``); consumed row by row.
+    alpha, confidence_level : float
+        Level of the conclusion and of the intervals.
+    resample_seeds : bool
+        Resample seeds within the drawn layouts (the second stage).
+    divergence : float
+        Ratio above which a run counts as diverged.
+    margin : float
+        Equivalence margin on the ratio (0.05 = 5 %).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per method (and ``by`` value): ``method``, the ``by`` column, then the columns above.
+    """
+    _check_columns(df, value)
+    _check_unique(df)
+    if isinstance(methods, str):
+        methods = (methods,)
+    cluster = list(cluster)
+    bad = [c for c in cluster if c not in CONFIG_KEYS]
+    if bad:
+        raise ValueError(f"cluster: {bad} are not configuration columns {list(CONFIG_KEYS)}")
+    group_cols = _as_list(by)
+    bad = [c for c in group_cols if c not in CONFIG_KEYS or c in cluster]
+    if bad:
+        raise ValueError(f"by: {bad} must be configuration columns outside the cluster {cluster}")
+    if int(n_resamples) < 1:
+        raise ValueError(f"n_resamples must be >= 1, got {n_resamples!r}")
+    gen = np.random.default_rng(rng)
+    rows = []
+    for method in methods:
+        runs = _paired_wide(df, method, reference, value, "seed")
+        groups = runs.groupby(level=group_cols, sort=True) if group_cols else [((), runs)]
+        for key, part in groups:
+            key = key if isinstance(key, tuple) else (key,)
+            ref, met = _cluster_cube(part, cluster)
+            gm, med = _cube_statistics(ref, met)
+            gm_ci, med_ci = _cluster_bootstrap(ref, met, int(n_resamples), gen, confidence_level, resample_seeds)
+            x_g, r_g = met.mean(axis=(1, 2)), ref.mean(axis=(1, 2))
+            row = {"method": method, **dict(zip(group_cols, key)), "n": ref.shape[0],
+                   "configurations": ref.shape[0] * ref.shape[1], "seeds": ref.shape[2],
+                   "mean_reference": float(r_g.mean()), "mean_method": float(x_g.mean()),
+                   "t_stat": np.nan, "t_p": np.nan, "log_t_stat": np.nan, "log_t_p": np.nan, "tost_p": np.nan,
+                   "gm_ratio": float(gm), "gm_ci_low": float(gm_ci[0]), "gm_ci_high": float(gm_ci[1]),
+                   "gm_ci_method": "cluster bootstrap" if resample_seeds else "layout bootstrap",
+                   "median_ratio": float(med), "median_ci_low": float(med_ci[0]),
+                   "median_ci_high": float(med_ci[1]), "share_diverged": float(np.mean(met / ref > divergence)),
+                   "share_worse": float(np.mean(x_g > r_g))}
+            if len(x_g) >= 2:
+                log_ratio = np.log(x_g / r_g)
+                t, lt = _st.ttest_rel(x_g, r_g), _st.ttest_1samp(log_ratio, 0.0)
+                delta = float(np.log1p(margin))
+                tost = max(_st.ttest_1samp(log_ratio, -delta, alternative="greater").pvalue,
+                           _st.ttest_1samp(log_ratio, delta, alternative="less").pvalue)
+                row.update(t_stat=float(t.statistic), t_p=float(t.pvalue), log_t_stat=float(lt.statistic),
+                           log_t_p=float(lt.pvalue), tost_p=float(tost))
+            rows.append(row)
+    table = pd.DataFrame(rows)
+    table["holm_p"] = holm(table["t_p"].to_numpy(dtype=float))
+    table["holm_log_t_p"] = holm(table["log_t_p"].to_numpy(dtype=float))
+    table["equivalent"] = (table["tost_p"] < alpha).astype(bool)
+    equiv_label = f"equivalent (±{margin * 100:g} %)"
+    table["conclusion"] = [("worse" if gm > 1 else "better") if p < alpha else (equiv_label if eq else "inconclusive")
+                           for gm, p, eq in zip(table["gm_ratio"], table["holm_log_t_p"], table["equivalent"])]
+    return table
+
+
+# --------------------------------------------------------------------------------------------
+# first_difference: when a method stops being the original filter
+# --------------------------------------------------------------------------------------------
+
+#: Per-step outputs of the filter compared by :func:`first_difference`: the estimate (best
+#: particle), the weighted-mean pose, the effective sample size (which moves with any change of
+#: the weights) and the best particle's map error (which moves with any change of its means).
+DIFFERENCE_COLUMNS = ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "neff", "map_rmse")
+#: Columns :func:`first_difference` reads from a per-step table.
+STEP_COLUMNS = RUN_KEYS + ("variant", "step", "time", "lap", "pruned") + DIFFERENCE_COLUMNS
+
+
+def first_difference(steps, reference="original", columns=DIFFERENCE_COLUMNS):
+    """The first observation step at which each run differs from the reference run, and its first prune.
+
+    Runs of one configuration and seed share the truth, odometry, sensor noise, misses and filter
+    noise (common random numbers), so a method is the reference filter bit for bit until its
+    policy first changes a particle. For run k and observation step i (in step order), the run
+    *differs* at i when any of ``columns`` differs from the reference run's value at i
+    (exact comparison; NaN equals NaN). first_diff = min{i : differs}, first_prune =
+    min{i : pruned_i > 0}.
+
+    Parameters
+    ----------
+    steps : pandas.DataFrame
+        Per-step records (the run-record schema) of one or more configurations, with at least
+        :data:`STEP_COLUMNS`; each run of a method must have a ``reference`` run with the same steps.
+    reference : str
+        The variant to compare with.
+    columns : sequence of str
+        The outputs compared.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per run of every other variant: RUN_KEYS, ``variant``, ``first_diff_step`` (the
+        control step of the first differing observation; NaN if identical throughout),
+        ``first_diff_time`` (s), ``first_diff_lap``, ``first_prune_step``, ``first_prune_lap`` (NaN
+        if it never prunes), ``steps_before_prune`` (observation steps from the first difference
+        to the first prune; NaN unless both happen) and ``before_prune`` (the run differs before
+        it first prunes, or differs and never prunes).
+    """
+    columns = list(columns)
+    missing = [c for c in (*RUN_KEYS, "variant", "step", "time", "lap", "pruned", *columns) if c not in steps.columns]
+    if missing:
+        raise ValueError(f"steps lacks column(s) {missing}")
+    keys = list(RUN_KEYS)
+    rows = []
+    for run, part in steps.groupby(keys, sort=True):
+        part = part.sort_values(["variant", "step"], kind="stable")
+        ref = part[part["variant"] == reference]
+        if ref.empty:
+            raise ValueError(f"run {run}: no {reference!r} run to compare with")
+        ref_steps, ref_values = ref["step"].to_numpy(), ref[columns].to_numpy(dtype=float)
+        for variant, g in part[part["variant"] != reference].groupby("variant", sort=False):
+            if not np.array_equal(g["step"].to_numpy(), ref_steps):
+                raise ValueError(f"run {run}, {variant!r}: its observation steps are not the {reference!r} run's")
+            values = g[columns].to_numpy(dtype=float)
+            same = (values == ref_values) | (np.isnan(values) & np.isnan(ref_values))
+            differs = ~same.all(axis=1)
+            pruned = g["pruned"].to_numpy() > 0
+            i = int(np.argmax(differs)) if differs.any() else None
+            j = int(np.argmax(pruned)) if pruned.any() else None
+            step, time, lap = (g[c].to_numpy() for c in ("step", "time", "lap"))
+            rows.append({**dict(zip(keys, run)), "variant": variant,
+                         "first_diff_step": step[i] if i is not None else np.nan,
+                         "first_diff_time": time[i] if i is not None else np.nan,
+                         "first_diff_lap": lap[i] if i is not None else np.nan,
+                         "first_prune_step": step[j] if j is not None else np.nan,
+                         "first_prune_lap": lap[j] if j is not None else np.nan,
+                         "steps_before_prune": j - i if i is not None and j is not None else np.nan,
+                         "before_prune": i is not None and (j is None or i < j)})
+    return pd.DataFrame(rows)
+
+
+def first_difference_summary(first):
+    """Per variant: where the runs first differ from the reference, from :func:`first_difference`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per variant: ``runs``, ``identical`` (share of runs never differing),
+        ``same_lap1`` (share identical through lap 1), ``median_lap`` and ``median_time`` (s) of the
+        first difference (over runs that differ), ``first_lap`` (the earliest lap in which any run
+        differs), ``before_prune`` (share of runs that differ before their first prune) and
+        ``median_steps_before_prune`` (observation steps from the first difference to the first
+        prune, over runs with both).
+    """
+    rows = []
+    for variant, g in first.groupby("variant", sort=False):
+        lap = g["first_diff_lap"]
+        rows.append({"variant": variant, "runs": len(g), "identical": float(lap.isna().mean()),
+                     "same_lap1": float(((lap > 1) | lap.isna()).mean()),
+                     "median_lap": float(lap.median()), "median_time": float(g["first_diff_time"].median()),
+                     "first_lap": float(lap.min()), "before_prune": float(g["before_prune"].mean()),
+                     "median_steps_before_prune": float(g["steps_before_prune"].median())})
+    return pd.DataFrame(rows)
 
 
 # --------------------------------------------------------------------------------------------
@@ -594,32 +947,51 @@ def one_seed_protocol(
 THESIS_P = {"counter": 0.002, "ellipse": 0.422}
 #: Pairings of table 1: the thesis's (every run a pair) and the primary one (seeds averaged).
 PAIRINGS = {
-    "seed": "configuration x seed (the thesis's pairing; it had one seed)",
-    "configuration": "configuration, seeds averaged (primary)",
+    "seed": "per run (thesis)",
+    "configuration": "per configuration (primary)",
 }
-#: The columns of table 1 worth reading first (its Markdown file has these; the CSV has all).
+#: The columns of table 1 worth reading first (its Markdown file has these, the gm and median
+#: ratios with their intervals; the CSV has all).
 TABLE1_COLUMNS = ["pairing", "method", "n", "mean_reference", "mean_method", "t_stat", "t_p", "thesis_p",
-                  "gm_ratio", "gm_ci_low", "gm_ci_high", "wilcoxon_p", "holm_p", "conclusion"]
+                  "gm_ratio", "median_ratio", "share_diverged", "wilcoxon_p", "holm_p", "conclusion"]
 
 
-def table1(df, value="last_lap_error", **kwargs):
+#: Table 1's label of the cluster-aware rows (:func:`cluster_table`), on which the verdict rests.
+CLUSTER_PAIRING = "per layout (cluster-aware)"
+
+
+def table1(df, value="last_lap_error", n_resamples=9999, rng=0, alpha=0.05, **kwargs):
     """Thesis table 1 reproduced: paired t-tests of ``counter`` and ``ellipse`` against ``original``.
 
-    One row per (pairing, method), beside the thesis's p-value; the other columns come from
-    :func:`paired_table` (``kwargs`` are passed on).
+    One row per (pairing, method), beside the thesis's p-value: the two pairings of
+    :func:`paired_table` (:data:`PAIRINGS`; ``kwargs`` are passed on to it) and the cluster-aware
+    one of :func:`cluster_table` (:data:`CLUSTER_PAIRING`: one pair per layout, intervals from the
+    two-stage cluster bootstrap), in the columns they share. ``rng`` seeds one Generator that the
+    three pairings consume in turn.
     """
+    gen = np.random.default_rng(rng)
+    common = dict(methods=tuple(THESIS_P), reference="original", value=value, n_resamples=n_resamples, rng=gen,
+                  alpha=alpha)
     parts = []
     for unit, label in PAIRINGS.items():
-        t = paired_table(df, methods=tuple(THESIS_P), reference="original", value=value, unit=unit, **kwargs)
+        t = paired_table(df, unit=unit, **common, **kwargs)
         t.insert(0, "pairing", label)
         parts.append(t)
+    t = cluster_table(df, **common)
+    t.insert(0, "pairing", CLUSTER_PAIRING)
+    parts.append(t)
     table = pd.concat(parts, ignore_index=True)
     table.insert(table.columns.get_loc("t_p") + 1, "thesis_p", table["method"].map(THESIS_P))
     return table
 
 
-def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0):
+def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0, first=None):
     """Each claim of the thesis next to what the data say, with the numbers.
+
+    The verdicts on the two methods' errors rest on the cluster-aware analysis
+    (:func:`cluster_table`: the layouts are the independent units, Holm-corrected log-ratio
+    t-test, equivalence test on the layouts); the evidence gives the per-run and per-configuration
+    pairings beside it, and the median ratio and the share of diverged runs beside the mean.
 
     Parameters
     ----------
@@ -631,6 +1003,9 @@ def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0):
     timing : pandas.DataFrame, optional
         Filter seconds per variant run alone (``variant``, ``seconds``;
         :func:`fastslam_lite.experiment.time_variants`).
+    first : pandas.DataFrame, optional
+        :func:`first_difference` of the run set's per-step records: when each method first
+        differs from the original, stated in the third claim's evidence.
 
     Returns
     -------
@@ -638,25 +1013,31 @@ def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0):
         Columns ``claim``, ``thesis``, ``reproduction`` (``'confirmed'``, ``'not confirmed'`` or
         ``'partly'``) and ``evidence``.
     """
-    kw = dict(methods=("counter", "ellipse"), n_resamples=n_resamples, rng=rng, alpha=alpha)
+    gen = np.random.default_rng(rng)
+    kw = dict(methods=("counter", "ellipse"), n_resamples=n_resamples, rng=gen, alpha=alpha)
     per_seed = paired_table(df, unit="seed", **kw).set_index("method")
     primary = paired_table(df, unit="configuration", **kw).set_index("method")
+    layouts = cluster_table(df, **kw).set_index("method")
     rows = []
 
     def tests(m):
-        s, p = per_seed.loc[m], primary.loc[m]
-        return (f"thesis pairing (n = {s.n}): t-test p = {s.t_p:.3g}; primary pairing (n = {p.n} configurations): "
-                f"t-test p = {p.t_p:.3g}, Holm log-ratio p = {p.holm_log_t_p:.3g}, geometric-mean ratio "
-                f"{p.gm_ratio:.4f} [{p.gm_ci_low:.4f}, {p.gm_ci_high:.4f}], worse in {p.share_worse:.0%} of "
-                f"configurations, equivalence (±5 %) p = {p.tost_p:.3g}")
+        s, p, c = per_seed.loc[m], primary.loc[m], layouts.loc[m]
+        return (f"cluster-aware (n = {c.n} layouts): Holm log-ratio p = {format_p(c.holm_log_t_p)}, geometric-mean "
+                f"ratio {c.gm_ratio:.3f} [{c.gm_ci_low:.3f}, {c.gm_ci_high:.3f}] (cluster bootstrap), median ratio "
+                f"{c.median_ratio:.3f} [{c.median_ci_low:.3f}, {c.median_ci_high:.3f}], worse in "
+                f"{c.share_worse:.0%} of layouts, equivalence (±5 %) p = {format_p(c.tost_p)}; "
+                f"{s.share_diverged:.1%} of {s.n} runs diverge (error > {DIVERGENCE:g}x the original's); "
+                f"thesis pairing (n = {s.n} runs): t-test p = {format_p(s.t_p)}; primary pairing "
+                f"(n = {p.n} configurations): t-test p = {format_p(p.t_p)}, Holm log-ratio p = "
+                f"{format_p(p.holm_log_t_p)}, worse in {p.share_worse:.0%} of configurations")
 
-    c = primary.loc["counter"]
+    c = layouts.loc["counter"]
     worse = c.holm_log_t_p < alpha and c.gm_ratio > 1
     rows.append({"claim": "Method 1 (counter) performs significantly worse than the original",
                  "thesis": f"worse, t-test p = {THESIS_P['counter']}",
                  "reproduction": "confirmed" if worse else ("partly" if per_seed.loc["counter"].t_p < alpha else "not confirmed"),
                  "evidence": tests("counter")})
-    e = primary.loc["ellipse"]
+    e = layouts.loc["ellipse"]
     same = not (e.holm_log_t_p < alpha)
     rows.append({"claim": "Method 2 (ellipse) is not significantly different from the original",
                  "thesis": f"not different, t-test p = {THESIS_P['ellipse']}",
@@ -665,11 +1046,21 @@ def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0):
 
     ident = df.loc[df["variant"] == "counter", "identical_before_prune"].dropna().astype(bool)
     ident_e = df.loc[df["variant"] == "ellipse", "identical_before_prune"].dropna().astype(bool)
-    rows.append({"claim": "Method 1 has exactly the original's errors until it prunes; method 2 differs from the start",
+    evidence = (f"counter identical to original before its first prune in {ident.mean():.0%} of "
+                f"{len(ident)} runs; ellipse in {ident_e.mean():.0%} of {len(ident_e)} runs")
+    if first is not None:
+        summary = first_difference_summary(first).set_index("variant")
+        for m in ("counter", "ellipse"):
+            if m in summary.index:
+                r = summary.loc[m]
+                evidence += (f"; {m} first differs from original (any of the estimate, mean pose, Neff, map error) "
+                             f"in lap {r.first_lap:g} at the earliest, median lap {r.median_lap:g} "
+                             f"({r.median_time:.1f} s), identical through lap 1 in {r.same_lap1:.0%} of {int(r.runs)} runs, "
+                             f"before its first prune in {r.before_prune:.0%}")
+    rows.append({"claim": "Method 1 has exactly the original's errors until it prunes",
                  "thesis": "identical before pruning (figure 3)",
-                 "reproduction": "confirmed" if len(ident) and ident.all() and not ident_e.all() else "not confirmed",
-                 "evidence": f"counter identical to original before its first prune in {ident.mean():.0%} of "
-                             f"{len(ident)} runs; ellipse in {ident_e.mean():.0%} of {len(ident_e)} runs"})
+                 "reproduction": "confirmed" if len(ident) and ident.all() else "not confirmed",
+                 "evidence": evidence})
 
     lap_cols = {int(c[len("pruned_lap"):]): c for c in df.columns if c.startswith("pruned_lap")}
 
@@ -717,3 +1108,126 @@ def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0):
                                  ("partly" if fewer else "not confirmed"),
                  "evidence": evidence})
     return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------------
+# Report tables: short headers, p-values in scientific notation, nothing truncated
+# --------------------------------------------------------------------------------------------
+
+#: Short headers of the report tables, by column name (other names: underscores become spaces).
+SHORT_NAMES = {
+    "mean_reference": "original (m)", "mean_method": "method (m)", "t_stat": "t", "t_p": "p", "thesis_p": "thesis p",
+    "log_t_stat": "t (log)", "log_t_p": "p (log)", "wilcoxon_stat": "W", "wilcoxon_p": "p (Wilcoxon)",
+    "gm_ratio": "gm ratio", "median_ratio": "median ratio", "gm_ci_method": "CI method",
+    "share_diverged": "diverged", "cohen_dz": "d_z", "share_worse": "worse in", "tost_p_lower": "p (TOST low)",
+    "tost_p_upper": "p (TOST high)", "tost_p": "p (TOST)", "holm_p": "p Holm", "holm_log_t_p": "p Holm (log)",
+    "conclusion": "verdict", "miss_rate": "miss rate",
+    "layout_t_p": "p (layouts)", "layout_log_t_p": "p (layouts, log)", "holm_layout_log_t_p": "p Holm (layouts, log)",
+    "layout_share_worse": "layouts worse", "clusters": "layouts", "configurations": "configs",
+}
+#: Columns holding shares in [0, 1], shown as percentages.
+SHARE_COLUMNS = ("share_diverged", "share_worse", "layout_share_worse", "identical", "same_lap1", "before_prune")
+
+
+def is_p_column(name):
+    """Whether a column holds p-values: ``p``, ``thesis_p``, ``*_p``, ``*_p_lower`` / ``*_p_upper``."""
+    name = str(name)
+    return name == "p" or name.endswith(("_p", "_p_lower", "_p_upper"))
+
+
+def format_p(p):
+    """A p-value with 2 significant digits: ``0.42``, ``0.0013``, then ``8.6e-06`` below 0.001."""
+    if p is None or not np.isfinite(p):
+        return ""
+    return f"{p:.2g}" if p >= 1e-3 else f"{p:.1e}"
+
+
+def _format_value(value, column, digits):
+    if isinstance(value, (bool, np.bool_)):
+        return "yes" if value else "no"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        if not np.isfinite(value):
+            return ""
+        if is_p_column(column):
+            return format_p(float(value))
+        if column in SHARE_COLUMNS:
+            return f"{100 * value:.0f} %"
+        if "ratio" in column or column.endswith(("_ci_low", "_ci_high")):
+            return f"{value:.3f}"
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def format_table(df, columns=None, digits=4, confidence_level=0.95):
+    """A report table of strings: short headers, p-values as :func:`format_p`, intervals beside estimates.
+
+    A column ``X`` with companions ``X_ci_low`` and ``X_ci_high`` (``gm_ratio`` and ``gm_ci_*``,
+    ``median_ratio`` and ``median_ci_*``) becomes one column ``"X [95 % CI]"`` reading
+    ``"1.028 [1.018, 1.045]"``. Ratios and interval bounds get 3 decimals, shares are
+    percentages, p-values (:func:`is_p_column`) 2 significant digits, other floats ``digits``
+    significant digits, booleans yes / no, NaN an empty cell. Strings are kept whole.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        A table of this module (or any frame).
+    columns : sequence of str, optional
+        The columns to show, in order (companion interval columns need not be listed).
+    digits : int
+        Significant digits of other floats.
+    confidence_level : float
+        Level named in the interval headers.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Strings only, a fresh RangeIndex.
+    """
+    columns = list(df.columns) if columns is None else list(columns)
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise ValueError(f"columns: {missing} are not in the table")
+    level = f"{100 * confidence_level:g} %"
+    out = {}
+    for col in columns:
+        if col.endswith(("_ci_low", "_ci_high")):
+            continue
+        cells = [_format_value(v, col, digits) for v in df[col]]
+        header = SHORT_NAMES.get(col, col.replace("_", " "))
+        stem = col[: -len("_ratio")] if col.endswith("_ratio") else None
+        if stem and {f"{stem}_ci_low", f"{stem}_ci_high"} <= set(df.columns):
+            low = [_format_value(v, f"{stem}_ci_low", digits) for v in df[f"{stem}_ci_low"]]
+            high = [_format_value(v, f"{stem}_ci_high", digits) for v in df[f"{stem}_ci_high"]]
+            cells = [f"{c} [{lo}, {hi}]" if lo and hi else c for c, lo, hi in zip(cells, low, high)]
+            header = f"{header} [{level} CI]"
+        out[header] = cells
+    return pd.DataFrame(out)
+
+
+def markdown(shown):
+    """A GitHub pipe table of a frame of strings (:func:`format_table`), ``|`` escaped, cells whole."""
+    def row(cells):
+        return "| " + " | ".join(str(c).replace("|", "\\|").replace("\n", " ") for c in cells) + " |"
+
+    lines = [row(shown.columns), "|" + "|".join(" --- " for _ in shown.columns) + "|"]
+    lines += [row(r) for r in shown.itertuples(index=False)]
+    return "\n".join(lines) + "\n"
+
+
+def save_table(df, directory, name, columns=None, **format_kwargs):
+    """Write ``directory/name.csv`` (every column, full precision) and ``name.md`` (:func:`format_table`
+    of ``columns``), each atomically; returns the two paths."""
+    directory = Path(directory)
+    csv = atomic_write_bytes(directory / f"{name}.csv", df.to_csv(index=False).encode("utf-8"))
+    md = atomic_write_bytes(directory / f"{name}.md",
+                            markdown(format_table(df, columns, **format_kwargs)).encode("utf-8"))
+    return [csv, md]
+
+
+def show(df, columns=None, **format_kwargs):
+    """:func:`format_table` as a left-aligned pandas Styler without the index, for notebooks (cells
+    are never truncated, unlike the plain DataFrame display)."""
+    return (format_table(df, columns, **format_kwargs).style.hide(axis="index")
+            .set_properties(**{"text-align": "left", "white-space": "pre-wrap"}))

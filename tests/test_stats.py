@@ -468,3 +468,223 @@ def test_thesis_claims_follow_the_data():
     assert worse.loc[4, "reproduction"] == "confirmed"         # 90 % of the updates
     same = thesis_claims(_claims_frame(1.0, 1.10), n_resamples=199)
     assert same.loc[0, "reproduction"] == "not confirmed" and same.loc[1, "reproduction"] == "not confirmed"
+
+
+# ------------------------------------------------------------------------------------------
+# median ratio, divergence, cluster-aware analysis
+# ------------------------------------------------------------------------------------------
+
+
+def test_median_ratio_and_share_diverged_by_hand():
+    rng = np.random.default_rng(3)
+    df = make_df(rng, seeds=2, effects={"counter": 1.1}, noise=0.05)
+    # Make exactly three runs of the counter diverge: 5x the original's error.
+    idx = df.index[df.variant == "counter"][[0, 7, 20]]
+    ref_idx = [df.index[(df.variant == "original") & (df.environment == df.at[i, "environment"])
+                        & (df.landmarks == df.at[i, "landmarks"]) & (df.miss_rate == df.at[i, "miss_rate"])
+                        & (df.seed == df.at[i, "seed"])][0] for i in idx]
+    df.loc[idx, "last_lap_error"] = 5.0 * df.loc[ref_idx, "last_lap_error"].to_numpy()
+    runs_r, runs_m = manual_seed_pairs(df, "counter")
+    assert np.sum(runs_m / runs_r > 3) == 3
+    for unit, (r, m) in (("seed", (runs_r, runs_m)), ("configuration", manual_config_pairs(df, "counter"))):
+        row = paired_table(df, methods=("counter",), unit=unit, n_resamples=99).iloc[0]
+        assert row["median_ratio"] == pytest.approx(float(np.median(m / r)), rel=1e-12)
+        assert row["share_diverged"] == pytest.approx(3 / len(runs_r))  # always per run
+
+
+def _layout_frame(rng, layout_ratios, seeds=4, seed_sd=0.0, config_sd=0.0):
+    """Headline rows: per layout g a ratio layout_ratios[g], times optional per-seed / per-configuration noise."""
+    rows = []
+    for g, ratio in enumerate(layout_ratios):
+        for p in MISS:
+            c_eff = float(np.exp(rng.normal(0, config_sd)))
+            for s in range(seeds):
+                ref = float(rng.uniform(0.5, 1.5))
+                val = ref * ratio * c_eff * float(np.exp(rng.normal(0, seed_sd)))
+                rows += [(f"e{g // 2}", 25 + 25 * (g % 2), p, s, "original", ref),
+                         (f"e{g // 2}", 25 + 25 * (g % 2), p, s, "counter", val)]
+    return pd.DataFrame(rows, columns=["environment", "landmarks", "miss_rate", "seed", "variant", "last_lap_error"])
+
+
+def test_cluster_table_estimates_and_layout_tests_match_direct_computation():
+    from fastslam_lite.stats import cluster_table
+
+    rng = np.random.default_rng(11)
+    df = _layout_frame(rng, np.exp(rng.normal(0.03, 0.05, size=8)), seeds=3, seed_sd=0.05, config_sd=0.02)
+    row = cluster_table(df, methods=("counter",), n_resamples=199).iloc[0]
+    prim = paired_table(df, methods=("counter",), unit="configuration", n_resamples=99).iloc[0]
+    assert row["gm_ratio"] == pytest.approx(prim["gm_ratio"], rel=1e-12)
+    assert row["median_ratio"] == pytest.approx(prim["median_ratio"], rel=1e-12)
+    # Layout pairs: every run of a layout averaged, by plain pandas.
+    w = df.pivot_table(index=["environment", "landmarks"], columns="variant", values="last_lap_error", aggfunc="mean")
+    t = st.ttest_rel(w["counter"], w["original"])
+    lt = st.ttest_1samp(np.log(w["counter"] / w["original"]), 0.0)
+    assert (row["n"], row["configurations"], row["seeds"]) == (8, 24, 3)
+    np.testing.assert_allclose([row["t_stat"], row["t_p"], row["log_t_p"]], [t.statistic, t.pvalue, lt.pvalue],
+                               rtol=1e-10)
+    assert row["share_worse"] == pytest.approx(np.mean(w["counter"] > w["original"]))
+    assert row["gm_ci_low"] < row["gm_ratio"] < row["gm_ci_high"]
+
+
+def test_layout_bootstrap_equals_ordinary_bootstrap_of_layout_ratios():
+    """Without seed or configuration noise the statistic is exp(mean of the G layout log ratios), so
+    resampling layouts is the ordinary percentile bootstrap of that mean (scipy), up to Monte Carlo error."""
+    from fastslam_lite.stats import cluster_table
+
+    rng = np.random.default_rng(5)
+    ratios = np.exp(rng.normal(0.02, 0.08, size=12))
+    df = _layout_frame(rng, ratios, seeds=2)
+    row = cluster_table(df, methods=("counter",), n_resamples=20000, resample_seeds=False, rng=1).iloc[0]
+    ref = st.bootstrap((np.log(ratios),), np.mean, n_resamples=20000, method="percentile",
+                       rng=np.random.default_rng(2)).confidence_interval
+    assert row["gm_ratio"] == pytest.approx(float(np.exp(np.mean(np.log(ratios)))), rel=1e-12)
+    np.testing.assert_allclose(np.log([row["gm_ci_low"], row["gm_ci_high"]]), [ref.low, ref.high], atol=0.004)
+    assert row["gm_ci_method"] == "layout bootstrap"
+
+
+@pytest.mark.filterwarnings("ignore:Precision loss occurred:RuntimeWarning")  # t-tests of constant ratios
+def test_cluster_interval_is_wider_than_the_pairs_when_layouts_carry_the_effect():
+    """Layout effects shared by all miss rates and seeds: the configuration pairing sees 3x as many
+    (correlated) pairs, the cluster bootstrap only the layouts; its interval must be wider, and it
+    collapses to a point when every layout has the same ratio."""
+    from fastslam_lite.stats import cluster_table
+
+    rng = np.random.default_rng(8)
+    df = _layout_frame(rng, np.exp(rng.normal(0.0, 0.1, size=8)), seeds=3, seed_sd=0.01)
+    c = cluster_table(df, methods=("counter",), n_resamples=2000).iloc[0]
+    p = paired_table(df, methods=("counter",), unit="configuration", n_resamples=2000).iloc[0]
+    assert np.log(c.gm_ci_high / c.gm_ci_low) > 1.3 * np.log(p.gm_ci_high / p.gm_ci_low)
+    assert c.t_p > p.t_p
+    flat = _layout_frame(rng, [1.07] * 6, seeds=3)
+    f = cluster_table(flat, methods=("counter",), n_resamples=500).iloc[0]
+    np.testing.assert_allclose([f.gm_ci_low, f.gm_ratio, f.gm_ci_high, f.median_ci_low, f.median_ci_high], 1.07,
+                               rtol=1e-12)
+
+
+def test_cluster_table_by_miss_rate_and_refusals():
+    from fastslam_lite.stats import cluster_table
+
+    rng = np.random.default_rng(9)
+    df = _layout_frame(rng, np.exp(rng.normal(0.05, 0.02, size=6)), seeds=2, seed_sd=0.02)
+    t = cluster_table(df, methods=("counter",), by="miss_rate", n_resamples=99)
+    assert list(t["miss_rate"]) == list(MISS) and (t["n"] == 6).all() and (t["configurations"] == 6).all()
+    np.testing.assert_allclose(t["holm_log_t_p"], holm(t["log_t_p"]))
+    for p, row in zip(MISS, t.itertuples()):
+        part = df[df.miss_rate == p]
+        prim = paired_table(part, methods=("counter",), unit="configuration", n_resamples=9).iloc[0]
+        assert row.gm_ratio == pytest.approx(prim.gm_ratio, rel=1e-12)
+    with pytest.raises(ValueError, match="by"):
+        cluster_table(df, by="environment")
+    unbalanced = df.drop(df.index[(df.seed == 1) & (df.miss_rate == 0.5) & (df.environment == "e0")])
+    with pytest.raises(ValueError, match="crossed design"):
+        cluster_table(unbalanced, methods=("counter",), n_resamples=9)
+
+
+# ------------------------------------------------------------------------------------------
+# first_difference
+# ------------------------------------------------------------------------------------------
+
+
+def _steps(diff_at=None, prune_at=None, n=12, lap_len=4):
+    """Per-step rows of one run: original and ellipse identical except from index ``diff_at`` on (neff),
+    the ellipse pruning at index ``prune_at``; map_rmse NaN at the start (an empty map)."""
+    rng = np.random.default_rng(0)
+    base = {c: rng.normal(size=n) for c in ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean")}
+    base["neff"] = rng.uniform(50, 100, size=n)
+    base["map_rmse"] = np.r_[np.nan, np.nan, rng.uniform(0, 1, size=n - 2)]
+    frames = []
+    for variant in ("original", "ellipse"):
+        d = pd.DataFrame({k: v.copy() for k, v in base.items()})
+        d["pruned"] = 0
+        if variant == "ellipse" and diff_at is not None:
+            d.loc[diff_at:, "neff"] += 1e-9
+        if variant == "ellipse" and prune_at is not None:
+            d.loc[prune_at, "pruned"] = 3
+        d["step"] = 8 * np.arange(1, n + 1)
+        d["time"] = 0.025 * d["step"]
+        d["lap"] = 1 + np.arange(n) // lap_len
+        d["variant"] = variant
+        frames.append(d)
+    out = pd.concat(frames, ignore_index=True)
+    out["environment"], out["landmarks"], out["miss_rate"], out["seed"] = "5", 50, 0.25, 0
+    return out.sample(frac=1.0, random_state=1)  # row order must not matter
+
+
+def test_first_difference_finds_the_step_and_compares_to_the_prune():
+    from fastslam_lite.stats import first_difference, first_difference_summary
+
+    r = first_difference(_steps(diff_at=5, prune_at=9)).iloc[0]
+    assert (r.variant, r.first_diff_step, r.first_diff_lap, r.first_prune_step) == ("ellipse", 48, 2, 80)
+    assert r.first_diff_time == pytest.approx(0.025 * 48)
+    assert r.steps_before_prune == 4 and r.before_prune
+    r = first_difference(_steps(diff_at=None, prune_at=None)).iloc[0]  # NaN map errors compare equal
+    assert np.isnan(r.first_diff_step) and np.isnan(r.first_prune_step) and not r.before_prune
+    r = first_difference(_steps(diff_at=9, prune_at=9)).iloc[0]
+    assert r.steps_before_prune == 0 and not r.before_prune
+    both = pd.concat([_steps(diff_at=5, prune_at=9), _steps(diff_at=1).assign(seed=1)], ignore_index=True)
+    s = first_difference_summary(first_difference(both)).iloc[0]
+    assert (s.runs, s.first_lap, s.median_lap, s.same_lap1, s.before_prune) == (2, 1, 1.5, 0.5, 1.0)
+
+
+def test_first_difference_refuses_unmatched_runs():
+    from fastslam_lite.stats import first_difference
+
+    steps = _steps(diff_at=3)
+    with pytest.raises(ValueError, match="observation steps"):
+        first_difference(steps.drop(steps.index[(steps.variant == "ellipse") & (steps.step == 16)]))
+    with pytest.raises(ValueError, match="no 'original' run"):
+        first_difference(steps[steps.variant == "ellipse"])
+
+
+def test_thesis_claims_words_the_first_difference():
+    from fastslam_lite.stats import first_difference, thesis_claims
+
+    first = first_difference(pd.concat([_steps(diff_at=5, prune_at=9), _steps(diff_at=6).assign(seed=1)]))
+    claims = thesis_claims(_claims_frame(1.10, 1.0), n_resamples=199, first=first)
+    row = claims.loc[2]
+    assert row.claim == "Method 1 has exactly the original's errors until it prunes"
+    assert "from the start" not in " ".join(claims["claim"] + claims["evidence"])
+    assert "ellipse first differs" in row.evidence and "in lap 2 at the earliest" in row.evidence
+    assert "identical through lap 1 in 100% of 2 runs" in row.evidence
+    assert "cluster-aware (n = 4 layouts)" in claims.loc[0, "evidence"]
+    assert "median ratio" in claims.loc[0, "evidence"] and "diverge" in claims.loc[0, "evidence"]
+
+
+# ------------------------------------------------------------------------------------------
+# report tables
+# ------------------------------------------------------------------------------------------
+
+
+def test_format_p_two_significant_digits():
+    from fastslam_lite.stats import format_p
+
+    cases = {8.58e-06: "8.6e-06", 4.542e-06: "4.5e-06", 0.422: "0.42", 0.002: "0.002", 0.00126: "0.0013",
+             1.0: "1", 3.4e-11: "3.4e-11", float("nan"): ""}
+    for p, text in cases.items():
+        assert format_p(p) == text
+        if text:  # the text reads back as p to 2 significant digits
+            assert float(text) == pytest.approx(p, rel=0.05)
+
+
+def test_format_table_markdown_and_save(tmp_path):
+    from fastslam_lite.stats import format_table, markdown, save_table
+
+    rng = np.random.default_rng(4)
+    table = paired_table(make_df(rng, seeds=2), n_resamples=99)
+    table.insert(0, "pairing", "a label much longer than fifty characters, which pandas would cut off")
+    cols = ["pairing", "method", "n", "t_p", "gm_ratio", "median_ratio", "share_worse", "equivalent", "conclusion"]
+    shown = format_table(table, cols)
+    assert list(shown.columns) == ["pairing", "method", "n", "p", "gm ratio [95 % CI]", "median ratio", "worse in",
+                                   "equivalent", "verdict"]
+    r = table.iloc[0]
+    assert shown.iloc[0]["gm ratio [95 % CI]"] == f"{r.gm_ratio:.3f} [{r.gm_ci_low:.3f}, {r.gm_ci_high:.3f}]"
+    assert shown.iloc[0]["worse in"] == f"{100 * r.share_worse:.0f} %"
+    assert shown.iloc[0]["pairing"] == table.iloc[0]["pairing"]
+    md = markdown(shown).splitlines()
+    assert len(md) == 2 + len(table) and md[0].startswith("| pairing | method | n | p |")
+    paths = save_table(table, tmp_path, "t", columns=cols)
+    back = pd.read_csv(paths[0])
+    np.testing.assert_array_equal(back["t_p"].to_numpy(), table["t_p"].to_numpy())  # CSV at full precision
+    assert paths[1].read_text() == markdown(shown)
+    with pytest.raises(ValueError, match="columns"):
+        format_table(table, ["nope"])
