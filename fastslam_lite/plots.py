@@ -10,7 +10,8 @@ functions take plain data (a :class:`~fastslam_lite.world.World`, the tidy per-s
 :func:`environments_figure`  thesis figures 1 and 2: paths, landmarks, the sensor's 5 m half-disc
 :func:`error_over_time`      thesis figure 3: position error per variant, lap boundaries marked
 :func:`map_figure`           true landmarks, the best particle's kept landmarks, pruned landmarks
-:func:`figure4`              thesis figure 4: normalised last-lap error per miss rate
+:func:`figure4`              thesis figure 4: normalised last-lap error per miss rate, log axis
+:func:`forest_plot`          ratio to ``original`` with its interval per method and miss rate
 :func:`sensitivity_figure`   normalised error and map size against each method parameter
 :func:`miss_model_figure`    normalised error per miss model and miss rate
 :func:`save_figure`          PNG and SVG, each written atomically
@@ -262,35 +263,169 @@ def map_figure(world, df, result, config, seed=None, variants=None, panel_size=5
     return fig
 
 
-def figure4(normalised, variants=FIGURE4_VARIANTS, value="normalised", panel_size=4.0):
-    """Thesis figure 4: per miss rate, boxplots of the last-lap error normalised to ``original``.
+#: Candidate tick values of the ratio axes (log scale); those inside the limits are used.
+RATIO_TICKS = (0.25, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0, 1.05, 1.1, 1.2, 1.3, 1.5, 2.0, 3.0, 4.0)
+
+
+def _ratio_axis(ax, low, high, axis="y"):
+    """A log-scale ratio axis from ``low`` to ``high`` with plain-number ticks (1.05, not 10^0.02)."""
+    (ax.set_yscale if axis == "y" else ax.set_xscale)("log")
+    (ax.set_ylim if axis == "y" else ax.set_xlim)(low, high)
+    target = ax.yaxis if axis == "y" else ax.xaxis
+    ticks = [t for t in RATIO_TICKS if low <= t <= high]
+    target.set_major_locator(matplotlib.ticker.FixedLocator(ticks))
+    target.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    target.set_minor_locator(matplotlib.ticker.NullLocator())
+
+
+def figure4(normalised, variants=FIGURE4_VARIANTS, value="normalised", panel_size=4.0, whis=1.5, pad=0.15,
+            rng=0):
+    """Thesis figure 4, readable: per miss rate, boxplots of the normalised last-lap error on a log axis.
+
+    The boxes are drawn from the log ratios l = log(value) (quartiles and whiskers at ``whis``
+    times the interquartile range of l, so a ratio r and 1/r are equally far from 1) and the
+    axis is log-scaled, so "5 % worse" and "5 % better" look alike. The axis is zoomed to the
+    whiskers of all boxes (widened by ``pad`` in log units, always including 1); the points beyond
+    the whiskers are drawn as dots, and those beyond the zoomed axis as a triangle at its edge
+    with their count and extreme value, so a few blow-ups (ratios up to 3.5) no longer squash
+    the boxes into a line.
 
     Parameters
     ----------
     normalised : pandas.DataFrame
-        Headline table with the column ``value`` (:func:`fastslam_lite.stats.normalise`), one row
-        per (environment, landmarks, miss_rate, seed, variant).
+        Headline table with the column ``value`` (> 0; :func:`fastslam_lite.stats.normalise`), one
+        row per (environment, landmarks, miss_rate, seed, variant).
     variants : sequence of str
         Boxes per panel, in order.
+    whis : float
+        Whisker length in interquartile ranges of the log ratio.
+    pad : float
+        Margin beyond the whiskers, in units of log ratio.
+    rng : numpy.random.Generator or int
+        Seed of the horizontal jitter of the outlier dots.
     """
-    import seaborn as sns
+    from matplotlib import cbook
 
     data = normalised[normalised["variant"].isin(variants)]
     if data.empty:
         raise ValueError(f"variants: none of {list(variants)} is in the table")
+    values = data[value].to_numpy(dtype=float)
+    if not np.all(np.isfinite(values) & (values > 0)):
+        raise ValueError(f"{value}: every ratio must be finite and > 0 for a log axis")
+    gen = np.random.default_rng(rng)
     rates = sorted(pd.unique(data["miss_rate"]))
+    boxes = {}
+    for p in rates:
+        part = data[data["miss_rate"] == p]
+        for v in variants:
+            logs = np.log(part.loc[part["variant"] == v, value].to_numpy(dtype=float))
+            if logs.size:
+                boxes[p, v] = cbook.boxplot_stats(logs, whis=whis)[0]
+    low = math.exp(min(0.0, min(b["whislo"] for b in boxes.values())) - pad)
+    high = math.exp(max(0.0, max(b["whishi"] for b in boxes.values())) + pad)
     fig, axes = plt.subplots(1, len(rates), figsize=(panel_size * len(rates), panel_size), squeeze=False,
                              sharey=True, layout="constrained")
     for ax, p in zip(axes.flat, rates):
-        part = data[data["miss_rate"] == p]
-        order = [v for v in variants if v in set(part["variant"])]
-        sns.boxplot(data=part, x="variant", y=value, hue="variant", order=order, hue_order=order,
-                    palette={v: _colour(v) for v in order}, legend=False, fliersize=2, linewidth=0.8, ax=ax)
+        order = [v for v in variants if (p, v) in boxes]
+        stats_ = []
+        for v in order:
+            b = dict(boxes[p, v])
+            for k in ("mean", "med", "q1", "q3", "whislo", "whishi", "cilo", "cihi"):
+                b[k] = math.exp(b[k])
+            b["fliers"] = np.exp(b["fliers"])
+            b["label"] = v
+            stats_.append(b)
+        art = ax.bxp(stats_, positions=range(len(order)), widths=0.6, patch_artist=True, showfliers=False,
+                     medianprops={"color": "black", "lw": 1.2})
+        for patch, v in zip(art["boxes"], order):
+            patch.set_facecolor(_colour(v))
+            patch.set_alpha(0.75)
+        for i, (v, b) in enumerate(zip(order, stats_)):
+            f = b["fliers"]
+            inside = f[(f >= low) & (f <= high)]
+            ax.plot(i + gen.uniform(-0.12, 0.12, size=inside.size), inside, ".", ms=3, color=_colour(v), alpha=0.6)
+            for edge, beyond, marker, va in ((high, f[f > high], "^", "top"), (low, f[f < low], "v", "bottom")):
+                if beyond.size:
+                    extreme = beyond.max() if edge == high else beyond.min()
+                    ax.plot(i, edge, marker=marker, color=_colour(v), ms=7, clip_on=False, ls="none")
+                    ax.annotate(f"{beyond.size} beyond, up to {extreme:.2f}" if edge == high
+                                else f"{beyond.size} beyond, down to {extreme:.2f}",
+                                (i, edge), xytext=(6, -2 if va == "top" else 2), textcoords="offset points",
+                                ha="left", va=va, fontsize=7, color="0.2")
         ax.axhline(1.0, color="0.3", ls="--", lw=0.8)
-        n = part.groupby("variant")[value].size().reindex(order)
-        ax.set_title(f"p = {p:g} (n = {int(n.max())} runs per box)")
-        ax.set_xlabel("")
-        ax.set_ylabel("last-lap error / original's")
+        n = int(data[(data["miss_rate"] == p)].groupby("variant")[value].size().max())
+        ax.set_xticks(range(len(order)), order)
+        ax.set_title(f"p = {p:g} (n = {n} runs per box)")
+        _ratio_axis(ax, low, high)
+        ax.set_ylabel("last-lap error / original's (log scale)")
+    return fig
+
+
+def forest_plot(table, value="gm_ratio", median="median_ratio", group="miss_rate", panel_width=6.0,
+                margin=0.05, interval="95 % interval"):
+    """At a glance: each method's ratio to the reference with its interval, per miss rate and overall.
+
+    One row per row of ``table`` (method x group), grouped by method: a filled marker at
+    ``value`` with a horizontal bar from ``value_ci_low`` to ``value_ci_high`` (for ``gm_ratio``:
+    ``gm_ci_low``, ``gm_ci_high``), an open marker at ``median`` if that column exists, on a log
+    axis with the no-change line at 1 and the equivalence band 1 / (1 + margin) .. 1 + margin shaded.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        :func:`fastslam_lite.stats.cluster_table` (or ``paired_table``) rows with ``method``,
+        ``group`` (NaN: all groups together), ``value`` and its interval columns.
+    value, median : str
+        Columns of the point estimate (with interval) and of the second, open marker.
+    group : str
+        Column labelling the rows within a method.
+    margin : float
+        Half-width of the shaded equivalence band (0: none).
+    interval : str
+        What the bars are, for the legend (e.g. "95 % cluster-bootstrap interval").
+    """
+    stem = value[: -len("_ratio")] if value.endswith("_ratio") else value
+    low_col, high_col = f"{stem}_ci_low", f"{stem}_ci_high"
+    missing = [c for c in ("method", group, value, low_col, high_col) if c not in table.columns]
+    if missing:
+        raise ValueError(f"table lacks column(s) {missing}")
+    if table.empty:
+        raise ValueError("table: no rows to draw")
+    positive = table[[value, low_col, high_col]].to_numpy(dtype=float)
+    if not np.all(np.isfinite(positive) & (positive > 0)):
+        raise ValueError(f"{value}: ratios and interval bounds must be finite and > 0")
+    methods = list(dict.fromkeys(table["method"]))
+    labels, ypos, y = [], [], 0.0
+    fig, ax = plt.subplots(figsize=(panel_width, 0.45 * (len(table) + len(methods)) + 1.0), layout="constrained")
+    for method in methods:
+        part = table[table["method"] == method]
+        part = pd.concat([part[part[group].notna()].sort_values(group), part[part[group].isna()]])
+        colour = _colour(method)
+        for k, (_, row) in enumerate(part.iterrows()):
+            ax.plot([row[low_col], row[high_col]], [y, y], "-", color=colour, lw=2)
+            ax.plot(row[value], y, "o", color=colour, ms=7,
+                    label=f"{method}: {value.replace('_', ' ')}, {interval}" if k == 0 else None)
+            if median in table.columns and np.isfinite(row[median]):
+                ax.plot(row[median], y, "D", mfc="white", mec=colour, ms=6)
+            tag = "all miss rates" if pd.isna(row[group]) else f"{group.replace('_', ' ')} {row[group]:g}"
+            labels.append(f"{method}, {tag}")
+            ypos.append(y)
+            y += 1
+        y += 0.6  # a gap between methods
+    ends = np.concatenate([table[[low_col, high_col]].to_numpy(dtype=float).ravel(), [1.0]])
+    if median in table.columns:
+        ends = np.concatenate([ends, table[median].dropna().to_numpy(dtype=float)])
+    span = max(np.log(ends.max()), -np.log(ends.min()), np.log1p(margin)) + 0.02
+    _ratio_axis(ax, math.exp(-span), math.exp(span), axis="x")
+    if margin > 0:
+        ax.axvspan(1 / (1 + margin), 1 + margin, color="0.9", zorder=0, label=f"±{100 * margin:g} %")
+    ax.axvline(1.0, color="0.3", ls="--", lw=0.8)
+    if median in table.columns:
+        ax.plot([], [], "D", mfc="white", mec="0.3", ms=6, ls="none", label=median.replace("_", " "))
+    ax.set_yticks(ypos, labels)
+    ax.invert_yaxis()
+    ax.set_xlabel("last-lap error, method / original (log scale)")
+    fig.legend(loc="outside lower center", ncols=2, frameon=False, fontsize=8)
     return fig
 
 

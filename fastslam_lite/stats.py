@@ -571,55 +571,72 @@ def paired_table(
 
 
 def _cluster_cube(runs, cluster):
-    """Run-level pairs as two (G, M, S) arrays: clusters x configurations within a cluster x seeds.
+    """Run-level pairs as two (G, M, S) arrays: clusters x configurations x seeds, NaN-padded.
 
-    ``runs`` is indexed by RUN_KEYS with columns ``reference`` and ``method``. The design must be
-    balanced and crossed: every cluster holds the same number M of configurations, and every
-    configuration of a cluster was run with the same S seeds, so that resampling a seed of a
-    cluster takes that seed's runs of all its configurations together (the nested miss rates of a
-    layout share their seeds' random streams).
+    ``runs`` is indexed by RUN_KEYS with columns ``reference`` and ``method``. M and S are the
+    largest numbers of configurations and seeds of a cluster; a cluster's seeds occupy its first
+    S_g seed slots (in seed order) and a seed slot holds that seed's runs of all the cluster's
+    configurations (the nested miss rates of a layout share their seeds' random streams). Slots
+    a cluster does not have, and runs missing from a configuration, are NaN.
+
+    Returns
+    -------
+    ref, met : ndarray, shape (G, M, S)
+    n_seeds : ndarray of int, shape (G,)
+        S_g, the seeds of each cluster.
     """
     inner = [k for k in CONFIG_KEYS if k not in cluster]
     frame = runs.reset_index()
-    ref_cube, met_cube = [], []
-    shape = None
-    for key, part in frame.groupby(list(cluster), sort=True):
-        wide_r = part.pivot_table(index=inner, columns="seed", values="reference", aggfunc="first")
-        wide_m = part.pivot_table(index=inner, columns="seed", values="method", aggfunc="first")
-        if wide_r.isna().any().any():
-            raise ValueError(f"cluster {key}: not every configuration was run with the seeds "
-                             f"{list(wide_r.columns)}; a cluster bootstrap needs a crossed design")
-        if shape is not None and wide_r.shape != shape:
-            raise ValueError(f"cluster {key}: {wide_r.shape[0]} configurations x {wide_r.shape[1]} seeds, "
-                             f"others have {shape[0]} x {shape[1]}; a cluster bootstrap needs a balanced design")
-        shape = wide_r.shape
-        ref_cube.append(wide_r.to_numpy(dtype=float))
-        met_cube.append(wide_m.to_numpy(dtype=float))
-    return np.stack(ref_cube), np.stack(met_cube)
+    wides = []
+    for _, part in frame.groupby(list(cluster), sort=True):
+        wides.append(tuple(part.pivot_table(index=inner, columns="seed", values=col, aggfunc="first", dropna=False)
+                           .to_numpy(dtype=float) for col in ("reference", "method")))
+    m = max(w[0].shape[0] for w in wides)
+    s = max(w[0].shape[1] for w in wides)
+    ref, met = np.full((len(wides), m, s), np.nan), np.full((len(wides), m, s), np.nan)
+    for g, (r, x) in enumerate(wides):
+        ref[g, : r.shape[0], : r.shape[1]], met[g, : x.shape[0], : x.shape[1]] = r, x
+    return ref, met, np.array([w[0].shape[1] for w in wides])
 
 
 def _cube_statistics(ref, met):
-    """Primary-pairing statistics of resampled cubes, shapes (..., G, M, S) -> (...) each.
+    """Primary-pairing statistics of (resampled) cubes, shapes (..., G, M, S) -> (...) each.
 
     gm: exp(mean_{g,m} log(mean_s x / mean_s r)), the geometric-mean ratio of the seed-averaged
-    configurations; median: median_{g,m} of mean_s x / mean_s r.
+    configurations; median: median_{g,m} of mean_s x / mean_s r. NaN entries (padding) are left
+    out of every mean and of the median.
     """
-    ratio = met.mean(axis=-1) / ref.mean(axis=-1)
-    flat = ratio.reshape(ratio.shape[:-2] + (-1,))
-    return np.exp(np.mean(np.log(flat), axis=-1)), np.median(flat, axis=-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN padding slices
+        ratio = np.nanmean(met, axis=-1) / np.nanmean(ref, axis=-1)
+        flat = ratio.reshape(ratio.shape[:-2] + (-1,))
+        return np.exp(np.nanmean(np.log(flat), axis=-1)), np.nanmedian(flat, axis=-1)
 
 
-def _cluster_bootstrap(ref, met, n_resamples, rng, confidence_level, resample_seeds, chunk=1000):
-    """Percentile intervals of the gm and median ratio from a two-stage bootstrap of (G, M, S) cubes."""
+def _cluster_bootstrap(ref, met, n_seeds, n_resamples, rng, confidence_level, resample_seeds, chunk=1000):
+    """Percentile intervals of the gm and median ratio from a two-stage bootstrap of (G, M, S) cubes.
+
+    Stage 1 draws G clusters with replacement; stage 2 draws, for each drawn cluster g, S_g of its
+    seed slots with replacement (slots beyond S_g stay padding).
+    """
     g, m, s = ref.shape
     gm, med = np.empty(n_resamples), np.empty(n_resamples)
     inner = np.arange(m)[None, None, :, None]
+    slots = np.arange(s)
     for start in range(0, n_resamples, chunk):
         b = min(chunk, n_resamples - start)
         layouts = rng.integers(0, g, size=(b, g))
-        seeds = rng.integers(0, s, size=(b, g, s)) if resample_seeds else np.broadcast_to(np.arange(s), (b, g, s))
+        available = n_seeds[layouts][:, :, None]  # (b, g, 1)
+        if resample_seeds:
+            seeds = np.floor(rng.random((b, g, s)) * available).astype(np.int64)
+        else:
+            seeds = np.broadcast_to(slots, (b, g, s))
+        # Slots beyond a cluster's own seeds read its slot s - 1, padding or not, then are masked.
+        seeds = np.where(slots < available, seeds, s - 1)
         index = (layouts[:, :, None, None], inner, seeds[:, :, None, :])
-        gm[start:start + b], med[start:start + b] = _cube_statistics(ref[index], met[index])
+        keep = (slots < available)[:, :, None, :]
+        r, x = np.where(keep, ref[index], np.nan), np.where(keep, met[index], np.nan)
+        gm[start:start + b], med[start:start + b] = _cube_statistics(r, x)
     tail = 100 * (1 - confidence_level) / 2
     return np.percentile(gm, [tail, 100 - tail]), np.percentile(med, [tail, 100 - tail])
 
@@ -650,9 +667,10 @@ def cluster_table(
     m of that layout (a miss rate) and seed s:
 
     ``n``, ``configurations``, ``seeds``
-        G layouts, G x M configurations, S seeds.
+        G layouts, their configurations, the most seeds of a layout.
     ``mean_reference``, ``mean_method``
-        mean_g r_g and mean_g x_g, with one pair per layout, x_g = mean_{m,s} x_{g,m,s}, r_g likewise.
+        mean_g r_g and mean_g x_g, with one pair per layout, x_g = mean_{m,s} x_{g,m,s} over the
+        layout's runs, r_g likewise.
     ``t_stat``, ``t_p``, ``log_t_stat``, ``log_t_p``
         paired tests on the G layout pairs: ``scipy.stats.ttest_rel(x_g, r_g)`` (the thesis's
         test) and the one-sample t-test of log(x_g / r_g) against 0 (G - 1 degrees of freedom,
@@ -680,9 +698,9 @@ def cluster_table(
     Parameters
     ----------
     df : pandas.DataFrame
-        Tidy headline metrics (module docstring); a balanced, crossed design (every
-        configuration of a layout with the same seeds, every layout with the same number of
-        configurations), else ``ValueError``.
+        Tidy headline metrics (module docstring). The design may be unbalanced (layouts with
+        different numbers of configurations or seeds, as in a partial sweep); a layout's
+        configurations should share its seeds.
     methods, reference, value
         As in :func:`paired_table`.
     by : None or str
@@ -729,18 +747,20 @@ def cluster_table(
         groups = runs.groupby(level=group_cols, sort=True) if group_cols else [((), runs)]
         for key, part in groups:
             key = key if isinstance(key, tuple) else (key,)
-            ref, met = _cluster_cube(part, cluster)
+            ref, met, n_seeds = _cluster_cube(part, cluster)
             gm, med = _cube_statistics(ref, met)
-            gm_ci, med_ci = _cluster_bootstrap(ref, met, int(n_resamples), gen, confidence_level, resample_seeds)
-            x_g, r_g = met.mean(axis=(1, 2)), ref.mean(axis=(1, 2))
+            gm_ci, med_ci = _cluster_bootstrap(ref, met, n_seeds, int(n_resamples), gen, confidence_level,
+                                               resample_seeds)
+            x_g, r_g = np.nanmean(met, axis=(1, 2)), np.nanmean(ref, axis=(1, 2))
+            ratios = (met / ref)[np.isfinite(ref)]
             row = {"method": method, **dict(zip(group_cols, key)), "n": ref.shape[0],
-                   "configurations": ref.shape[0] * ref.shape[1], "seeds": ref.shape[2],
+                   "configurations": int(np.isfinite(ref).any(axis=2).sum()), "seeds": int(n_seeds.max()),
                    "mean_reference": float(r_g.mean()), "mean_method": float(x_g.mean()),
                    "t_stat": np.nan, "t_p": np.nan, "log_t_stat": np.nan, "log_t_p": np.nan, "tost_p": np.nan,
                    "gm_ratio": float(gm), "gm_ci_low": float(gm_ci[0]), "gm_ci_high": float(gm_ci[1]),
                    "gm_ci_method": "cluster bootstrap" if resample_seeds else "layout bootstrap",
                    "median_ratio": float(med), "median_ci_low": float(med_ci[0]),
-                   "median_ci_high": float(med_ci[1]), "share_diverged": float(np.mean(met / ref > divergence)),
+                   "median_ci_high": float(med_ci[1]), "share_diverged": float(np.mean(ratios > divergence)),
                    "share_worse": float(np.mean(x_g > r_g))}
             if len(x_g) >= 2:
                 log_ratio = np.log(x_g / r_g)
@@ -1122,11 +1142,10 @@ SHORT_NAMES = {
     "share_diverged": "diverged", "cohen_dz": "d_z", "share_worse": "worse in", "tost_p_lower": "p (TOST low)",
     "tost_p_upper": "p (TOST high)", "tost_p": "p (TOST)", "holm_p": "p Holm", "holm_log_t_p": "p Holm (log)",
     "conclusion": "verdict", "miss_rate": "miss rate",
-    "layout_t_p": "p (layouts)", "layout_log_t_p": "p (layouts, log)", "holm_layout_log_t_p": "p Holm (layouts, log)",
-    "layout_share_worse": "layouts worse", "clusters": "layouts", "configurations": "configs",
+    "configurations": "configs",
 }
 #: Columns holding shares in [0, 1], shown as percentages.
-SHARE_COLUMNS = ("share_diverged", "share_worse", "layout_share_worse", "identical", "same_lap1", "before_prune")
+SHARE_COLUMNS = ("share_diverged", "share_worse", "identical", "same_lap1", "before_prune")
 
 
 def is_p_column(name):
@@ -1150,6 +1169,8 @@ def _format_value(value, column, digits):
     if isinstance(value, (float, np.floating)):
         if not np.isfinite(value):
             return ""
+        if column == "thesis_p":  # quoted as the thesis reported it
+            return f"{value:g}"
         if is_p_column(column):
             return format_p(float(value))
         if column in SHARE_COLUMNS:

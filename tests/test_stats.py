@@ -575,9 +575,26 @@ def test_cluster_table_by_miss_rate_and_refusals():
         assert row.gm_ratio == pytest.approx(prim.gm_ratio, rel=1e-12)
     with pytest.raises(ValueError, match="by"):
         cluster_table(df, by="environment")
-    unbalanced = df.drop(df.index[(df.seed == 1) & (df.miss_rate == 0.5) & (df.environment == "e0")])
-    with pytest.raises(ValueError, match="crossed design"):
-        cluster_table(unbalanced, methods=("counter",), n_resamples=9)
+
+
+
+def test_cluster_table_unbalanced_design_keeps_the_primary_estimates():
+    """A partial run set: one layout lacks a miss rate, another has one seed fewer. The point estimates
+    still equal the configuration pairing's, the layout pairs average the runs each layout has."""
+    from fastslam_lite.stats import cluster_table
+
+    rng = np.random.default_rng(10)
+    df = _layout_frame(rng, np.exp(rng.normal(0.05, 0.05, size=6)), seeds=3, seed_sd=0.05)
+    df = df.drop(df.index[(df.environment == "e0") & (df.landmarks == 25) & (df.miss_rate == 0.5)])
+    df = df.drop(df.index[(df.environment == "e1") & (df.landmarks == 50) & (df.seed == 2)]).reset_index(drop=True)
+    row = cluster_table(df, methods=("counter",), n_resamples=500).iloc[0]
+    prim = paired_table(df, methods=("counter",), unit="configuration", n_resamples=9).iloc[0]
+    assert (row.n, row.configurations, row.seeds) == (6, 17, 3)
+    assert row.gm_ratio == pytest.approx(prim.gm_ratio, rel=1e-12)
+    assert row.median_ratio == pytest.approx(prim.median_ratio, rel=1e-12)
+    w = df.pivot_table(index=["environment", "landmarks"], columns="variant", values="last_lap_error", aggfunc="mean")
+    assert row.t_p == pytest.approx(st.ttest_rel(w["counter"], w["original"]).pvalue, rel=1e-10)
+    assert np.isfinite([row.gm_ci_low, row.gm_ci_high]).all() and row.gm_ci_low < row.gm_ratio < row.gm_ci_high
 
 
 # ------------------------------------------------------------------------------------------
