@@ -95,7 +95,8 @@ class World:
 
     @classmethod
     def from_csv(cls, path: str | os.PathLike, name: str | None = None) -> "World":
-        """Read a ``kind,x,y`` map file; malformed files raise :class:`MapFormatError`.
+        """Read a ``kind,x,y`` map file (UTF-8, with or without a byte-order mark); malformed files
+        raise :class:`MapFormatError`.
 
         The message names the file, the line and the problem: an empty file, a wrong header, a row
         without three cells, an unknown kind, a non-numeric or non-finite cell, fewer than three
@@ -104,9 +105,13 @@ class World:
         """
         path = Path(path)
         try:
-            text = path.read_text()
+            # utf-8-sig: Excel (and Notepad) start a UTF-8 CSV with a byte-order mark, which would
+            # otherwise become part of the first header cell.
+            text = path.read_text(encoding="utf-8-sig")
         except OSError as e:
             raise MapFormatError(f"{path}: cannot read map file ({e.strerror})") from None
+        except UnicodeDecodeError as e:
+            raise MapFormatError(f"{path}: not a UTF-8 text file (byte {e.start}: {e.reason})") from None
         rows = list(csv.reader(text.splitlines()))
         if not rows or all(not r for r in rows):
             raise MapFormatError(f"{path}: the map file is empty; expected a header 'kind,x,y'")

@@ -94,3 +94,41 @@ def test_console_script_exit_status_and_help():
     assert subprocess.run([exe, "--help"], capture_output=True).returncode == 0
     bad = subprocess.run([exe, *BASE, "--miss-rate", "1.5", "--out", "/tmp/never.parquet"], capture_output=True, text=True)
     assert bad.returncode == 2 and "miss_rate" in bad.stderr
+
+
+def test_out_must_be_a_parquet_name(tmp_path, capsys):
+    for name in ("r.csv", "r", "r.parquet.bak"):
+        assert main(BASE + ["--out", str(tmp_path / "sub" / name)]) == 2
+        err = capsys.readouterr().err
+        assert "--out" in err and ".parquet" in err and name in err
+    assert not list(tmp_path.iterdir())  # not even the folder was created
+    assert main(BASE + ["--out", str(tmp_path / "R.PARQUET")]) == 0  # the suffix is case-insensitive
+
+
+def test_tum_on_a_missing_file_says_so(tmp_path, capsys):
+    assert main(["tum", str(tmp_path / "nope.parquet"), "--out-dir", str(tmp_path / "t")]) == 2
+    err = capsys.readouterr().err
+    assert "no such file" in err and "nope.parquet" in err
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("command", ["run", "tum"])
+def test_every_option_help_shows_its_default(command, monkeypatch):
+    from fastslam_lite.cli import build_parser
+
+    monkeypatch.setenv("COLUMNS", "1000")  # no line wrapping (it would break "original-nomiss" at the hyphen)
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command").choices[command]
+    text = " ".join(sub.format_help().split())  # unwrapped
+    shown = 0
+    for action in sub._actions:
+        if not action.option_strings or action.dest == "help" or action.required:
+            continue
+        default = "none" if action.default is None else action.default
+        assert f"(default: {default})" in text, action.option_strings
+        shown += 1
+    assert shown >= (10 if command == "run" else 4)  # the loop did look at the options
+    # The shown default of --variants is what a user types, and parses to the variants run by default.
+    if command == "run":
+        args = parser.parse_args(["run", "--out", "x.parquet"])
+        assert args.variants == ("original-nomiss", "original", "counter", "ellipse")

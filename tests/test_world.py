@@ -61,3 +61,20 @@ def test_arrays_are_validated_and_read_only():
     w = World(np.array([[0, 0], [1, 0], [0, 1.0]]), np.array([[2.0, 2.0]]))
     with pytest.raises(ValueError):
         w.waypoints[0, 0] = 5.0
+
+
+def test_utf8_byte_order_mark_is_accepted(tmp_path):
+    """Excel saves 'CSV UTF-8' with a byte-order mark; the map reads as without it."""
+    plain = World.from_csv(write(tmp_path, GOOD))
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + GOOD.replace("\n", "\r\n").encode("utf-8"))
+    w = World.from_csv(bom)
+    np.testing.assert_array_equal(w.waypoints, plain.waypoints)
+    np.testing.assert_array_equal(w.landmarks, plain.landmarks)
+
+
+def test_non_utf8_map_is_refused(tmp_path):
+    p = tmp_path / "latin1.csv"
+    p.write_bytes(GOOD.replace("waypoint,0,0", "waypoint,0,0\xe9").encode("latin-1"))
+    with pytest.raises(MapFormatError, match="not a UTF-8 text file"):
+        World.from_csv(p)
