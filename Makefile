@@ -37,7 +37,10 @@ bench-study: $(STAMP)
 	$(BIN)/python benchmarks/bench_study.py
 
 # Regenerate the pinned, hashed lock from pyproject.toml (needs uv: pip install uv).
+# uv keeps the versions already in the output file, so start from the current pins: adding a
+# dependency then changes nothing else (numpy's version is part of the bit-identical results).
 lock:
+	grep -v '^#' environment.lock > environment.lock.tmp || true
 	uv pip compile pyproject.toml --extra test --extra build --generate-hashes --python-version 3.11 \
 		--output-file environment.lock.tmp --quiet --no-header
 	{ printf '%s\n' \

@@ -1,7 +1,7 @@
-"""FastSLAM 1.0 with known data association, vectorised over particles and over a batch of runs.
+"""FastSLAM 1.0 with known data association, batched over runs and particles, on a compiled kernel.
 
 The particle set is a handful of arrays.  A leading *batch* axis ``B`` holds independent runs (the
-variants and seeds of one configuration), so one pass of numpy operations advances all of them::
+variants and seeds of one configuration), so one pass advances all of them::
 
     poses   (B, N, 3)        x, y, phi of each particle
     logw    (B, N)           log weights, normalised after every observation step
@@ -11,12 +11,16 @@ variants and seeds of one configuration), so one pass of numpy operations advanc
     seen, missed (B, N, M)   observation and miss counts (negative information)
     streak  (B, N, M)        misses since the landmark was last observed
 
-Every observation step runs, in this order (``../shared/protocol.md``): expected set from the map
-before the update -> weights and EKF updates of the re-observed landmarks -> initialisation of new
-ones -> misses (count, then the policy: inflate and/or prune) -> weight normalisation and the
-resampling test.  No step loops over particles or landmarks in Python: observations are gathered as
-``(K, N)`` blocks of (row, landmark) pairs and the expected set is tested only on candidate pairs
-that a conservative bound cannot rule out.
+Every observation step runs, in this order (``../shared/protocol.md``): prediction through the
+step's control steps -> expected set from the map before the update -> weights and EKF updates of the
+re-observed landmarks -> initialisation of new ones -> misses (count, then the policy: inflate and/or
+prune) -> weight normalisation, estimate and the resampling test.  The per-particle and per-landmark
+work is done by the numba kernels of :mod:`fastslam_lite.kernel`; this module holds the parameters,
+the weight arithmetic (log-sum-exp, Neff, the resampling ancestors), the estimate, and
+:func:`run_batch`, which drives the kernels step by step and draws the random numbers they use.
+
+The vectorised-numpy filter this replaced lives on in :mod:`fastslam_lite.reference` as the test
+oracle: both give bit-identical results.
 
 References
 ----------
@@ -31,12 +35,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .angles import circular_mean, wrap_angle
-from .sensor import SensorParams, in_view_offsets
-from .vehicle import VehicleParams, propagate
+from . import kernel
+from .angles import circular_mean
+from .sensor import SensorParams
+from .vehicle import VehicleParams
 
 RESAMPLERS = ("stratified", "systematic")
-LOG_2PI = math.log(2.0 * math.pi)
+#: Standard normals drawn per call for the prediction noise (about 32 MB), bounding memory at large N.
+NOISE_CHUNK = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -123,119 +129,30 @@ def _inverse_cdf(weights, points):
     return np.minimum(idx, weights.shape[-1] - 1).reshape(points.shape)
 
 
-# --------------------------------------------------------------------------- landmark EKF
-
-
-def ekf_update(poses, means, covs, z, R):
-    """EKF update of one landmark per particle, the pose taken as exact, in closed-form 2x2 algebra.
-
-    With ``H = dh/dm`` at the prior mean, innovation ``v = z - h(x, m)`` (bearing wrapped) and
-    ``S = H P H^T + R``::
-
-        log l = -1/2 v^T S^-1 v - 1/2 log det S - log 2 pi     (weight factor, before the update)
-        K     = P H^T S^-1
-        m'    = m + K v
-        P'    = (P^-1 + H^T R^-1 H)^-1
-
-    The information form of the covariance update is symmetric by construction and stays
-    positive-definite without the cancellation ``P - K S K^T`` suffers when P >> R, which happens to
-    landmarks inflated by the ellipse policy.
+def choose_ancestors(logw, n_eff, params: FilterParams, resample_rngs):
+    """Rows due for resampling (``Neff < neff_fraction * N``) and their ancestors.
 
     Parameters
     ----------
-    poses : (..., 3) ndarray
-    means : (..., 2) ndarray
-    covs : (..., 2, 2) ndarray
-    z : (..., 2) ndarray
-        Measured ``[range, bearing]``.
-    R : (2, 2) ndarray
-        Diagonal observation noise covariance.
+    logw : (B, N) ndarray
+        Normalised log weights.
+    n_eff : (B,) ndarray
+    resample_rngs : sequence of B numpy.random.Generator
+        Row b's resampling stream: N uniforms (stratified) or one (systematic) per resampling.
 
     Returns
     -------
-    loglik : (...) ndarray
-    means : (..., 2) ndarray
-    covs : (..., 2, 2) ndarray
+    due : (D,) int ndarray
+    ancestors : (D, N) int ndarray
     """
-    dx = means[..., 0] - poses[..., 0]
-    dy = means[..., 1] - poses[..., 1]
-    q = dx * dx + dy * dy
-    r = np.sqrt(q)
-    # H = [[a, b], [c, d]] (sensor.jacobian_landmark).
-    a, b, c, d = dx / r, dy / r, -dy / q, dx / q
-    p, s, t = covs[..., 0, 0], covs[..., 0, 1], covs[..., 1, 1]
-    r0, r1 = R[0, 0], R[1, 1]
-    # HP = [[hp00, hp01], [hp10, hp11]]; P H^T is its transpose.
-    hp00, hp01 = a * p + b * s, a * s + b * t
-    hp10, hp11 = c * p + d * s, c * s + d * t
-    s00 = hp00 * a + hp01 * b + r0
-    s01 = hp00 * c + hp01 * d
-    s11 = hp10 * c + hp11 * d + r1
-    i00, i01, i11, logdet_s = _inverse_symmetric(s00, s01, s11)
-    v0 = z[..., 0] - r
-    v1 = wrap_angle(z[..., 1] - (np.arctan2(dy, dx) - poses[..., 2]))
-    # S^-1 v
-    w0 = i00 * v0 + i01 * v1
-    w1 = i01 * v0 + i11 * v1
-    loglik = -0.5 * (v0 * w0 + v1 * w1) - 0.5 * logdet_s - LOG_2PI
-    # m' = m + P H^T S^-1 v
-    new_means = np.empty(means.shape)
-    new_means[..., 0] = means[..., 0] + hp00 * w0 + hp10 * w1
-    new_means[..., 1] = means[..., 1] + hp01 * w0 + hp11 * w1
-    # Information form: J = P^-1 + H^T R^-1 H, P' = J^-1.
-    q00, q01, q11, _ = _inverse_symmetric(p, s, t)
-    j00 = q00 + a * a / r0 + c * c / r1
-    j01 = q01 + a * b / r0 + c * d / r1
-    j11 = q11 + b * b / r0 + d * d / r1
-    n00, n01, n11, _ = _inverse_symmetric(j00, j01, j11)
-    return loglik, new_means, _symmetric(n00, n01, n11)
-
-
-def _inverse_symmetric(p, s, t):
-    """Inverse and log-determinant of symmetric positive-definite ``[[p, s], [s, t]]``.
-
-    The matrix is scaled by ``c = max(p, t)`` first, so that the determinant neither underflows nor
-    overflows for covariances far from 1 (a landmark inflated by hundreds of misses, or shrunk).
-
-    Returns
-    -------
-    i00, i01, i11 : ndarray
-        Entries of the inverse.
-    logdet : ndarray
-        ``log det``.
-    """
-    c = np.maximum(p, t)
-    pn, sn, tn = p / c, s / c, t / c
-    det = pn * tn - sn * sn
-    k = 1.0 / (det * c)
-    return tn * k, -sn * k, pn * k, np.log(det) + 2.0 * np.log(c)
-
-
-def initialise_landmark(poses, z, R):
-    """New landmark from one observation: inverse-model mean and covariance ``G R G^T``.
-
-    With ``a = phi + b`` and ``G = [[cos a, -r sin a], [sin a, r cos a]]`` (sensor.jacobian_inverse)
-    and diagonal ``R``, ``G R G^T`` is written out in closed form.
-
-    Shapes (..., 3), (..., 2) -> means (..., 2), covs (..., 2, 2).
-    """
-    a = poses[..., 2] + z[..., 1]
-    c, s, r = np.cos(a), np.sin(a), z[..., 0]
-    r0, r1 = R[0, 0], R[1, 1] * r * r
-    means = np.empty(z.shape)
-    means[..., 0] = poses[..., 0] + r * c
-    means[..., 1] = poses[..., 1] + r * s
-    cc, ss = c * c, s * s
-    return means, _symmetric(cc * r0 + ss * r1, c * s * (r0 - r1), ss * r0 + cc * r1)
-
-
-def _symmetric(p, s, t):
-    """The (..., 2, 2) matrices ``[[p, s], [s, t]]`` (exactly symmetric by construction)."""
-    out = np.empty(p.shape + (2, 2))
-    out[..., 0, 0] = p
-    out[..., 0, 1] = out[..., 1, 0] = s
-    out[..., 1, 1] = t
-    return out
+    N = logw.shape[1]
+    due = np.flatnonzero(n_eff < params.neff_fraction * N)
+    if not len(due):
+        return due, np.empty((0, N), dtype=np.intp)
+    w = np.exp(logw[due])
+    if params.resampler == "stratified":
+        return due, stratified_resample(w, np.stack([resample_rngs[b].random(N) for b in due]))
+    return due, systematic_resample(w, np.array([resample_rngs[b].random() for b in due]))
 
 
 # --------------------------------------------------------------------------- the particle set
@@ -282,93 +199,6 @@ class ParticleSet:
     def map_size(self):
         """Landmarks per particle map, (B, N)."""
         return self.exists.sum(axis=2)
-
-
-def observe_landmarks(ps: ParticleSet, rows, ids, z, R):
-    """Weights, EKF updates and initialisations for K observations ``(rows[k], ids[k], z[k])``.
-
-    A (row, id) pair occurs at most once per step, so the K blocks of N particles are independent and
-    are written back with one scatter.  Particles whose map holds the landmark are weighted by the
-    innovation likelihood and updated; the others initialise it (no weight factor).
-
-    Returns
-    -------
-    (K, N) bool ndarray
-        True where the landmark was re-observed (updated), False where it was created.
-    """
-    poses = ps.poses[rows]                                        # (K, N, 3)
-    known = ps.exists[rows, :, ids]                               # (K, N)
-    zk = np.broadcast_to(z[:, None, :], known.shape + (2,))
-    if known.all():
-        # The common case after lap 1: every particle holds every observed landmark.
-        loglik, means, covs = ekf_update(poses, ps.means[rows, :, ids], ps.covs[rows, :, ids], zk, R)
-        np.add.at(ps.logw, rows, loglik)
-        ps.seen[rows, :, ids] += 1
-    else:
-        new_means, new_covs = initialise_landmark(poses, zk, R)
-        # New landmarks are run through the update too (with themselves as prior) so that every lane
-        # holds finite numbers; their results are discarded below.
-        prior_means = np.where(known[..., None], ps.means[rows, :, ids], new_means)
-        prior_covs = np.where(known[..., None, None], ps.covs[rows, :, ids], new_covs)
-        loglik, post_means, post_covs = ekf_update(poses, prior_means, prior_covs, zk, R)
-        np.add.at(ps.logw, rows, np.where(known, loglik, 0.0))
-        means = np.where(known[..., None], post_means, new_means)
-        covs = np.where(known[..., None, None], post_covs, new_covs)
-        ps.seen[rows, :, ids] = np.where(known, ps.seen[rows, :, ids] + 1, 1)
-        ps.missed[rows, :, ids] = np.where(known, ps.missed[rows, :, ids], 0)
-        ps.exists[rows, :, ids] = True
-    ps.means[rows, :, ids] = means
-    ps.covs[rows, :, ids] = covs
-    ps.streak[rows, :, ids] = 0
-    # Widen the candidate bound to cover the new means.
-    first = ps.spread[rows, ids] == -np.inf
-    ps.anchor[rows[first], ids[first]] = means[first, 0]
-    dist = np.sqrt(np.sum((means - ps.anchor[rows, ids][:, None, :]) ** 2, axis=-1)).max(axis=1)
-    ps.spread[rows, ids] = np.maximum(ps.spread[rows, ids], dist)
-    return known
-
-
-def expected_candidates(ps: ParticleSet, params: SensorParams):
-    """Expected set, tested exactly only on (row, landmark) pairs a cheap bound cannot rule out.
-
-    By the triangle inequality a particle's distance to its landmark mean is at least
-    ``|anchor - centre| - spread - radius``, with ``centre`` the row's mean particle position and
-    ``radius`` the largest particle distance from it; pairs for which that exceeds the range cannot
-    be expected by any particle.
-
-    Returns
-    -------
-    rows, ids : (C,) int ndarrays
-        Candidate pairs.
-    expect : (C, N) bool ndarray
-        :func:`negative.expected` on those pairs; every other pair is expected by no particle.
-    """
-    xy = ps.poses[..., :2]
-    centre = xy.mean(axis=1)                                                # (B, 2)
-    radius = np.sqrt(np.max(np.sum((xy - centre[:, None]) ** 2, axis=-1), axis=1))  # (B,)
-    gap = np.sqrt(np.sum((ps.anchor - centre[:, None, :]) ** 2, axis=-1))   # (B, M)
-    near = gap - ps.spread - radius[:, None] <= params.max_range
-    rows, ids = np.nonzero(near)
-    # negative.expected on the candidates, with the heading's trigonometry done once per particle.
-    heading = ps.poses[..., 2]
-    cos_h, sin_h = np.cos(heading)[rows], np.sin(heading)[rows]               # (C, N)
-    means = ps.means[rows, :, ids]                                          # (C, N, 2)
-    dx = means[..., 0] - ps.poses[rows, :, 0]
-    dy = means[..., 1] - ps.poses[rows, :, 1]
-    expect = ps.exists[rows, :, ids] & in_view_offsets(dx, dy, cos_h, sin_h, params)
-    return rows, ids, expect
-
-
-def resample_rows(ps: ParticleSet, rows, ancestors):
-    """Replace the particles of ``rows`` by copies of their ``ancestors`` (one gather per array).
-
-    Fancy indexing copies, so after resampling no two particles share map memory.
-    """
-    sel = rows[:, None], ancestors
-    for name in ("poses", "means", "covs", "exists", "seen", "missed", "streak"):
-        arr = getattr(ps, name)
-        arr[rows] = arr[sel]
-    ps.logw[rows] = -math.log(ps.logw.shape[1])
 
 
 def estimate(ps: ParticleSet):
@@ -459,91 +289,45 @@ class BatchResult:
     best: np.ndarray
 
 
-def predict(ps: ParticleSet, odometry, noise, sigma, vehicle: VehicleParams):
-    """Sample every particle's next pose through K control steps.
 
-    Parameters
-    ----------
-    odometry : (B, K, 2) ndarray
-        Odometry ``[V, G]`` of each row for the K steps.
-    noise : (B, 2, N, K) ndarray
-        Standard-normal draws for speed and steering; particle n of row b moves at step k with
-        ``odometry[b, k] + sigma * noise[b, :, n, k]``.
-    sigma : (2,) ndarray
-        Prediction noise standard deviations ``[sigma_V, sigma_G]``.
+def policy_arrays(policies, n_steps):
+    """The kernel's encoding of B policies: codes (B,), parameters (B, 3) and ``factor^(2k)`` tables.
+
+    The table (B, n_steps + 2) serves the prune-only ellipse ablation, whose bound is
+    ``P00 P11 factor^(2 streak)``; it is computed here with numpy's ``power`` (as the numpy filter
+    did) and is all ones for every other policy.
     """
-    speeds = odometry[:, None, :, 0] + sigma[0] * noise[:, 0]
-    steers = odometry[:, None, :, 1] + sigma[1] * noise[:, 1]
-    ps.poses = propagate(ps.poses, speeds, steers, vehicle.dt, vehicle.wheelbase)
+    kind = np.array([p.code for p in policies], dtype=np.int64)
+    par = np.array([p.parameters for p in policies], dtype=float).reshape(len(policies), 3)
+    virtual = np.ones((len(policies), n_steps + 2))
+    exponents = 2.0 * np.arange(n_steps + 2, dtype=np.int32)
+    with np.errstate(over="ignore"):
+        for b, p in enumerate(policies):
+            if p.code == kernel.ELLIPSE and par[b, 2] == 0.0:
+                virtual[b] = par[b, 0] ** exponents
+    return kind, par, virtual
 
 
-def observation_step(ps: ParticleSet, detected, z, policies, sensor: SensorParams):
-    """One observation step for every row: expected set, updates, new landmarks, misses, pruning.
+def _noise_blocks(motion_rngs, n_particles, intervals):
+    """Yield, per observation step, the prediction noise and the column its ``(2, N, K)`` block starts.
 
-    Parameters
-    ----------
-    detected : (B, M) bool ndarray
-        Landmarks each row observes now.
-    z : (B, M, 2) ndarray
-        Their measurements (entries of undetected landmarks are ignored).
-    policies : sequence of B policy objects
-        Negative-information policy of each row; rows sharing an equal policy are handled together.
-
-    Returns
-    -------
-    dict of (B,) arrays
-        ``observed``, ``updates``, ``expected``, ``checks``, ``missed``, ``pruned`` (see BatchResult),
-        and ``pruned_pairs``: the (row, landmark id) of each prune.
+    The noise of several steps is drawn in one call per group (at most ``NOISE_CHUNK`` normals):
+    consecutive ``standard_normal`` calls continue one stream, so the blocks are the very draws of
+    one ``rng.standard_normal((2, N, K))`` call per step.
     """
-    B, N, M = ps.exists.shape
-    # The expected set comes from the map before the update.
-    c_rows, c_ids, expect = expected_candidates(ps, sensor)
-    # The work of the expected set: map entries that had to be tested exactly.
-    tested = ps.exists[c_rows, :, c_ids]
-    rows, ids = np.nonzero(detected)
-    updates = np.zeros(B)
-    if len(rows):
-        known = observe_landmarks(ps, rows, ids, z[rows, ids], sensor.R)
-        updates = np.bincount(rows, weights=known.sum(axis=1), minlength=B)
-    # Missed: expected and not observed.
-    mc, mn = np.nonzero(expect & ~detected[c_rows, c_ids][:, None])
-    mb, mm = c_rows[mc], c_ids[mc]
-    ps.missed[mb, mn, mm] += 1
-    ps.streak[mb, mn, mm] += 1
-    prune = np.zeros(len(mb), dtype=bool)
-    unique = list(dict.fromkeys(policies))
-    which = np.array([unique.index(p) for p in policies])[mb]
-    for i, policy in enumerate(unique):
-        sel = which == i
-        if sel.any():
-            prune[sel] = policy.on_miss(ps, mb[sel], mn[sel], mm[sel])
-    ps.exists[mb[prune], mn[prune], mm[prune]] = False
-    return {
-        "observed": np.bincount(rows, minlength=B),
-        "updates": updates,
-        "expected": np.bincount(c_rows, weights=expect.sum(axis=1), minlength=B) / N,
-        "checks": np.bincount(c_rows, weights=tested.sum(axis=1), minlength=B),
-        "missed": np.bincount(mb, minlength=B) / N,
-        "pruned": np.bincount(mb[prune], minlength=B),
-        "pruned_streak": np.bincount(mb[prune], weights=ps.streak[mb[prune], mn[prune], mm[prune]], minlength=B),
-        "pruned_pairs": (mb[prune], mm[prune]),
-    }
-
-
-def resample_due(ps: ParticleSet, n_eff, params: FilterParams, resample_rngs):
-    """Resample the rows whose ``Neff < neff_fraction * N``; returns the (B,) bool mask of those rows."""
-    B, N = ps.logw.shape
-    due = np.flatnonzero(n_eff < params.neff_fraction * N)
-    if len(due):
-        w = np.exp(ps.logw[due])
-        if params.resampler == "stratified":
-            ancestors = stratified_resample(w, np.stack([resample_rngs[b].random(N) for b in due]))
-        else:
-            ancestors = systematic_resample(w, np.array([resample_rngs[b].random() for b in due]))
-        resample_rows(ps, due, ancestors)
-    mask = np.zeros(B, dtype=bool)
-    mask[due] = True
-    return mask
+    J = len(intervals)
+    j = 0
+    while j < J:
+        end, size = j, 0
+        while end < J and (end == j or size + 2 * n_particles * intervals[end] <= NOISE_CHUNK):
+            size += 2 * n_particles * intervals[end]
+            end += 1
+        noise = np.stack([rng.standard_normal(size) for rng in motion_rngs])
+        off = 0
+        for k in range(j, end):
+            yield noise, off
+            off += 2 * n_particles * intervals[k]
+        j = end
 
 
 def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParams = VehicleParams(),
@@ -571,21 +355,60 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     J, B, M = inp.detected.shape
     N = params.n_particles
     ps = ParticleSet.start(inp.start_pose, B, N, M)
-    group = np.asarray(inp.group)
-    sigma = np.array([vehicle.sigma_speed, vehicle.sigma_steer])
+    group = np.ascontiguousarray(inp.group, dtype=np.int64)
+    odometry = np.ascontiguousarray(inp.odometry, dtype=float)
+    detected = np.ascontiguousarray(inp.detected, dtype=bool)
+    obs_step = np.asarray(inp.obs_step, dtype=np.int64)
+    intervals = np.diff(obs_step, prepend=0)
+    kind, par, virtual = policy_arrays(inp.policies, J)
+    R = np.ascontiguousarray(sensor.R)
+    half_disc = sensor.fov_half_angle == math.pi / 2
+    cos_fov = math.cos(sensor.fov_half_angle)
+
+    # Scratch of the kernels, allocated once for the largest step.
+    P = max(int(detected.sum(axis=(1, 2)).max(initial=0)), 1)
+    expect = np.zeros((B, N, M), dtype=bool)
+    cand = np.zeros((B, M), dtype=bool)
+    pair_row = np.zeros(P, dtype=np.int64)
+    pair_id = np.zeros(P, dtype=np.int64)
+    dx, dy, det, scale, bearing, logdet = (np.zeros((P, N)) for _ in range(6))
+    log_scale = np.zeros((P, N))
+    counts = np.zeros((B, kernel.N_COUNTS))
+    work = np.zeros(2 * max(int(intervals.max(initial=1)), 1))
+    map_size = np.zeros(B)
+    pruned_ids = np.zeros((B, M), dtype=np.int64)
+
     rec = {k: np.zeros((J, B)) for k in RECORD_FIELDS}
     rec["resampled"] = np.zeros((J, B), dtype=bool)
-    pruned_ids = np.zeros((B, M), dtype=np.int64)
+    sigma_v, sigma_g = float(vehicle.sigma_speed), float(vehicle.sigma_steer)
+    noise_blocks = _noise_blocks(motion_rngs, N, intervals)
     done = 0
     for j in range(J):
-        k = int(inp.obs_step[j])
-        noise = np.stack([rng.standard_normal((2, N, k - done)) for rng in motion_rngs])  # (G, 2, N, K)
-        predict(ps, inp.odometry[group, done:k], noise[group], sigma, vehicle)
-        done = k
-        out = observation_step(ps, inp.detected[j], inp.z[j, group], inp.policies, sensor)
-        np.add.at(pruned_ids, out.pop("pruned_pairs"), 1)
-        for name, value in out.items():
-            rec[name][j] = value
+        noise, off = next(noise_blocks)
+        K = int(intervals[j])
+        z = np.ascontiguousarray(inp.z[j])
+        n_pairs = kernel.predict_and_expect(
+            ps.poses, odometry, group, done, K, noise, off, sigma_v, sigma_g, vehicle.dt, vehicle.wheelbase,
+            ps.means, ps.covs, ps.exists, ps.anchor, ps.spread, detected[j], sensor.max_range, cos_fov,
+            half_disc, R, expect, cand, pair_row, pair_id, dx, dy, det, scale, counts, work)
+        done += K
+        if n_pairs:
+            # The numpy functions whose SIMD results the kernel's libm calls would not reproduce.
+            np.arctan2(dy[:n_pairs], dx[:n_pairs], out=bearing[:n_pairs])
+            np.log(det[:n_pairs], out=logdet[:n_pairs])
+            np.log(scale[:n_pairs], out=log_scale[:n_pairs])
+            logdet[:n_pairs] += 2.0 * log_scale[:n_pairs]
+        kernel.update_and_miss(
+            ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.anchor,
+            ps.spread, z, group, n_pairs, pair_row, pair_id, bearing, logdet, R, detected[j], expect, cand,
+            kind, par, virtual, pruned_ids, counts)
+        rec["observed"][j] = counts[:, kernel.COUNT_OBSERVED]
+        rec["updates"][j] = counts[:, kernel.COUNT_UPDATES]
+        rec["expected"][j] = counts[:, kernel.COUNT_EXPECTED] / N
+        rec["checks"][j] = counts[:, kernel.COUNT_CHECKS]
+        rec["missed"][j] = counts[:, kernel.COUNT_MISSED] / N
+        rec["pruned"][j] = counts[:, kernel.COUNT_PRUNED]
+        rec["pruned_streak"][j] = counts[:, kernel.COUNT_PRUNED_STREAK]
         ps.logw = log_normalise(ps.logw)
         n_eff = neff(ps.logw)
         rec["neff"][j] = n_eff
@@ -595,6 +418,34 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             rec[f"{name}_mean"][j] = mean_pose[:, col]
         rec["map_rmse"][j] = map_rmse(ps, best, truth_landmarks)
         if inp.obs_lap[j] >= params.resample_from_lap:
-            rec["resampled"][j] = resample_due(ps, n_eff, params, resample_rngs)
-        rec["map_size"][j] = ps.map_size.mean(axis=1)
+            due, ancestors = choose_ancestors(ps.logw, n_eff, params, resample_rngs)
+            ps.logw[due] = -math.log(N)
+            rec["resampled"][j, due] = True
+        else:
+            due, ancestors = np.empty(0, dtype=np.int64), np.empty((0, N), dtype=np.int64)
+        kernel.resample_and_count(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak,
+                                  due.astype(np.int64), ancestors.astype(np.int64), map_size)
+        rec["map_size"][j] = map_size
     return BatchResult(records=rec, pruned_ids=pruned_ids, final=ps, best=np.argmax(ps.logw, axis=1))
+
+
+def warm_up():
+    """Compile the kernels (or load them from numba's cache) with a tiny batch; returns seconds taken.
+
+    The sweep calls this once before it starts its workers, so that no two workers compile at once.
+    """
+    import time
+
+    from .negative import Counter, Ellipse, Original
+
+    tic = time.perf_counter()
+    rng = np.random.default_rng(0)
+    J, M = 3, 2
+    inp = BatchInput(
+        start_pose=np.zeros(3), odometry=np.tile([3.0, 0.0], (1, 3 * J, 1)), group=np.zeros(3, dtype=np.int64),
+        obs_step=np.arange(1, J + 1) * 3, obs_lap=np.array([1, 2, 2]),
+        z=np.tile([[[[2.0, 0.1]]]], (J, 1, M, 1)),
+        detected=np.array([[[True, False]] * 3, [[False, True]] * 3, [[False, False]] * 3]),
+        policies=(Original(), Counter(), Ellipse(inflate=False)))
+    run_batch(inp, [rng], [np.random.default_rng(1) for _ in range(3)], params=FilterParams(n_particles=4))
+    return time.perf_counter() - tic

@@ -16,8 +16,9 @@ what a miss does (thesis, section 2.5):
 
 A policy only acts on the landmarks missed at this step, so a landmark observed now is never pruned
 now.  Pruning removes the landmark from that one particle's map.  Policies are small frozen
-dataclasses; the filter hands each one its particle set (``covs``, ``seen``, ``missed``, ``streak``
-arrays of shape (B, N, M[, 2, 2])) and the missed entries ``(b, n, m)`` of the rows that use it.
+dataclasses that validate and carry their parameters; the compiled filter applies them by their
+``code`` and ``parameters`` (:func:`fastslam_lite.kernel.on_miss` holds the rules as executed, and
+:func:`fastslam_lite.reference.on_miss` the same rules in numpy for the tests).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernel
 from .sensor import SensorParams, in_view
 
 
@@ -40,10 +42,12 @@ class Original:
     """FastSLAM 1.0 without negative information: a miss changes nothing."""
 
     name = "original"
+    code = kernel.ORIGINAL
 
-    def on_miss(self, ps, b, n, m):
-        """Apply a miss to entries ``(b, n, m)`` of particle set ``ps``; return a bool mask of those to prune."""
-        return np.zeros(len(b), dtype=bool)
+    @property
+    def parameters(self) -> tuple:
+        """The three numbers the kernel's rule reads (unused here)."""
+        return (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -56,12 +60,15 @@ class Counter:
 
     threshold: float = 1.0
     name = "counter"
+    code = kernel.COUNTER
 
     def __post_init__(self):
         _positive_finite("counter_threshold", self.threshold)
 
-    def on_miss(self, ps, b, n, m):
-        return ps.seen[b, n, m] / ps.missed[b, n, m] < self.threshold
+    @property
+    def parameters(self) -> tuple:
+        """``(threshold, -, -)`` for the kernel's rule."""
+        return (float(self.threshold), 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -79,6 +86,7 @@ class Ellipse:
     threshold: float = 0.5
     inflate: bool = True
     name = "ellipse"
+    code = kernel.ELLIPSE
 
     def __post_init__(self):
         _positive_finite("ellipse_factor", self.factor)
@@ -88,13 +96,10 @@ class Ellipse:
         if not (isinstance(self.threshold, (int, float)) and self.threshold > 0 and not math.isnan(self.threshold)):
             raise ValueError(f"ellipse_threshold: must be a positive number (inf allowed), got {self.threshold!r}")
 
-    def on_miss(self, ps, b, n, m):
-        if not self.inflate:
-            virtual = self.factor ** (2.0 * ps.streak[b, n, m])
-            return ps.covs[b, n, m, 0, 0] * ps.covs[b, n, m, 1, 1] * virtual > self.threshold
-        if self.factor != 1.0:
-            ps.covs[b, n, m] *= self.factor
-        return ps.covs[b, n, m, 0, 0] * ps.covs[b, n, m, 1, 1] > self.threshold
+    @property
+    def parameters(self) -> tuple:
+        """``(factor, threshold, inflate)`` for the kernel's rule."""
+        return (float(self.factor), float(self.threshold), 1.0 if self.inflate else 0.0)
 
 
 def expected(poses, means, exists, params: SensorParams):

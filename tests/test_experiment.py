@@ -183,8 +183,10 @@ def test_no_random_draw_depends_on_the_map(monkeypatch):
     # A counter that prunes at every miss: very different maps.
     cnt, log_cnt = draws("counter", 1e6)
     assert cnt["map_size"].iloc[-1] < orig["map_size"].iloc[-1]
-    motion = lambda log: [e for e in log if e[0] == "standard_normal" and isinstance(e[1], tuple) and len(e[1]) == 3]
-    assert motion(log_orig) == motion(log_cnt) and len(motion(log_orig)) > 100
+    # The prediction noise comes in flat chunks of whole (2, N, K) blocks: 2 N normals per control step.
+    motion = lambda log: [e for e in log if e[0] == "standard_normal" and isinstance(e[1], (int, np.integer))]
+    assert motion(log_orig) == motion(log_cnt)
+    assert sum(size for _, size in motion(log_orig)) == 2 * 30 * orig["step"].max()
     resample = lambda log: [e for e in log if e[0] == "random" and e[1] == 30]
     assert len(resample(log_orig)) == orig["resampled"].sum()
     assert len(resample(log_cnt)) == cnt["resampled"].sum()

@@ -1,0 +1,545 @@
+"""The compiled hot path of the filter: numba kernels for the phases of one observation step.
+
+:func:`fastslam_lite.filter.run_batch` calls three kernels per observation step, with a few numpy
+calls between them::
+
+    predict_and_expect   sample every particle's K control steps; expected set from the map before
+                         the update; the prior geometry (dx, dy, S) of every observed (row, landmark)
+    -- numpy --          bearing = arctan2(dy, dx), log det S                 (K, N) blocks
+    update_and_miss      weights and EKF updates of the re-observed landmarks, new landmarks,
+                         misses and the negative-information policies, prunes
+    -- numpy --          log-normalise, Neff, estimate, map RMSE, ancestors of the rows due
+    resample_and_count   copy the ancestors' particles into the rows due; map sizes
+
+Why the numpy calls in between: numpy evaluates ``exp``, ``log`` and ``arctan2`` with its own SIMD
+code on AVX-512 machines, which differs from the C library's in the last bit for a few percent of
+arguments, while ``sin``, ``cos`` and ``sqrt`` agree.  Leaving exactly those three functions (and the
+sums of the weights) to numpy keeps the compiled filter bit-identical to the vectorised-numpy one
+(:mod:`fastslam_lite.reference`) on every machine, and so keeps every committed number of the thesis
+study.  Everything else, and all per-particle and per-landmark loops, is compiled here.
+
+Bit-identity also needs numpy's order of operations: every expression below is written in the order
+the numpy code evaluates it (no ``fastmath``, so no re-association or fused multiply-adds), sums of
+K control steps use numpy's pairwise summation (:func:`pairwise_sum`), and the weight sums stay in
+numpy.
+
+All compiled code lives in this one module on purpose: numba's on-disk cache (``cache=True``) is
+invalidated by changes to the file of the function compiled, not to the files of the functions it
+calls, so a kernel split over modules could run stale machine code after an edit.  The cache
+directory is numba's default (``__pycache__`` beside this file) unless ``NUMBA_CACHE_DIR`` is set;
+:func:`fastslam_lite.filter.warm_up` compiles everything once, which the sweep does before it starts
+its workers.
+
+Shapes: ``B`` rows (runs), ``N`` particles, ``M`` landmark ids, ``G`` odometry groups (seeds),
+``K`` observed (row, landmark) pairs of the step; state arrays as in :mod:`fastslam_lite.filter`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+LOG_2PI = math.log(2.0 * math.pi)
+TWO_PI = 2.0 * math.pi
+
+#: Policy codes (``negative.Policy.code``).
+ORIGINAL, COUNTER, ELLIPSE = 0, 1, 2
+
+#: Columns of the per-row counts a step returns (``counts[b, COUNT_...]``).
+(COUNT_OBSERVED, COUNT_UPDATES, COUNT_EXPECTED, COUNT_CHECKS, COUNT_MISSED, COUNT_PRUNED,
+ COUNT_PRUNED_STREAK) = range(7)
+N_COUNTS = 7
+
+
+@njit(cache=True)
+def wrap(angle):
+    """Wrap an angle to [-pi, pi): ``(a + pi) mod 2 pi - pi``, with numpy's floored modulo."""
+    wrapped = (angle + math.pi) % TWO_PI - math.pi
+    if wrapped >= math.pi:
+        return -math.pi
+    return wrapped
+
+
+@njit(cache=True)
+def block_sum(a, lo, n):
+    """``sum(a[lo:lo + n])`` for ``n <= 128`` in numpy's order: below 8 terms one after the other,
+    otherwise eight interleaved partial sums combined pairwise, then the remainder."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def pairwise_sum(a, lo, n):
+    """``sum(a[lo:lo + n])`` in the order of numpy's ``pairwise_sum``, so that it is the very double
+    ``np.sum`` gives: blocks of up to 128 terms by :func:`block_sum`, longer runs split into halves
+    (the first a multiple of 8) summed separately.
+
+    The halving recursion is unrolled onto an explicit stack: numba cannot load recursive functions
+    from its on-disk cache.
+    """
+    if n <= 128:
+        return block_sum(a, lo, n)
+    depth = 64
+    f_lo = np.empty(depth, dtype=np.int64)
+    f_n = np.empty(depth, dtype=np.int64)
+    f_left = np.empty(depth)
+    f_state = np.zeros(depth, dtype=np.int64)  # 0: left half pending, 1: right half pending
+    top = 0
+    f_lo[0], f_n[0], f_state[0] = lo, n, 0
+    result = 0.0
+    while top >= 0:
+        cl, cn = f_lo[top], f_n[top]
+        if cn <= 128:
+            result = block_sum(a, cl, cn)
+            top -= 1
+        else:
+            n2 = cn // 2
+            n2 -= n2 % 8
+            if f_state[top] == 0:
+                f_state[top] = 1
+                top += 1
+                f_lo[top], f_n[top], f_state[top] = cl, n2, 0
+                continue
+            if f_state[top] == 1:
+                f_left[top] = result
+                f_state[top] = 2
+                top += 1
+                f_lo[top], f_n[top], f_state[top] = cl + n2, cn - n2, 0
+                continue
+            result = f_left[top] + result
+            top -= 1
+    return result
+
+
+@njit(cache=True)
+def inverse_symmetric(p, s, t):
+    """Inverse ``[[i00, i01], [i01, i11]]`` of SPD ``[[p, s], [s, t]]`` and its scaled determinant.
+
+    Scaled by ``c = max(p, t)`` so that the determinant neither under- nor overflows;
+    ``det [[p, s], [s, t]] = det_n * c^2`` with the returned ``det_n``.
+    """
+    c = max(p, t)
+    pn, sn, tn = p / c, s / c, t / c
+    det = pn * tn - sn * sn
+    k = 1.0 / (det * c)
+    return tn * k, -sn * k, pn * k, det, c
+
+
+# --------------------------------------------------------------------------- phase 1
+
+
+@njit(cache=True)
+def predict_row(poses, b, odometry, g, start, K, noise, off, sigma_v, sigma_g, dt, wheelbase, work):
+    """Sample the K control steps of every particle of row ``b`` (bicycle model, Bailey's noise).
+
+    Particle n moves at step k with ``V = odometry[g, start + k, 0] + sigma_v * e_V`` and
+    ``G = odometry[g, start + k, 1] + sigma_g * e_G``, the standard normals ``e`` taken from
+    ``noise[g, off:]`` laid out as numpy's ``(2, N, K)`` block.  With ``s_k = V_k dt``::
+
+        phi_k = phi_0 + sum_{i<k} s_i sin(G_i) / B
+        x'    = x + sum_k s_k cos(phi_k + G_k),   y' = y + sum_k s_k sin(phi_k + G_k)
+        phi'  = wrap(phi_0 + sum_k s_k sin(G_k) / B)
+
+    ``work`` is scratch of at least 2 K doubles.
+    """
+    N = poses.shape[1]
+    NK = N * K
+    for n in range(N):
+        x0, y0, phi0 = poses[b, n, 0], poses[b, n, 1], poses[b, n, 2]
+        dphi = 0.0
+        for k in range(K):
+            speed = odometry[g, start + k, 0] + sigma_v * noise[g, off + n * K + k]
+            steer = odometry[g, start + k, 1] + sigma_g * noise[g, off + NK + n * K + k]
+            step = speed * dt
+            if k == 0:
+                before = phi0 + 0.0
+            else:
+                before = phi0 + dphi
+            a = before + steer
+            work[k] = step * math.cos(a)
+            work[K + k] = step * math.sin(a)
+            turn = step * math.sin(steer) / wheelbase
+            # numpy's cumsum starts from the first term, not from 0.0 + it (which differs for -0.0).
+            dphi = turn if k == 0 else dphi + turn
+        poses[b, n, 0] = x0 + pairwise_sum(work, 0, K)
+        poses[b, n, 1] = y0 + pairwise_sum(work, K, K)
+        poses[b, n, 2] = wrap(phi0 + dphi)
+
+
+@njit(cache=True)
+def in_view(dx, dy, cos_h, sin_h, max_range, cos_fov, half_disc):
+    """Landmark at offset ``(dx, dy)`` within ``max_range`` and inside the field of view.
+
+    The bearing test without atan2: ``|bearing| < alpha`` iff ``along > r cos(alpha)``, ``along``
+    the offset's coordinate along the heading (``sensor.in_view_offsets``).
+    """
+    q = dx * dx + dy * dy
+    along = dx * cos_h + dy * sin_h
+    if not q <= max_range * max_range:
+        return False
+    if half_disc:
+        return along > 0.0
+    return along > math.sqrt(q) * cos_fov
+
+
+@njit(cache=True)
+def expect_row(poses, means, exists, anchor, spread, b, max_range, cos_fov, half_disc, expect, cand, counts):
+    """Expected set of row ``b`` from its map before the update, tested exactly only on candidates.
+
+    A landmark m is a candidate when ``|anchor_m - centre| - spread_m - radius <= max_range``
+    (``centre`` the particles' mean position, ``radius`` their largest distance from it): by the
+    triangle inequality no particle can expect any other.  Sets ``cand[b, m]`` and
+    ``expect[b, n, m]`` (False off the candidates) and counts the expected entries and the map
+    entries tested exactly.
+    """
+    N, M = exists.shape[1], exists.shape[2]
+    cx, cy = poses[b, 0, 0], poses[b, 0, 1]
+    for n in range(1, N):
+        cx += poses[b, n, 0]
+        cy += poses[b, n, 1]
+    cx /= N
+    cy /= N
+    r2 = 0.0
+    for n in range(N):
+        ex, ey = poses[b, n, 0] - cx, poses[b, n, 1] - cy
+        r2 = max(r2, ex * ex + ey * ey)
+    radius = math.sqrt(r2)
+    expected = 0
+    checks = 0
+    for m in range(M):
+        gx, gy = anchor[b, m, 0] - cx, anchor[b, m, 1] - cy
+        cand[b, m] = math.sqrt(gx * gx + gy * gy) - spread[b, m] - radius <= max_range
+        if not cand[b, m]:
+            continue
+        for n in range(N):
+            seen = False
+            if exists[b, n, m]:
+                checks += 1
+                phi = poses[b, n, 2]
+                seen = in_view(means[b, n, m, 0] - poses[b, n, 0], means[b, n, m, 1] - poses[b, n, 1],
+                               math.cos(phi), math.sin(phi), max_range, cos_fov, half_disc)
+            expect[b, n, m] = seen
+            expected += seen
+    counts[b, COUNT_EXPECTED] = expected
+    counts[b, COUNT_CHECKS] = checks
+
+
+@njit(cache=True)
+def prior_geometry(poses, means, covs, exists, b, m, R, k, dx, dy, det, scale):
+    """Prior offset ``(dx, dy)`` and innovation covariance ``S = H P H^T + R`` (as its scaled
+    determinant and scale) of landmark m for every particle of row b that holds it: the inputs of
+    the numpy ``arctan2`` and ``log`` that the update needs.  Entries of particles that do not hold
+    the landmark are set to harmless values."""
+    N = poses.shape[1]
+    r0, r1 = R[0, 0], R[1, 1]
+    for n in range(N):
+        if not exists[b, n, m]:
+            dx[k, n], dy[k, n], det[k, n], scale[k, n] = 1.0, 0.0, 1.0, 1.0
+            continue
+        ddx = means[b, n, m, 0] - poses[b, n, 0]
+        ddy = means[b, n, m, 1] - poses[b, n, 1]
+        q = ddx * ddx + ddy * ddy
+        r = math.sqrt(q)
+        a, bb, c, d = ddx / r, ddy / r, -ddy / q, ddx / q
+        p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
+        hp00, hp01 = a * p + bb * s, a * s + bb * t
+        hp10, hp11 = c * p + d * s, c * s + d * t
+        s00 = hp00 * a + hp01 * bb + r0
+        s01 = hp00 * c + hp01 * d
+        s11 = hp10 * c + hp11 * d + r1
+        _, _, _, det_n, sc = inverse_symmetric(s00, s01, s11)
+        dx[k, n], dy[k, n], det[k, n], scale[k, n] = ddx, ddy, det_n, sc
+
+
+@njit(cache=True)
+def predict_and_expect(poses, odometry, group, start, K, noise, off, sigma_v, sigma_g, dt, wheelbase,
+                       means, covs, exists, anchor, spread, detected, max_range, cos_fov, half_disc, R,
+                       expect, cand, pair_row, pair_id, dx, dy, det, scale, counts, work):
+    """Phase 1 of an observation step for every row: prediction, expected set, prior geometry.
+
+    Parameters
+    ----------
+    poses : (B, N, 3) ndarray, updated in place
+    odometry : (G, T, 2) ndarray
+    group : (B,) int ndarray
+        Odometry and noise group of each row.
+    start, K : int
+        The step's control steps are ``start .. start + K - 1``.
+    noise : (G, L) ndarray
+        Standard normals; this step's ``(2, N, K)`` block starts at column ``off``.
+    detected : (B, M) bool ndarray
+        Landmarks each row observes now.
+    expect, cand : (B, N, M), (B, M) bool ndarrays, written
+    pair_row, pair_id : (B M,) int ndarrays, written
+        The observed (row, landmark) pairs, row-major (numpy's ``nonzero`` order).
+    dx, dy, det, scale : (B M, N) ndarrays, written
+        :func:`prior_geometry` of each pair.
+    counts : (B, N_COUNTS) ndarray, written
+
+    Returns
+    -------
+    int
+        The number of observed pairs.
+    """
+    B, M = detected.shape
+    counts[:] = 0.0
+    n_pairs = 0
+    for b in range(B):
+        predict_row(poses, b, odometry, group[b], start, K, noise, off, sigma_v, sigma_g, dt, wheelbase, work)
+        expect_row(poses, means, exists, anchor, spread, b, max_range, cos_fov, half_disc, expect, cand, counts)
+        for m in range(M):
+            if detected[b, m]:
+                pair_row[n_pairs], pair_id[n_pairs] = b, m
+                prior_geometry(poses, means, covs, exists, b, m, R, n_pairs, dx, dy, det, scale)
+                n_pairs += 1
+        counts[b, COUNT_OBSERVED] = np.sum(detected[b])
+    return n_pairs
+
+
+# --------------------------------------------------------------------------- phase 2
+
+
+@njit(cache=True)
+def ekf_update(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R):
+    """EKF update of landmark m of particle (b, n), the pose taken as exact; returns the log
+    likelihood of the innovation.
+
+    With ``H = dh/dm`` at the prior mean, ``v = z - h(x, m)`` (bearing wrapped) and
+    ``S = H P H^T + R``::
+
+        log l = -1/2 v^T S^-1 v - 1/2 log det S - log 2 pi
+        m'    = m + P H^T S^-1 v
+        P'    = (P^-1 + H^T R^-1 H)^-1
+
+    The information form keeps P' symmetric and positive-definite even for a prior inflated far
+    above R (the ellipse policy).  ``bearing = arctan2(dy, dx)`` and ``log det S`` come from numpy.
+    """
+    r0, r1 = R[0, 0], R[1, 1]
+    ddx = means[b, n, m, 0] - poses[b, n, 0]
+    ddy = means[b, n, m, 1] - poses[b, n, 1]
+    q = ddx * ddx + ddy * ddy
+    r = math.sqrt(q)
+    a, bb, c, d = ddx / r, ddy / r, -ddy / q, ddx / q
+    p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
+    hp00, hp01 = a * p + bb * s, a * s + bb * t
+    hp10, hp11 = c * p + d * s, c * s + d * t
+    s00 = hp00 * a + hp01 * bb + r0
+    s01 = hp00 * c + hp01 * d
+    s11 = hp10 * c + hp11 * d + r1
+    i00, i01, i11, _, _ = inverse_symmetric(s00, s01, s11)
+    v0 = zr - r
+    v1 = wrap(zb - (bearing - poses[b, n, 2]))
+    w0 = i00 * v0 + i01 * v1
+    w1 = i01 * v0 + i11 * v1
+    loglik = -0.5 * (v0 * w0 + v1 * w1) - 0.5 * logdet_s - LOG_2PI
+    means[b, n, m, 0] = means[b, n, m, 0] + hp00 * w0 + hp10 * w1
+    means[b, n, m, 1] = means[b, n, m, 1] + hp01 * w0 + hp11 * w1
+    q00, q01, q11, _, _ = inverse_symmetric(p, s, t)
+    j00 = q00 + a * a / r0 + c * c / r1
+    j01 = q01 + a * bb / r0 + c * d / r1
+    j11 = q11 + bb * bb / r0 + d * d / r1
+    n00, n01, n11, _, _ = inverse_symmetric(j00, j01, j11)
+    covs[b, n, m, 0, 0] = n00
+    covs[b, n, m, 0, 1] = n01
+    covs[b, n, m, 1, 0] = n01
+    covs[b, n, m, 1, 1] = n11
+    return loglik
+
+
+@njit(cache=True)
+def initialise_landmark(poses, means, covs, b, n, m, zr, zb, R):
+    """New landmark m of particle (b, n): inverse-model mean and covariance ``G R G^T``.
+
+    With ``a = phi + bearing`` and ``G = [[cos a, -r sin a], [sin a, r cos a]]`` and diagonal R,
+    ``G R G^T = [[c^2 r0 + s^2 r1', c s (r0 - r1')], [., s^2 r0 + c^2 r1']]`` with ``r1' = R11 r^2``.
+    """
+    a = poses[b, n, 2] + zb
+    c, s = math.cos(a), math.sin(a)
+    r0, r1 = R[0, 0], R[1, 1] * zr * zr
+    means[b, n, m, 0] = poses[b, n, 0] + zr * c
+    means[b, n, m, 1] = poses[b, n, 1] + zr * s
+    cc, ss = c * c, s * s
+    off = c * s * (r0 - r1)
+    covs[b, n, m, 0, 0] = cc * r0 + ss * r1
+    covs[b, n, m, 0, 1] = off
+    covs[b, n, m, 1, 0] = off
+    covs[b, n, m, 1, 1] = ss * r0 + cc * r1
+
+
+@njit(cache=True)
+def on_miss(kind, par, virtual, covs, seen, missed, streak, b, n, m):
+    """Negative-information policy for the miss of landmark m of particle (b, n) (already counted in
+    ``missed`` and ``streak``); returns whether to prune it (:mod:`fastslam_lite.negative`).
+
+    ``counter``: prune when ``seen / missed < par[0]``.  ``ellipse``: multiply P by ``par[0]`` and
+    prune when ``P00 P11 > par[1]``; with ``par[2] == 0`` (prune-only ablation) P is left alone and
+    the bound applies to ``P00 P11 factor^(2 streak)``, ``virtual[k] = factor^(2k)`` from numpy.
+    """
+    if kind == COUNTER:
+        return seen[b, n, m] / missed[b, n, m] < par[0]
+    if kind == ELLIPSE:
+        if par[2] == 0.0:
+            return covs[b, n, m, 0, 0] * covs[b, n, m, 1, 1] * virtual[streak[b, n, m]] > par[1]
+        f = par[0]
+        if f != 1.0:
+            covs[b, n, m, 0, 0] *= f
+            covs[b, n, m, 0, 1] *= f
+            covs[b, n, m, 1, 0] *= f
+            covs[b, n, m, 1, 1] *= f
+        return covs[b, n, m, 0, 0] * covs[b, n, m, 1, 1] > par[1]
+    return False
+
+
+@njit(cache=True)
+def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, anchor, spread, z, group,
+                    n_pairs, pair_row, pair_id, bearing, logdet_s, R, detected, expect, cand,
+                    kind, par, virtual, pruned_ids, counts):
+    """Phase 2 of an observation step: observed landmarks, then misses and the policies.
+
+    For each observed pair (b, m), particle by particle: a landmark the map holds is weighted by its
+    innovation likelihood (``logw += log l``) and EKF-updated; one it does not hold is created with
+    no weight factor (``seen = 1``, ``missed = 0``).  Then the candidate bound of (b, m) is widened
+    to cover the new means (anchored at particle 0's mean the first time).  Then every expected but
+    unobserved entry counts a miss (``missed``, ``streak`` + 1) and its row's policy may prune it.
+
+    Parameters
+    ----------
+    z : (G, M, 2) ndarray
+        This step's measurements of each group.
+    bearing, logdet_s : (B M, N) ndarrays
+        ``arctan2(dy, dx)`` and ``log det S`` of each pair, from numpy.
+    kind : (B,) int ndarray
+        Policy code of each row; ``par`` (B, 3) its parameters, ``virtual`` (B, L) its
+        ``factor^(2k)`` table (prune-only ellipse).
+    pruned_ids : (B, M) int ndarray
+        Prune counts per landmark, accumulated.
+    """
+    B, N, M = exists.shape
+    for k in range(n_pairs):
+        b, m = pair_row[k], pair_id[k]
+        g = group[b]
+        zr, zb = z[g, m, 0], z[g, m, 1]
+        updates = 0
+        for n in range(N):
+            if exists[b, n, m]:
+                logw[b, n] += ekf_update(poses, means, covs, b, n, m, zr, zb, bearing[k, n], logdet_s[k, n], R)
+                seen[b, n, m] += 1
+                updates += 1
+            else:
+                initialise_landmark(poses, means, covs, b, n, m, zr, zb, R)
+                seen[b, n, m] = 1
+                missed[b, n, m] = 0
+                exists[b, n, m] = True
+            streak[b, n, m] = 0
+        counts[b, COUNT_UPDATES] += updates
+        if spread[b, m] == -np.inf:
+            anchor[b, m, 0] = means[b, 0, m, 0]
+            anchor[b, m, 1] = means[b, 0, m, 1]
+        far = -np.inf
+        for n in range(N):
+            ex = means[b, n, m, 0] - anchor[b, m, 0]
+            ey = means[b, n, m, 1] - anchor[b, m, 1]
+            far = max(far, math.sqrt(ex * ex + ey * ey))
+        spread[b, m] = max(spread[b, m], far)
+    for b in range(B):
+        n_missed = 0
+        n_pruned = 0
+        pruned_streak = 0
+        for m in range(M):
+            if not cand[b, m] or detected[b, m]:
+                continue
+            for n in range(N):
+                if not expect[b, n, m]:
+                    continue
+                missed[b, n, m] += 1
+                streak[b, n, m] += 1
+                n_missed += 1
+                if on_miss(kind[b], par[b], virtual[b], covs, seen, missed, streak, b, n, m):
+                    exists[b, n, m] = False
+                    n_pruned += 1
+                    pruned_streak += streak[b, n, m]
+                    pruned_ids[b, m] += 1
+        counts[b, COUNT_MISSED] = n_missed
+        counts[b, COUNT_PRUNED] = n_pruned
+        counts[b, COUNT_PRUNED_STREAK] = pruned_streak
+
+
+# --------------------------------------------------------------------------- phase 3
+
+
+@njit(cache=True)
+def copy_particle(poses, means, covs, exists, seen, missed, streak, b, dst, src):
+    """Particle ``src`` of row b, map included, overwrites particle ``dst``."""
+    M = exists.shape[2]
+    for i in range(3):
+        poses[b, dst, i] = poses[b, src, i]
+    for m in range(M):
+        means[b, dst, m, 0] = means[b, src, m, 0]
+        means[b, dst, m, 1] = means[b, src, m, 1]
+        covs[b, dst, m, 0, 0] = covs[b, src, m, 0, 0]
+        covs[b, dst, m, 0, 1] = covs[b, src, m, 0, 1]
+        covs[b, dst, m, 1, 0] = covs[b, src, m, 1, 0]
+        covs[b, dst, m, 1, 1] = covs[b, src, m, 1, 1]
+        exists[b, dst, m] = exists[b, src, m]
+        seen[b, dst, m] = seen[b, src, m]
+        missed[b, dst, m] = missed[b, src, m]
+        streak[b, dst, m] = streak[b, src, m]
+
+
+@njit(cache=True)
+def resample_and_count(poses, means, covs, exists, seen, missed, streak, due, ancestors, map_size):
+    """Replace the particles of each row ``due[i]`` by copies of ``ancestors[i]``; then the mean map
+    size of every row.
+
+    Both resamplers return sorted ancestors, which allows the copy in place, touching only the
+    particles that change: first, in increasing n, every n with ``a[n] > n`` (its source lies
+    ahead and is still unwritten), then, in decreasing n, every n with ``a[n] < n``.  A source of the
+    second pass is never a destination of the first (``n > s`` and ``a[n] = s < a[s]`` would
+    contradict the order), and particles with ``a[n] = n`` stay where they are.
+
+    Each particle owns its map, so a copy moves all M landmarks (Montemerlo's tree-structured maps
+    would share them instead).  ``map_size`` (B,) is written with the landmarks per particle,
+    averaged over particles.
+    """
+    B, N, M = exists.shape
+    for i in range(len(due)):
+        b = due[i]
+        a = ancestors[i]
+        for n in range(1, N):
+            if a[n] < a[n - 1]:
+                raise ValueError("resample_and_count: ancestors must be sorted")
+        for n in range(N):
+            if a[n] > n:
+                copy_particle(poses, means, covs, exists, seen, missed, streak, b, n, a[n])
+        for n in range(N - 1, -1, -1):
+            if a[n] < n:
+                copy_particle(poses, means, covs, exists, seen, missed, streak, b, n, a[n])
+    for b in range(B):
+        total = 0
+        for n in range(N):
+            for m in range(M):
+                total += exists[b, n, m]
+        map_size[b] = total / N
