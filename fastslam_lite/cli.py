@@ -1,5 +1,8 @@
-"""Command line: ``fastslam-lite run`` (one configuration), ``sweep`` (the grid), ``status`` (a run set)
-and ``tum`` (trajectories for evo).
+"""Command line: ``fastslam-lite run`` (one configuration), ``sweep`` (a study's grid, ``--study``),
+``status`` (a run set) and ``tum`` (trajectories for evo).
+
+The ``sweep`` flags of the grid (``--environments``, ...) and of optional reports (``--sensitivity``)
+are those of the registered studies (:data:`fastslam_lite.studies.STUDIES`).
 
 Bad input is refused before any work with exit status 2 and a message that names the parameter.
 """
@@ -7,11 +10,16 @@ Bad input is refused before any work with exit status 2 and a message that names
 from __future__ import annotations
 
 import argparse
+import os
+import re
 import sys
 from pathlib import Path
 
+from .executors import SCHEDULER_ENV
 from .experiment import ALL_VARIANTS, MISS_MODELS, ConfigError, ExperimentConfig
-from .sweep import add_commands
+from .notebooks import parse_assignments
+from .runsets import STATES, load_plan, make_plan, run_set_names, status
+from .studies import STUDIES, THESIS, get_study, value_text
 from .world import MapFormatError
 
 EXIT_USAGE = 2
@@ -116,6 +124,142 @@ def _cmd_tum(args) -> int:
     return 0
 
 
+def _list(cast):
+    def parse(text):
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        try:
+            return [cast(t) for t in items]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}") from None
+    return parse
+
+
+def _grid_axes() -> dict:
+    """Every axis key of the registered studies, with ``(study name, Axis)`` for each study that has it."""
+    out = {}
+    for study in STUDIES.values():
+        for axis in study.axes:
+            out.setdefault(axis.key, []).append((study.name, axis))
+    return out
+
+
+def _optional_reports() -> dict:
+    """Every optional report step of the registered studies by name (the first one's help text)."""
+    out = {}
+    for study in STUDIES.values():
+        for step in study.reports:
+            if step.optional:
+                out.setdefault(step.name, step)
+    return out
+
+
+def _add_sweep(sub):
+    p = sub.add_parser(
+        "sweep", help="run a study's configuration notebook over its grid, then its reports and HTML",
+        description="Execute the study's configuration notebook (thesis: notebooks/10_configuration.ipynb) "
+                    "once per grid point with papermill in long-lived worker processes, write "
+                    "data/runs/NAME/*.parquet and reports/NAME/, then the study's report notebooks (thesis: "
+                    "environments and aggregate) and the HTML reports. Finished configurations (same "
+                    "parameters, same code) are skipped.")
+    p.add_argument("--study", default=THESIS.name,
+                   help=f"the study to run, one of: {', '.join(STUDIES)} (default: {THESIS.name})")
+    p.add_argument("--name", default=None,
+                   help="run set name (default: the study's name, e.g. thesis); a set is never redefined")
+    p.add_argument("--seeds", type=int, default=None, metavar="K",
+                   help=f"seeds per configuration, consecutive from the notebook's first_seed (0); "
+                        f"default: the study's ({THESIS.name}: {THESIS.defaults['seeds']}, the canonical study)")
+    p.add_argument("--particles", type=int, default=None, metavar="N",
+                   help="particles per run (default: the notebook's; thesis: 100)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="W",
+                   help="worker processes (default: the number of CPUs)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PARAM=VALUE",
+                   help="override a parameter of the configuration notebook (a Python literal, else text); "
+                        "repeatable, e.g. --set ellipse_threshold=0.3")
+    for key, owners in _grid_axes().items():
+        axis = owners[0][1]
+        if len({a.kind for _, a in owners}) > 1:
+            raise TypeError(f"the studies {', '.join(s for s, _ in owners)} read the axis {key!r} as different types")
+        defaults = [(s, ",".join(value_text(v) for v in a.values)) for s, a in owners]
+        default = defaults[0][1] if len(defaults) == 1 else "; ".join(f"{v} ({s})" for s, v in defaults)
+        p.add_argument(axis.flag, dest=f"axis_{key}", type=_list(axis.kind), default=None,
+                       metavar=f"{axis.prefix.upper()},...", help=f"{axis.label}, default {default}")
+    p.add_argument("--scheduler", default=None, metavar="local|tcp://HOST:PORT",
+                   help=f"'local' (a Dask LocalCluster) or tcp://HOST:PORT of a Dask scheduler; default: "
+                        f"${SCHEDULER_ENV} if set, else a local process pool")
+    p.add_argument("--allow-mixed", action="store_true",
+                   help="let the aggregate analyse run files of different parameters or code versions")
+    p.add_argument("--no-reports", action="store_true",
+                   help="only compute the run files; skip the report notebooks and HTML")
+    for name, step in _optional_reports().items():
+        p.add_argument(f"--{name}", dest=f"report_{name}", action="store_true", help=step.description)
+    p.add_argument("--root", default=".", metavar="DIR",
+                   help="folder holding data/ and reports/ (default: the current folder)")
+    p.add_argument("--notebook", default=None, metavar="PATH",
+                   help="configuration notebook to execute (default: the study's; thesis: "
+                        "notebooks/10_configuration.ipynb)")
+    p.set_defaults(func=_cmd_sweep)
+
+
+def _cmd_sweep(args) -> int:
+    from .sweep import run_sweep
+
+    study = get_study(args.study)
+    scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV) or None
+    if scheduler is not None and scheduler != "local" and not re.match(r"^(tcp|tls|inproc|ucx)://", scheduler):
+        raise ConfigError(f"scheduler: expected 'local' or tcp://HOST:PORT, got {scheduler!r}")
+    if args.workers < 1:
+        raise ConfigError(f"workers: must be >= 1, got {args.workers}")
+    plan = make_plan(study, name=args.name, root=args.root, seeds=args.seeds, particles=args.particles,
+                     overrides=parse_assignments(args.overrides), notebook=args.notebook,
+                     grid={key: getattr(args, f"axis_{key}") for key in _grid_axes()})
+    asked = [name for name in _optional_reports() if getattr(args, f"report_{name}")]
+    where = "a local process pool" if scheduler is None else (
+        "a Dask LocalCluster" if scheduler == "local" else f"the Dask scheduler {scheduler}")
+    shape = f"{len(plan.configurations)} configurations"
+    if "seeds" in plan.settings:
+        shape += f" x {plan.settings['seeds']} seeds"
+    if "particles" in plan.settings:
+        shape += f", {plan.settings['particles']} particles"
+    print(f"sweep {plan.name}: {shape}, on {where} with {args.workers} worker(s)", flush=True)
+    summary = run_sweep(plan, workers=args.workers, scheduler=scheduler, reports=not args.no_reports,
+                        allow_mixed=args.allow_mixed, optional_reports=asked)
+    for cid, error in summary.failed.items():
+        print(f"FAILED {cid}: {error}", file=sys.stderr)
+    print(summary.line(), flush=True)
+    if study.front_page in summary.pages:
+        print(f"reports: {summary.pages[study.front_page]}")
+    return summary.exit_code
+
+
+def _add_status(sub):
+    s = sub.add_parser("status", help="list each configuration of a run set: done, missing, failed or stale",
+                       description="done: its parquet file matches the set's parameters and the current code; "
+                                   "missing: not run yet; failed: the last attempt failed; stale: a parquet "
+                                   "file made with other parameters or another code version.")
+    s.add_argument("--name", default=None, help="run set (default: every set under ROOT/data/runs)")
+    s.add_argument("--root", default=".", metavar="DIR", help="folder holding data/ (default: the current folder)")
+    s.set_defaults(func=_cmd_status)
+
+
+def _cmd_status(args) -> int:
+    root = Path(args.root).resolve()
+    if args.name is not None:
+        names = [args.name]
+    else:
+        names = run_set_names(root)
+        if not names:
+            print(f"no run sets under {root / 'data' / 'runs'}")
+            return 0
+    for name in names:
+        table = status(load_plan(name, root))
+        counts = table["state"].value_counts()
+        print(f"{name}: {len(table)} configurations: "
+              + ", ".join(f"{int(counts.get(s, 0))} {s}" for s in STATES))
+        for row in table.itertuples(index=False):
+            print(f"  {row.config_id:<24} {row.state:<8} {row.detail}".rstrip())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fastslam-lite",
@@ -124,7 +268,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
     _add_tum(sub)
-    add_commands(sub)
+    _add_sweep(sub)
+    _add_status(sub)
     return parser
 
 

@@ -1,4 +1,9 @@
-"""Writing files so that a crash never leaves half a file under its real name."""
+"""Writing files so that a crash never leaves half a file under its real name.
+
+* :func:`atomic_target` - a temporary path beside the target, renamed onto it on success;
+* :func:`atomic_write_bytes`, :func:`atomic_write_text` - the same for a whole buffer, flushed to disk;
+* :func:`remove_leftovers` - delete the temporaries a killed process left behind.
+"""
 
 from __future__ import annotations
 
@@ -36,3 +41,17 @@ def atomic_write_bytes(path, data: bytes) -> Path:
             f.flush()
             os.fsync(f.fileno())
     return Path(path)
+
+
+def atomic_write_text(path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically, as UTF-8."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def remove_leftovers(*directories) -> None:
+    """Delete the temporaries (``.*.tmp*``, never a real name) that a killed writer left in ``directories``."""
+    for d in directories:
+        if Path(d).is_dir():
+            for p in Path(d).glob(".*.tmp*"):
+                with contextlib.suppress(OSError):
+                    p.unlink()

@@ -17,7 +17,7 @@ import papermill as pm
 import pytest
 from scipy import stats as st
 
-from fastslam_lite import experiment, metrics, stats, sweep
+from fastslam_lite import experiment, metrics, notebooks, stats, studies
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
@@ -60,8 +60,8 @@ def test_one_parameters_cell_of_commented_literals(path):
         assert "  # " in line, f"{path.name}: parameter line without a comment: {line!r}"
         # Papermill's own parser gives up on a line with a second '=' (e.g. in its comment).
         assert line.count("=") == 1, f"{path.name}: {line!r}"
-    # Plain literals only (sweep.notebook_parameters reads them without running anything) ...
-    params = sweep.notebook_parameters(path)
+    # Plain literals only (notebooks.notebook_parameters reads them without running anything) ...
+    params = notebooks.notebook_parameters(path)
     assert len(params) == len(lines)
     # ... and papermill sees the same names.
     assert list(pm.inspect_notebook(str(path))) == list(params)
@@ -79,10 +79,10 @@ def test_starts_with_a_title_and_defines_nothing(path):
 
 
 def test_configuration_defaults_are_a_valid_config():
-    params = sweep.notebook_parameters(NOTEBOOK_DIR / "10_configuration.ipynb")
-    config = sweep.config_from_parameters(params)
+    params = notebooks.notebook_parameters(NOTEBOOK_DIR / "10_configuration.ipynb")
+    config = studies.config_from_parameters(params)
     assert config.variants == experiment.VARIANTS
-    assert set(sweep.MANAGED_PARAMETERS) <= set(params)
+    assert set(studies.THESIS.managed_parameters) <= set(params)
 
 
 @pytest.fixture(scope="module")
@@ -112,8 +112,8 @@ def test_configuration_notebook_writes_its_run_file(executed):
         assert (df["environment"] == env).all() and (df["landmarks"] == 25).all()
         assert np.isfinite(df["position_error"]).all()
         # The notebook builds the same configuration as the sweep's validation does.
-        expected = sweep.config_from_parameters({**sweep.notebook_parameters(NOTEBOOK_DIR / "10_configuration.ipynb"),
-                                                 **params[env]})
+        expected = studies.config_from_parameters({**notebooks.notebook_parameters(NOTEBOOK_DIR / "10_configuration.ipynb"),
+                                                   **params[env]})
         assert meta["config"] == json.loads(json.dumps(expected.to_dict()))
         assert meta["code_hash"] == experiment.code_hash()
         # Two figures (error over time, maps) and the last-lap table of 2 seeds x 4 variants.

@@ -21,7 +21,7 @@ import nbformat
 import pandas as pd
 import pytest
 
-from fastslam_lite import cli, experiment, sweep
+from fastslam_lite import cli, experiment, notebooks, results, runsets, studies, sweep
 
 NAME = "tiny"
 GRID = {"environments": ["1", "2"], "landmarks": [25], "miss_rates": [0.5]}
@@ -32,8 +32,8 @@ IDS = ["e1-l25-p0.5", "e2-l25-p0.5"]
 FASTSLAM = str(Path(sys.executable).with_name("fastslam-lite"))
 
 
-def _plan(root, name=NAME, **kw):
-    return sweep.make_plan(name=name, root=root, **{**SETTINGS, **GRID, **kw})
+def _plan(root, name=NAME, **grid):
+    return runsets.make_plan(name=name, root=root, **SETTINGS, grid={**GRID, **grid})
 
 
 def _frames(root, name=NAME):
@@ -180,7 +180,7 @@ def test_dask_local_cluster_gives_the_same_data(tiny, tmp_path):
 
 def test_a_failing_notebook_is_kept_and_the_rest_completes(tiny, tmp_path, capsys):
     """A cell that raises for one configuration (after validation) fails that one only."""
-    nb = nbformat.read(sweep.CONFIGURATION_NOTEBOOK, as_version=4)
+    nb = nbformat.read(studies.THESIS.notebook, as_version=4)
     at = next(i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", []))
     nb.cells.insert(at + 1, nbformat.v4.new_code_cell(
         'if environment == "2":\n    raise RuntimeError("forced failure for the test")'))
@@ -217,7 +217,7 @@ def _fake_notebook_run(failures):
         calls.append(parameters["environment"])
         if len(calls) <= failures:
             raise RuntimeError("Kernel didn't respond in 120 seconds")
-        df = experiment.run_configuration(sweep.config_from_parameters(parameters))
+        df = experiment.run_configuration(studies.config_from_parameters(parameters))
         experiment.write_parquet(df, parameters["out"])
         nbformat.write(nbformat.v4.new_notebook(), output_path)
 
@@ -227,7 +227,7 @@ def _fake_notebook_run(failures):
 @pytest.mark.parametrize("failures, done", [(1, 1), (2, 0)])
 def test_kernel_start_failure_is_retried_once(tmp_path, monkeypatch, failures, done):
     fake, calls = _fake_notebook_run(failures)
-    monkeypatch.setattr(sweep, "_execute_notebook", fake)
+    monkeypatch.setattr(notebooks, "execute_notebook", fake)
     plan = _plan(tmp_path, environments=["1"])
     with cf.ThreadPoolExecutor(1) as ex:
         summary = sweep.run_sweep(plan, executor=ex, reports=False, progress=False, log=lambda *a: None)
@@ -235,7 +235,7 @@ def test_kernel_start_failure_is_retried_once(tmp_path, monkeypatch, failures, d
     assert summary.done == done and summary.exit_code == (0 if done else 1)
     if not done:
         assert "Kernel didn't respond" in summary.failed["e1-l25-p0.5"] and "after 2 attempts" in summary.failed["e1-l25-p0.5"]
-        assert sweep.configuration_state(plan, plan.configurations[0])[0] == "failed"
+        assert runsets.configuration_state(plan, plan.configurations[0])[0] == "failed"
 
 
 def _descendants(pid):
@@ -311,7 +311,7 @@ def test_sigkill_half_way_then_resume(tiny, tmp_path):
 def test_load_run_set_refuses_corrupt_mixed_and_duplicate_files(tiny, tmp_path):
     root, _, _ = tiny
     src = root / "data" / "runs" / NAME
-    good = sweep.load_run_set(src)
+    good = results.load_run_set(src)
     assert list(good.files["file"]) == [f"{c}.parquet" for c in IDS]
     assert len(good.headline) == 2 * 2 * 4  # configurations x seeds x variants
     # Mixed: a file made with other settings is named with the difference, unless allowed.
@@ -320,19 +320,19 @@ def test_load_run_set_refuses_corrupt_mixed_and_duplicate_files(tiny, tmp_path):
     df, meta = experiment.read_run(mixed / "e2-l25-p0.5.parquet")
     df.attrs["config"] = {**meta["config"], "particles": 7}
     experiment.write_parquet(df, mixed / "e2-l25-p0.5.parquet")
-    with pytest.raises(sweep.RunSetError, match=r"e2-l25-p0\.5\.parquet: particles = 7 \(vs 6\)"):
-        sweep.load_run_set(mixed)
-    assert len(sweep.load_run_set(mixed, allow_mixed=True).headline) == 16
+    with pytest.raises(results.RunSetError, match=r"e2-l25-p0\.5\.parquet: particles = 7 \(vs 6\)"):
+        results.load_run_set(mixed)
+    assert len(results.load_run_set(mixed, allow_mixed=True).headline) == 16
     # Corrupt: a truncated file is named, never dropped.
     corrupt = tmp_path / "corrupt"
     shutil.copytree(src, corrupt)
     data = (corrupt / "e1-l25-p0.5.parquet").read_bytes()
     (corrupt / "e1-l25-p0.5.parquet").write_bytes(data[: len(data) // 2])
-    with pytest.raises(sweep.RunSetError, match=r"cannot be read: e1-l25-p0\.5\.parquet"):
-        sweep.load_run_set(corrupt, allow_mixed=True)
+    with pytest.raises(results.RunSetError, match=r"cannot be read: e1-l25-p0\.5\.parquet"):
+        results.load_run_set(corrupt, allow_mixed=True)
     # Duplicate: the same runs in two files.
     dup = tmp_path / "dup"
     shutil.copytree(src, dup)
     shutil.copy(dup / "e1-l25-p0.5.parquet", dup / "copy.parquet")
-    with pytest.raises(sweep.RunSetError, match="hold the same runs"):
-        sweep.load_run_set(dup)
+    with pytest.raises(results.RunSetError, match="hold the same runs"):
+        results.load_run_set(dup)

@@ -1,0 +1,192 @@
+"""Notebooks as functions: their ``parameters`` cell, ``--set`` values, papermill execution, HTML.
+
+* :func:`parameters_cell`, :func:`notebook_parameters` - the one cell tagged ``parameters`` and its
+  ``name = literal`` defaults, read without running anything;
+* :func:`parse_value`, :func:`parse_assignments` - ``--set PARAM=VALUE`` items as Python values;
+* :func:`execute_notebook` - one papermill run in a ``python3`` kernel that talks over private Unix
+  sockets (:data:`KERNEL_NAME`, :data:`KERNEL_START_TIMEOUT`, :data:`KERNEL_ENV_DROP`);
+* :func:`execute_to` - the same, written atomically, with a cell's error returned rather than raised;
+* :func:`render_html` - executed notebooks to HTML beside them.
+
+Nothing here knows what a study or a run set is; the sweep's other rooms decide which notebook runs
+with which parameters.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+import tempfile
+from pathlib import Path
+
+from .experiment import ConfigError
+from .files import atomic_target, atomic_write_text
+
+KERNEL_NAME = "python3"
+#: Seconds papermill waits for a kernel to start.
+KERNEL_START_TIMEOUT = 120
+#: Environment variables that a kernel must not inherit from its worker process.  Dask's nanny
+#: sets ``MALLOC_TRIM_THRESHOLD_=65536`` for its workers (``distributed.nanny.pre-spawn-environ``);
+#: in a kernel it makes glibc hand every large temporary array back to the system at once, which
+#: slowed the filter by 60 % (4.6 s -> 7.3 s for one configuration of 10 seeds).
+KERNEL_ENV_DROP = ("MALLOC_TRIM_THRESHOLD_",)
+
+
+# --------------------------------------------------------------------------- the parameters cell
+
+
+def parameters_cell(nb):
+    """The one code cell tagged ``parameters`` of a notebook (``ValueError`` unless exactly one)."""
+    cells = [c for c in nb.cells if "parameters" in c.get("metadata", {}).get("tags", [])]
+    if len(cells) != 1:
+        raise ValueError(f"a notebook needs exactly one cell tagged 'parameters', found {len(cells)}")
+    return cells[0]
+
+
+def notebook_parameters(path) -> dict:
+    """Names and default values of a notebook's ``parameters`` cell, in order.
+
+    The cell may hold only ``name = literal`` lines (comments allowed); the defaults are read with
+    :func:`ast.literal_eval`, without running anything.
+
+    Raises
+    ------
+    ConfigError
+        For a notebook that cannot be read, or whose parameters cell is missing or not plain literals.
+    """
+    import nbformat
+
+    path = Path(path)
+    try:
+        nb = nbformat.read(path, as_version=4)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"notebook: cannot read {str(path)!r} ({e})") from None
+    try:
+        source = parameters_cell(nb).source
+    except ValueError as e:
+        raise ConfigError(f"notebook: {path.name}: {e}") from None
+    params = {}
+    for node in ast.parse(source).body:
+        target = node.targets[0] if isinstance(node, ast.Assign) and len(node.targets) == 1 else getattr(node, "target", None)
+        if not isinstance(target, ast.Name) or getattr(node, "value", None) is None:
+            raise ConfigError(f"notebook: {path.name}: the parameters cell may hold only `name = literal` "
+                              f"lines, found {ast.unparse(node)!r}")
+        try:
+            params[target.id] = ast.literal_eval(node.value)
+        except ValueError:
+            raise ConfigError(f"notebook: {path.name}: parameter {target.id} must be a plain literal, "
+                              f"got {ast.unparse(node.value)!r}") from None
+    return params
+
+
+def parse_value(text: str):
+    """A ``--set`` value: a Python literal (``0.3``, ``None``, ``['counter']``), else the text itself.
+
+    ``nan``, ``inf`` and ``-inf`` become floats (so that they can be refused by name).
+    """
+    text = text.strip()
+    if text.lower() in ("nan", "inf", "+inf", "-inf"):
+        return float(text)
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
+        return text
+
+
+def parse_assignments(items) -> dict:
+    """``['a=1', 'b=x']`` -> ``{'a': 1, 'b': 'x'}`` (:func:`parse_value`); malformed items are refused."""
+    out = {}
+    for item in items or ():
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name.isidentifier():
+            raise ConfigError(f"--set: expected PARAM=VALUE, got {item!r}")
+        if name in out:
+            raise ConfigError(f"--set {name}: given more than once")
+        out[name] = parse_value(text)
+    return out
+
+
+# --------------------------------------------------------------------------- execution
+
+
+def _kernel_manager_class(socket_dir):
+    """A kernel manager whose kernel talks over Unix sockets in ``socket_dir`` instead of TCP ports.
+
+    Parallel kernels then never race for ports, and no kernel warns about unencrypted TCP.  The
+    socket folder must be private to one kernel (jupyter_client numbers the sockets 1..5 within
+    it).  Falls back to TCP (the default manager) when the path is too long for a socket name.
+    """
+    from jupyter_client.manager import AsyncKernelManager
+    from traitlets import CaselessStrEnum, Unicode
+
+    prefix = str(Path(socket_dir) / "kernel")
+    if len(prefix) > 90:  # Linux allows 107 bytes in a socket name; the suffix is "-<n>"
+        return AsyncKernelManager
+
+    class IPCKernelManager(AsyncKernelManager):
+        transport = CaselessStrEnum(["tcp", "ipc"], default_value="ipc", config=True)
+        ip = Unicode(prefix, config=True)
+
+    return IPCKernelManager
+
+
+def execute_notebook(input_path, output_path, parameters: dict, cwd) -> None:
+    """Execute a notebook with papermill, its ``parameters`` injected, its kernel started in ``cwd``.
+
+    Raises
+    ------
+    papermill.exceptions.PapermillExecutionError
+        When a cell raises (the executed notebook, with the error, is at ``output_path``).
+    Exception
+        Anything else (a kernel that does not start or dies) as papermill raises it.
+    """
+    import papermill as pm
+
+    for name in KERNEL_ENV_DROP:  # the kernel inherits this process's environment
+        os.environ.pop(name, None)
+
+    with tempfile.TemporaryDirectory(prefix="fastslam-lite-kernel-") as sockets:
+        pm.execute_notebook(str(input_path), str(output_path), parameters=parameters, kernel_name=KERNEL_NAME,
+                            progress_bar=False, log_output=False, cwd=str(cwd), start_timeout=KERNEL_START_TIMEOUT,
+                            kernel_manager_class=_kernel_manager_class(sockets))
+
+
+def cell_error(e) -> str:
+    """A one-line description of a :class:`~papermill.exceptions.PapermillExecutionError`."""
+    return f"cell {e.exec_count}: {e.ename}: {e.evalue}"
+
+
+def execute_to(notebook, output, parameters: dict, cwd) -> str | None:
+    """Execute ``notebook`` on this machine into ``output``, written atomically.
+
+    Returns None on success, else the error of the cell that raised (the executed notebook is kept
+    with it).
+    """
+    from papermill.exceptions import PapermillExecutionError
+
+    error = None
+    with atomic_target(output, suffix=".ipynb") as tmp:
+        try:
+            execute_notebook(notebook, tmp, parameters, cwd)
+        except PapermillExecutionError as e:
+            error = cell_error(e)
+    return error
+
+
+def render_html(notebooks) -> list:
+    """Render executed notebooks to HTML beside them, in one batch, skipping those already current."""
+    from nbconvert import HTMLExporter
+
+    exporter = None
+    written = []
+    for nb_path in notebooks:
+        nb_path = Path(nb_path)
+        html = nb_path.with_suffix(".html")
+        if html.exists() and html.stat().st_mtime >= nb_path.stat().st_mtime:
+            continue
+        exporter = exporter or HTMLExporter()
+        body, _ = exporter.from_filename(str(nb_path))
+        atomic_write_text(html, body)
+        written.append(html)
+    return written
