@@ -131,10 +131,22 @@ def test_aggregate_notebook_writes_figure_and_tables(executed):
         assert (out / "figures" / name).stat().st_size > 1000
     for name in ("table1", "table1_by_miss_rate", "last_lap_error_means", "headline"):
         assert (out / "tables" / f"{name}.csv").is_file() and (out / "tables" / f"{name}.md").is_file()
-    assert len(_outputs(books["aggregate"], "image/png")) == 1
+    for name in ("forest.png", "forest.svg"):
+        assert (out / "figures" / name).stat().st_size > 1000
+    assert len(_outputs(books["aggregate"], "image/png")) == 2  # figure 4 and the forest plot
     assert not list(out.rglob(".*.tmp*")), "a temporary file was left behind"
     md = (out / "tables" / "table1.md").read_text()
     assert md.startswith("| pairing | method |") and "0.002" in md and "0.422" in md
+    assert stats.CLUSTER_PAIRING in md and "gm ratio [95 % CI]" in md
+    # Every p-value cell of the Markdown is the CSV's value written as stats.format_p writes it.
+    csv = pd.read_csv(out / "tables" / "table1.csv")
+    rows = [line.split(" | ") for line in md.splitlines()[2:]]
+    header = md.splitlines()[0].strip("| ").split(" | ")
+    for column, short in (("t_p", "p"), ("holm_p", "p Holm")):
+        cells = [r[header.index(short)].strip(" |") for r in rows]
+        assert cells == [stats.format_p(v) for v in csv[column]]
+    first = pd.read_csv(out / "tables" / "first_difference.csv")
+    assert set(first["variant"]) == {"original-nomiss", "counter", "ellipse"} and len(first) == 3 * 2 * 2
 
 
 def test_table1_equals_scipy_ttest_rel(executed):
