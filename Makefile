@@ -24,8 +24,9 @@ test: $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/fastslam-lite sweep --name $(NAME) --seeds $(SEEDS) --workers $(WORKERS) --sensitivity
 
+# JupyterLab refuses to start as root (a container's usual user) unless told --allow-root.
 lab: $(STAMP)
-	$(BIN)/jupyter lab notebooks/
+	$(BIN)/jupyter lab notebooks/$(if $(filter 0,$(shell id -u)), --allow-root)
 
 # Timings go to benchmarks/results.md (about 8 minutes; bench-study runs the whole study, minutes more).
 bench: $(STAMP)
