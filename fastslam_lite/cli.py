@@ -20,6 +20,7 @@ from .experiment import ALL_VARIANTS, MISS_MODELS, ConfigError, ExperimentConfig
 from .notebooks import parse_assignments
 from .runsets import STATES, load_plan, make_plan, run_set_names, status
 from .studies import STUDIES, THESIS, get_study, value_text
+from .sweep import run_sweep
 from .world import MapFormatError
 
 EXIT_USAGE = 2
@@ -201,8 +202,6 @@ def _add_sweep(sub):
 
 
 def _cmd_sweep(args) -> int:
-    from .sweep import run_sweep
-
     study = get_study(args.study)
     scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV) or None
     if scheduler is not None and scheduler != "local" and not re.match(r"^(tcp|tls|inproc|ucx)://", scheduler):

@@ -37,8 +37,8 @@ from . import experiment, notebooks
 from .executors import execute_configuration, make_task, open_executor
 from .experiment import ConfigError
 from .files import atomic_write_text, remove_leftovers
-# The aggregate notebook reads its run set as sweep.load_run_set and writes tables as sweep.write_table.
-from .results import load_run_set, write_table  # noqa: F401
+# notebooks/20_aggregate.ipynb reads its run set as sweep.load_run_set; results is its home.
+from .results import load_run_set  # noqa: F401
 from .runsets import SweepPlan, configuration_state, lock, store_result
 from .studies import ReportContext
 

@@ -137,6 +137,7 @@ REFUSED = [
     (["--name", "../escape"], "name"),
     (["--scheduler", "nonsense"], "scheduler"),
     (["--workers", "0"], "workers"),
+    (["--study", "nope"], "study"),
 ]
 
 
