@@ -45,6 +45,12 @@ class VehicleParams:
         Odometry speed noise standard deviation (m/s).
     sigma_steer : float
         Odometry steering noise standard deviation (rad), default 3 deg.
+    bailey_lap_end : bool
+        Reproduce Bailey & Nieto's lap end exactly (default False: the behaviour of every result
+        so far). Their controller returns without steering when its waypoint list runs out, so
+        on the step that reaches the first waypoint again the steering G is held (ours turns
+        towards the next waypoint at once, a transient of about 5 cm that decays within the
+        lap), and their loop moves the vehicle once more after the last lap's end (ours stops).
     """
 
     speed: float = 3.0
@@ -55,8 +61,11 @@ class VehicleParams:
     waypoint_tolerance: float = 1.0
     sigma_speed: float = 0.3
     sigma_steer: float = math.radians(3.0)
+    bailey_lap_end: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.bailey_lap_end, bool):
+            raise ValueError(f"bailey_lap_end: must be True or False, got {self.bailey_lap_end!r}")
         for name in ("speed", "wheelbase", "max_steer", "max_steer_rate", "dt", "waypoint_tolerance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -177,7 +186,10 @@ def simulate_truth(world: World, laps: int = 3, params: VehicleParams = VehicleP
     """Drive ``laps`` laps of the waypoint loop with the noise-free vehicle.
 
     The vehicle starts on waypoint 0 heading at waypoint 1.  A lap is complete when waypoint 0 is
-    reached again (within ``waypoint_tolerance``).
+    reached again (within ``waypoint_tolerance``). With ``params.bailey_lap_end`` the step that
+    completes a lap keeps the previous steering angle, and after the last lap one more step is
+    driven with it (Bailey & Nieto's ``compute_steering`` and main loop); the extra step belongs to
+    the last lap.
 
     Raises
     ------
@@ -197,23 +209,32 @@ def _simulate_truth_cached(wp_bytes, wp_shape, laps, params, max_steps):
         max_steps = int(10 * laps * loop / (params.speed * params.dt)) + 1000
     heading = math.atan2(wp[1, 1] - wp[0, 1], wp[1, 0] - wp[0, 0])
     pose = np.array([wp[0, 0], wp[0, 1], heading])
-    steer, target, lap = 0.0, 1, 1
+    steer, target, lap, finished = 0.0, 1, 1, False
     poses, controls, lap_index = [pose], [], [1]
     tol2 = params.waypoint_tolerance ** 2
     while True:
         # Bailey's order: advance the target when it is reached, then steer, then move.
         d2 = (wp[target, 0] - pose[0]) ** 2 + (wp[target, 1] - pose[1]) ** 2
+        hold = False
         if d2 < tol2:
             if target == 0:
-                if lap == laps:
+                if lap == laps and not params.bailey_lap_end:
                     break
-                lap += 1
+                # Bailey: the waypoint list ran out; compute_steering returns G unchanged.
+                hold = params.bailey_lap_end
+                if lap == laps:
+                    finished = True
+                else:
+                    lap += 1
             target = (target + 1) % w
-        steer = steer_towards(pose, steer, wp[target], params)
+        if not hold:
+            steer = steer_towards(pose, steer, wp[target], params)
         pose = motion_model(pose, params.speed, steer, params.dt, params.wheelbase)
         poses.append(pose)
         controls.append((params.speed, steer))
         lap_index.append(lap)
+        if finished:
+            break  # Bailey's loop tests its end condition after moving: one step past the lap end
         if len(controls) >= max_steps:
             raise RuntimeError(
                 f"the vehicle did not complete {laps} laps within {max_steps} control steps; "

@@ -145,3 +145,41 @@ def test_parameters_refuse_bad_values():
         SensorParams(every=0)
     with pytest.raises(ValueError, match="fov_half_angle"):
         SensorParams(fov_half_angle=4.0)
+
+
+def _circle():
+    th = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    return World(np.c_[20 * np.cos(th), 20 * np.sin(th)], np.zeros((0, 2)))
+
+
+def test_bailey_lap_end_holds_the_steering_and_drives_one_step_more():
+    world, params = _circle(), VehicleParams(bailey_lap_end=True)
+    ours, bailey = simulate_truth(world, laps=2), simulate_truth(world, laps=2, params=params)
+    k = int(np.argmax(ours.lap == 2))  # pose k, after control step k (row k - 1), is the first of lap 2
+    # Identical through lap 1, the lap boundary at the same step.
+    np.testing.assert_array_equal(bailey.poses[:k], ours.poses[:k])
+    np.testing.assert_array_equal(bailey.controls[: k - 1], ours.controls[: k - 1])
+    assert bailey.lap[k - 1] == 1 and bailey.lap[k] == 2
+    # The lap-end step keeps the previous steering angle; ours turns towards waypoint 1 at once.
+    assert bailey.controls[k - 1, 1] == bailey.controls[k - 2, 1]
+    assert ours.controls[k - 1, 1] != ours.controls[k - 2, 1]
+    # Every pose follows from the one before by the bicycle model with the recorded control.
+    step = motion_model(bailey.poses[:-1], bailey.controls[:, 0], bailey.controls[:, 1], params.dt, params.wheelbase)
+    np.testing.assert_allclose(bailey.poses[1:], step, rtol=0, atol=1e-12)
+    # The last lap: ours stops on reaching waypoint 0; Bailey's drives one more step, steering held.
+    tol = params.waypoint_tolerance
+    assert np.hypot(*(ours.poses[-1, :2] - world.waypoints[0])) < tol
+    assert np.hypot(*(ours.poses[-2, :2] - world.waypoints[0])) >= tol
+    assert np.hypot(*(bailey.poses[-2, :2] - world.waypoints[0])) < tol
+    assert np.hypot(*(bailey.poses[-3, :2] - world.waypoints[0])) >= tol
+    assert bailey.controls[-1, 1] == bailey.controls[-2, 1] and bailey.lap[-1] == 2
+    # The held step is a transient of centimetres that decays along the lap.
+    n = min(len(ours.poses), len(bailey.poses))
+    gap = np.hypot(*(bailey.poses[k:n, :2] - ours.poses[k:n, :2]).T)
+    assert 0 < gap.max() < 0.06 and gap[-100:].max() < 0.5 * gap.max()
+
+
+def test_bailey_lap_end_is_a_flag():
+    assert VehicleParams().bailey_lap_end is False  # the default keeps every result as it was
+    with pytest.raises(ValueError, match="bailey_lap_end"):
+        VehicleParams(bailey_lap_end=1)
