@@ -36,7 +36,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernel
-from .angles import circular_mean
 from .sensor import SensorParams
 from .vehicle import VehicleParams
 
@@ -74,85 +73,6 @@ class FilterParams:
             raise ValueError(f"resampler: unknown {self.resampler!r}; allowed: {', '.join(RESAMPLERS)}")
         if not (isinstance(self.resample_from_lap, int) and self.resample_from_lap >= 1):
             raise ValueError(f"resample_from_lap: must be an integer >= 1, got {self.resample_from_lap!r}")
-
-
-# --------------------------------------------------------------------------- weights and resampling
-
-
-def log_normalise(logw):
-    """Normalise log weights along the last axis with log-sum-exp; (..., N) -> (..., N)."""
-    # Shift first: subtracting the large maximum and the small log-sum separately keeps full precision.
-    shifted = logw - np.max(logw, axis=-1, keepdims=True)
-    return shifted - np.log(np.sum(np.exp(shifted), axis=-1, keepdims=True))
-
-
-def neff(logw):
-    """Effective sample size ``1 / sum w^2`` of normalised log weights; (..., N) -> (...), in [1, N]."""
-    return 1.0 / np.sum(np.exp(2.0 * logw), axis=-1)
-
-
-def stratified_resample(weights, uniforms):
-    """Stratified resampling: one uniform draw in each stratum ``[i/N, (i+1)/N)``.
-
-    Parameters
-    ----------
-    weights : (..., N) ndarray
-        Normalised weights.
-    uniforms : (..., N) ndarray
-        U(0, 1) draws.
-
-    Returns
-    -------
-    (..., N) int ndarray
-        Ancestor indices, sorted.
-    """
-    n = weights.shape[-1]
-    points = (np.arange(n) + uniforms) / n
-    return _inverse_cdf(weights, points)
-
-
-def systematic_resample(weights, uniform):
-    """Systematic resampling: ``points = (i + U) / N`` with one U(0, 1) draw ``uniform`` of shape (...)."""
-    n = weights.shape[-1]
-    points = (np.arange(n) + np.asarray(uniform)[..., None]) / n
-    return _inverse_cdf(weights, points)
-
-
-def _inverse_cdf(weights, points):
-    cdf = np.cumsum(weights, axis=-1)
-    flat_cdf = cdf.reshape(-1, cdf.shape[-1])
-    flat_pts = points.reshape(-1, points.shape[-1])
-    idx = np.empty(flat_pts.shape, dtype=np.intp)
-    for row in range(len(flat_cdf)):  # rows are runs (a handful), never particles
-        idx[row] = np.searchsorted(flat_cdf[row], flat_pts[row], side="right")
-    # Rounding can leave cdf[-1] a hair below 1.
-    return np.minimum(idx, weights.shape[-1] - 1).reshape(points.shape)
-
-
-def choose_ancestors(logw, n_eff, params: FilterParams, resample_rngs):
-    """Rows due for resampling (``Neff < neff_fraction * N``) and their ancestors.
-
-    Parameters
-    ----------
-    logw : (B, N) ndarray
-        Normalised log weights.
-    n_eff : (B,) ndarray
-    resample_rngs : sequence of B numpy.random.Generator
-        Row b's resampling stream: N uniforms (stratified) or one (systematic) per resampling.
-
-    Returns
-    -------
-    due : (D,) int ndarray
-    ancestors : (D, N) int ndarray
-    """
-    N = logw.shape[1]
-    due = np.flatnonzero(n_eff < params.neff_fraction * N)
-    if not len(due):
-        return due, np.empty((0, N), dtype=np.intp)
-    w = np.exp(logw[due])
-    if params.resampler == "stratified":
-        return due, stratified_resample(w, np.stack([resample_rngs[b].random(N) for b in due]))
-    return due, systematic_resample(w, np.array([resample_rngs[b].random() for b in due]))
 
 
 # --------------------------------------------------------------------------- the particle set
@@ -199,34 +119,6 @@ class ParticleSet:
     def map_size(self):
         """Landmarks per particle map, (B, N)."""
         return self.exists.sum(axis=2)
-
-
-def estimate(ps: ParticleSet):
-    """Highest-weight particle's pose and the weighted mean pose (circular mean heading), (B, 3) each."""
-    best = np.argmax(ps.logw, axis=1)
-    best_pose = ps.poses[np.arange(len(best)), best]
-    w = np.exp(ps.logw)
-    mean_xy = np.einsum("bn,bnk->bk", w, ps.poses[..., :2])
-    mean_pose = np.concatenate([mean_xy, circular_mean(ps.poses[..., 2], w, axis=1)[:, None]], axis=1)
-    return best, best_pose, mean_pose
-
-
-def map_rmse(ps: ParticleSet, best, truth_landmarks):
-    """RMSE of particle ``best[b]``'s landmark means against the truth, per row, (B,).
-
-    NaN for a row whose particle holds no landmark (the RMSE of nothing is undefined).
-    """
-    B = len(best)
-    if truth_landmarks is None:
-        return np.full(B, np.nan)
-    rows = np.arange(B)
-    held = ps.exists[rows, best]                                                # (B, M)
-    err = ps.means[rows, best] - truth_landmarks                                # (B, M, 2)
-    sq = (err * err).sum(axis=-1)
-    count = held.sum(axis=1)
-    rmse = np.sqrt((sq * held).sum(axis=1) / np.maximum(count, 1))
-    rmse[count == 0] = np.nan
-    return rmse
 
 
 # --------------------------------------------------------------------------- the run
@@ -311,22 +203,25 @@ def policy_arrays(policies, n_steps):
 def _noise_blocks(motion_rngs, n_particles, intervals):
     """Yield, per observation step, the prediction noise and the column its ``(2, N, K)`` block starts.
 
-    The noise of several steps is drawn in one call per group (at most ``NOISE_CHUNK`` normals):
-    consecutive ``standard_normal`` calls continue one stream, so the blocks are the very draws of
-    one ``rng.standard_normal((2, N, K))`` call per step.
+    The noise of several steps is drawn in one call per group (at most ``NOISE_CHUNK`` normals)
+    into one reused buffer: consecutive ``standard_normal`` calls continue one stream, so the blocks
+    are the very draws of one ``rng.standard_normal((2, N, K))`` call per step.
     """
     J = len(intervals)
+    per_step = 2 * n_particles * np.asarray(intervals, dtype=np.int64)
+    buffer = np.empty((len(motion_rngs), max(int(per_step.max(initial=0)), NOISE_CHUNK)))
     j = 0
     while j < J:
         end, size = j, 0
-        while end < J and (end == j or size + 2 * n_particles * intervals[end] <= NOISE_CHUNK):
-            size += 2 * n_particles * intervals[end]
+        while end < J and (end == j or size + per_step[end] <= NOISE_CHUNK):
+            size += per_step[end]
             end += 1
-        noise = np.stack([rng.standard_normal(size) for rng in motion_rngs])
+        for g, rng in enumerate(motion_rngs):
+            rng.standard_normal(out=buffer[g, :size])
         off = 0
         for k in range(j, end):
-            yield noise, off
-            off += 2 * n_particles * intervals[k]
+            yield buffer, off
+            off += per_step[k]
         j = end
 
 
@@ -374,7 +269,16 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     dx, dy, det, scale, bearing, logdet = (np.zeros((P, N)) for _ in range(6))
     log_scale = np.zeros((P, N))
     counts = np.zeros((B, kernel.N_COUNTS))
-    work = np.zeros(2 * max(int(intervals.max(initial=1)), 1))
+    work = np.zeros(max(2 * int(intervals.max(initial=1)), N, M))
+    shifted, w, w2 = np.zeros((B, N)), np.zeros((B, N)), np.zeros((B, N))
+    sums, n_eff, rmse = np.zeros(B), np.zeros(B), np.zeros(B)
+    best, best_pose, sin_cos = np.zeros(B, dtype=np.int64), np.zeros((B, 3)), np.zeros((B, 2))
+    uniforms, cdf, ancestors = np.zeros((B, N)), np.zeros(N), np.zeros(N, dtype=np.int64)
+    no_rows = np.zeros(0, dtype=np.int64)
+    trig = np.zeros((N, 2))
+    stratified = params.resampler == "stratified"
+    has_truth = truth_landmarks is not None
+    truth = np.ascontiguousarray(truth_landmarks, dtype=float) if has_truth else np.zeros((M, 2))
     map_size = np.zeros(B)
     pruned_ids = np.zeros((B, M), dtype=np.int64)
 
@@ -390,7 +294,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         n_pairs = kernel.predict_and_expect(
             ps.poses, odometry, group, done, K, noise, off, sigma_v, sigma_g, vehicle.dt, vehicle.wheelbase,
             ps.means, ps.covs, ps.exists, ps.anchor, ps.spread, detected[j], sensor.max_range, cos_fov,
-            half_disc, R, expect, cand, pair_row, pair_id, dx, dy, det, scale, counts, work)
+            half_disc, R, expect, cand, pair_row, pair_id, dx, dy, det, scale, counts, work, trig)
         done += K
         if n_pairs:
             # The numpy functions whose SIMD results the kernel's libm calls would not reproduce.
@@ -409,22 +313,34 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         rec["missed"][j] = counts[:, kernel.COUNT_MISSED] / N
         rec["pruned"][j] = counts[:, kernel.COUNT_PRUNED]
         rec["pruned_streak"][j] = counts[:, kernel.COUNT_PRUNED_STREAK]
-        ps.logw = log_normalise(ps.logw)
-        n_eff = neff(ps.logw)
+        # Log-sum-exp normalisation and Neff, the exponentials and logarithms taken by numpy.
+        kernel.shift_weights(ps.logw, shifted)
+        np.exp(shifted, out=w)
+        kernel.row_sums(w, sums)
+        np.log(sums, out=sums)
+        kernel.normalise_weights(shifted, sums, ps.logw, w2)
+        np.exp(w2, out=w2)
+        np.exp(ps.logw, out=w)
+        kernel.estimate(ps.poses, ps.logw, w, w2, ps.means, ps.exists, truth, has_truth, n_eff, best, best_pose,
+                        sin_cos, rmse, work)
         rec["neff"][j] = n_eff
-        best, best_pose, mean_pose = estimate(ps)
-        for col, name in enumerate(("x", "y", "heading")):
-            rec[f"{name}_est"][j] = best_pose[:, col]
-            rec[f"{name}_mean"][j] = mean_pose[:, col]
-        rec["map_rmse"][j] = map_rmse(ps, best, truth_landmarks)
+        rec["x_est"][j], rec["y_est"][j], rec["heading_est"][j] = best_pose.T
+        mean_xy = np.einsum("bn,bnk->bk", w, ps.poses[..., :2])
+        rec["x_mean"][j], rec["y_mean"][j] = mean_xy.T
+        rec["heading_mean"][j] = np.arctan2(sin_cos[:, 0], sin_cos[:, 1])
+        rec["map_rmse"][j] = rmse
         if inp.obs_lap[j] >= params.resample_from_lap:
-            due, ancestors = choose_ancestors(ps.logw, n_eff, params, resample_rngs)
-            ps.logw[due] = -math.log(N)
+            due = np.flatnonzero(n_eff < params.neff_fraction * N)
+            for i, b in enumerate(due):
+                if stratified:
+                    resample_rngs[b].random(out=uniforms[i])
+                else:
+                    uniforms[i, 0] = resample_rngs[b].random()
             rec["resampled"][j, due] = True
         else:
-            due, ancestors = np.empty(0, dtype=np.int64), np.empty((0, N), dtype=np.int64)
-        kernel.resample_and_count(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak,
-                                  due.astype(np.int64), ancestors.astype(np.int64), map_size)
+            due = no_rows
+        kernel.resample_and_count(ps.poses, ps.logw, w, ps.means, ps.covs, ps.exists, ps.seen, ps.missed,
+                                  ps.streak, due, uniforms, stratified, map_size, cdf, ancestors)
         rec["map_size"][j] = map_size
     return BatchResult(records=rec, pruned_ids=pruned_ids, final=ps, best=np.argmax(ps.logw, axis=1))
 

@@ -206,16 +206,20 @@ def in_view(dx, dy, cos_h, sin_h, max_range, cos_fov, half_disc):
 
 
 @njit(cache=True)
-def expect_row(poses, means, exists, anchor, spread, b, max_range, cos_fov, half_disc, expect, cand, counts):
+def expect_row(poses, means, exists, anchor, spread, b, max_range, cos_fov, half_disc, expect, cand, counts, trig):
     """Expected set of row ``b`` from its map before the update, tested exactly only on candidates.
 
     A landmark m is a candidate when ``|anchor_m - centre| - spread_m - radius <= max_range``
     (``centre`` the particles' mean position, ``radius`` their largest distance from it): by the
     triangle inequality no particle can expect any other.  Sets ``cand[b, m]`` and
     ``expect[b, n, m]`` (False off the candidates) and counts the expected entries and the map
-    entries tested exactly.
+    entries tested exactly.  ``trig`` (N, 2) is scratch for each particle's heading cosine and sine,
+    computed once per step rather than once per candidate.
     """
     N, M = exists.shape[1], exists.shape[2]
+    for n in range(N):
+        trig[n, 0] = math.cos(poses[b, n, 2])
+        trig[n, 1] = math.sin(poses[b, n, 2])
     cx, cy = poses[b, 0, 0], poses[b, 0, 1]
     for n in range(1, N):
         cx += poses[b, n, 0]
@@ -238,9 +242,8 @@ def expect_row(poses, means, exists, anchor, spread, b, max_range, cos_fov, half
             seen = False
             if exists[b, n, m]:
                 checks += 1
-                phi = poses[b, n, 2]
                 seen = in_view(means[b, n, m, 0] - poses[b, n, 0], means[b, n, m, 1] - poses[b, n, 1],
-                               math.cos(phi), math.sin(phi), max_range, cos_fov, half_disc)
+                               trig[n, 0], trig[n, 1], max_range, cos_fov, half_disc)
             expect[b, n, m] = seen
             expected += seen
     counts[b, COUNT_EXPECTED] = expected
@@ -277,7 +280,7 @@ def prior_geometry(poses, means, covs, exists, b, m, R, k, dx, dy, det, scale):
 @njit(cache=True)
 def predict_and_expect(poses, odometry, group, start, K, noise, off, sigma_v, sigma_g, dt, wheelbase,
                        means, covs, exists, anchor, spread, detected, max_range, cos_fov, half_disc, R,
-                       expect, cand, pair_row, pair_id, dx, dy, det, scale, counts, work):
+                       expect, cand, pair_row, pair_id, dx, dy, det, scale, counts, work, trig):
     """Phase 1 of an observation step for every row: prediction, expected set, prior geometry.
 
     Parameters
@@ -298,6 +301,8 @@ def predict_and_expect(poses, odometry, group, start, K, noise, off, sigma_v, si
     dx, dy, det, scale : (B M, N) ndarrays, written
         :func:`prior_geometry` of each pair.
     counts : (B, N_COUNTS) ndarray, written
+    work, trig : (2 K,), (N, 2) ndarrays
+        Scratch.
 
     Returns
     -------
@@ -309,7 +314,8 @@ def predict_and_expect(poses, odometry, group, start, K, noise, off, sigma_v, si
     n_pairs = 0
     for b in range(B):
         predict_row(poses, b, odometry, group[b], start, K, noise, off, sigma_v, sigma_g, dt, wheelbase, work)
-        expect_row(poses, means, exists, anchor, spread, b, max_range, cos_fov, half_disc, expect, cand, counts)
+        expect_row(poses, means, exists, anchor, spread, b, max_range, cos_fov, half_disc, expect, cand, counts,
+                   trig)
         for m in range(M):
             if detected[b, m]:
                 pair_row[n_pairs], pair_id[n_pairs] = b, m
@@ -487,7 +493,113 @@ def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, anch
         counts[b, COUNT_PRUNED_STREAK] = pruned_streak
 
 
-# --------------------------------------------------------------------------- phase 3
+# --------------------------------------------------------------------------- phase 3: weights and estimate
+#
+# Log-sum-exp normalisation ``logw <- logw - max - log sum exp(logw - max)`` and
+# ``Neff = 1 / sum w^2`` interleave with numpy's exp and log:
+#
+#   shift_weights -> np.exp -> row_sums -> np.log -> normalise_weights -> np.exp (w, w^2) -> estimate
+
+
+@njit(cache=True)
+def shift_weights(logw, shifted):
+    """``shifted = logw - max_n logw`` per row; subtracting the maximum first keeps full precision."""
+    B, N = logw.shape
+    for b in range(B):
+        top = logw[b, 0]
+        for n in range(1, N):
+            top = max(top, logw[b, n])
+        for n in range(N):
+            shifted[b, n] = logw[b, n] - top
+
+
+@njit(cache=True)
+def row_sums(values, sums):
+    """``sums[b] = sum_n values[b, n]`` in numpy's pairwise order."""
+    for b in range(values.shape[0]):
+        sums[b] = pairwise_sum(values[b], 0, values.shape[1])
+
+
+@njit(cache=True)
+def normalise_weights(shifted, log_sums, logw, twice):
+    """``logw = shifted - log sum exp(shifted)`` (``log_sums`` from numpy) and ``twice = 2 logw``."""
+    B, N = logw.shape
+    for b in range(B):
+        for n in range(N):
+            logw[b, n] = shifted[b, n] - log_sums[b]
+            twice[b, n] = 2.0 * logw[b, n]
+
+
+@njit(cache=True)
+def estimate(poses, logw, w, w2, means, exists, truth, has_truth, neff, best, best_pose, sin_cos, rmse, work):
+    """Per row: Neff, the highest-weight particle and its pose, the sums of the circular mean, and the
+    best particle's map RMSE.
+
+    With normalised weights ``w = exp(logw)`` and ``w2 = exp(2 logw)`` (from numpy)::
+
+        Neff     = 1 / sum_n w2_n
+        best     = argmax_n logw_n                          (the first on ties)
+        sin_cos  = (sum_n w_n sin phi_n, sum_n w_n cos phi_n)   (numpy takes their arctan2)
+        rmse     = sqrt(sum_{m held} |mu_m - m_true|^2 / #held)  (NaN for an empty map or no truth)
+
+    ``work`` is scratch of at least ``max(N, M)`` doubles.
+    """
+    B, N, M = exists.shape
+    for b in range(B):
+        neff[b] = 1.0 / pairwise_sum(w2[b], 0, N)
+        k = 0
+        for n in range(1, N):
+            if logw[b, n] > logw[b, k]:
+                k = n
+        best[b] = k
+        for i in range(3):
+            best_pose[b, i] = poses[b, k, i]
+        for n in range(N):
+            work[n] = w[b, n] * math.sin(poses[b, n, 2])
+        sin_cos[b, 0] = pairwise_sum(work, 0, N)
+        for n in range(N):
+            work[n] = w[b, n] * math.cos(poses[b, n, 2])
+        sin_cos[b, 1] = pairwise_sum(work, 0, N)
+        if not has_truth:
+            rmse[b] = np.nan
+            continue
+        held = 0
+        for m in range(M):
+            if exists[b, k, m]:
+                e0 = means[b, k, m, 0] - truth[m, 0]
+                e1 = means[b, k, m, 1] - truth[m, 1]
+                work[m] = e0 * e0 + e1 * e1
+                held += 1
+            else:
+                work[m] = 0.0
+        rmse[b] = math.sqrt(pairwise_sum(work, 0, M) / max(held, 1)) if held else np.nan
+
+
+# --------------------------------------------------------------------------- phase 4: resampling
+
+
+@njit(cache=True)
+def ancestors_from_weights(w, uniforms, stratified, cdf, out):
+    """Ancestor indices of one row by inverse-CDF resampling; sorted by construction.
+
+    Stratified: one point ``(i + u_i) / N`` in every stratum; systematic: ``(i + u_0) / N``.
+    ``out[i]`` is the number of CDF values ``<= point_i`` (numpy's ``searchsorted(side='right')``),
+    capped at ``N - 1`` because rounding can leave ``cdf[-1]`` a hair below 1.
+    """
+    N = w.shape[0]
+    cdf[0] = w[0]
+    for n in range(1, N):
+        cdf[n] = cdf[n - 1] + w[n]
+    for i in range(N):
+        point = (i + (uniforms[i] if stratified else uniforms[0])) / N
+        lo, hi = 0, N
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if cdf[mid] <= point:
+                lo = mid + 1
+            else:
+                hi = mid
+        out[i] = min(lo, N - 1)
 
 
 @njit(cache=True)
@@ -510,36 +622,46 @@ def copy_particle(poses, means, covs, exists, seen, missed, streak, b, dst, src)
 
 
 @njit(cache=True)
-def resample_and_count(poses, means, covs, exists, seen, missed, streak, due, ancestors, map_size):
-    """Replace the particles of each row ``due[i]`` by copies of ``ancestors[i]``; then the mean map
-    size of every row.
+def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak, due, uniforms, stratified,
+                       map_size, cdf, ancestors):
+    """Resample each row ``due[i]`` from its weights ``w`` with its ``uniforms[i]``; reset its weights
+    to 1/N; then the mean map size of every row.
 
-    Both resamplers return sorted ancestors, which allows the copy in place, touching only the
-    particles that change: first, in increasing n, every n with ``a[n] > n`` (its source lies
-    ahead and is still unwritten), then, in decreasing n, every n with ``a[n] < n``.  A source of the
-    second pass is never a destination of the first (``n > s`` and ``a[n] = s < a[s]`` would
-    contradict the order), and particles with ``a[n] = n`` stay where they are.
+    The ancestors are sorted, which allows the copy in place, touching only the particles that
+    change: first, in increasing n, every n with ``a[n] > n`` (its source lies ahead and is still
+    unwritten), then, in decreasing n, every n with ``a[n] < n``.  A source of the second pass is
+    never a destination of the first (``n > s`` and ``a[n] = s < a[s]`` would contradict the order),
+    and particles with ``a[n] = n`` stay where they are.
 
     Each particle owns its map, so a copy moves all M landmarks (Montemerlo's tree-structured maps
     would share them instead).  ``map_size`` (B,) is written with the landmarks per particle,
-    averaged over particles.
+    averaged over particles; ``cdf`` and ``ancestors`` are (N,) scratch.
     """
     B, N, M = exists.shape
     for i in range(len(due)):
         b = due[i]
-        a = ancestors[i]
-        for n in range(1, N):
-            if a[n] < a[n - 1]:
-                raise ValueError("resample_and_count: ancestors must be sorted")
+        ancestors_from_weights(w[b], uniforms[i], stratified, cdf, ancestors)
+        resample_row(poses, means, covs, exists, seen, missed, streak, b, ancestors)
         for n in range(N):
-            if a[n] > n:
-                copy_particle(poses, means, covs, exists, seen, missed, streak, b, n, a[n])
-        for n in range(N - 1, -1, -1):
-            if a[n] < n:
-                copy_particle(poses, means, covs, exists, seen, missed, streak, b, n, a[n])
+            logw[b, n] = -math.log(N)
     for b in range(B):
         total = 0
         for n in range(N):
             for m in range(M):
                 total += exists[b, n, m]
         map_size[b] = total / N
+
+
+@njit(cache=True)
+def resample_row(poses, means, covs, exists, seen, missed, streak, b, a):
+    """Particles of row b replaced in place by copies of their sorted ancestors ``a`` (N,)."""
+    N = a.shape[0]
+    for n in range(1, N):
+        if a[n] < a[n - 1]:
+            raise ValueError("resample_row: ancestors must be sorted")
+    for n in range(N):
+        if a[n] > n:
+            copy_particle(poses, means, covs, exists, seen, missed, streak, b, n, a[n])
+    for n in range(N - 1, -1, -1):
+        if a[n] < n:
+            copy_particle(poses, means, covs, exists, seen, missed, streak, b, n, a[n])

@@ -20,14 +20,121 @@ import math
 
 import numpy as np
 
-from .angles import wrap_angle
-from .filter import (BatchInput, BatchResult, FilterParams, ParticleSet, RECORD_FIELDS, choose_ancestors, estimate,
-                     log_normalise, map_rmse, neff)
+from .angles import circular_mean, wrap_angle
+from .filter import BatchInput, BatchResult, FilterParams, ParticleSet, RECORD_FIELDS
 from .negative import Counter, Ellipse, Original
 from .sensor import SensorParams, in_view_offsets
 from .vehicle import VehicleParams, propagate
 
 LOG_2PI = math.log(2.0 * math.pi)
+
+
+# --------------------------------------------------------------------------- weights and resampling
+
+
+def log_normalise(logw):
+    """Normalise log weights along the last axis with log-sum-exp; (..., N) -> (..., N)."""
+    # Shift first: subtracting the large maximum and the small log-sum separately keeps full precision.
+    shifted = logw - np.max(logw, axis=-1, keepdims=True)
+    return shifted - np.log(np.sum(np.exp(shifted), axis=-1, keepdims=True))
+
+
+def neff(logw):
+    """Effective sample size ``1 / sum w^2`` of normalised log weights; (..., N) -> (...), in [1, N]."""
+    return 1.0 / np.sum(np.exp(2.0 * logw), axis=-1)
+
+
+def stratified_resample(weights, uniforms):
+    """Stratified resampling: one uniform draw in each stratum ``[i/N, (i+1)/N)``.
+
+    Parameters
+    ----------
+    weights : (..., N) ndarray
+        Normalised weights.
+    uniforms : (..., N) ndarray
+        U(0, 1) draws.
+
+    Returns
+    -------
+    (..., N) int ndarray
+        Ancestor indices, sorted.
+    """
+    n = weights.shape[-1]
+    points = (np.arange(n) + uniforms) / n
+    return _inverse_cdf(weights, points)
+
+
+def systematic_resample(weights, uniform):
+    """Systematic resampling: ``points = (i + U) / N`` with one U(0, 1) draw ``uniform`` of shape (...)."""
+    n = weights.shape[-1]
+    points = (np.arange(n) + np.asarray(uniform)[..., None]) / n
+    return _inverse_cdf(weights, points)
+
+
+def _inverse_cdf(weights, points):
+    cdf = np.cumsum(weights, axis=-1)
+    flat_cdf = cdf.reshape(-1, cdf.shape[-1])
+    flat_pts = points.reshape(-1, points.shape[-1])
+    idx = np.empty(flat_pts.shape, dtype=np.intp)
+    for row in range(len(flat_cdf)):  # rows are runs (a handful), never particles
+        idx[row] = np.searchsorted(flat_cdf[row], flat_pts[row], side="right")
+    # Rounding can leave cdf[-1] a hair below 1.
+    return np.minimum(idx, weights.shape[-1] - 1).reshape(points.shape)
+
+
+def choose_ancestors(logw, n_eff, params: FilterParams, resample_rngs):
+    """Rows due for resampling (``Neff < neff_fraction * N``) and their ancestors.
+
+    Parameters
+    ----------
+    logw : (B, N) ndarray
+        Normalised log weights.
+    n_eff : (B,) ndarray
+    resample_rngs : sequence of B numpy.random.Generator
+        Row b's resampling stream: N uniforms (stratified) or one (systematic) per resampling.
+
+    Returns
+    -------
+    due : (D,) int ndarray
+    ancestors : (D, N) int ndarray
+    """
+    N = logw.shape[1]
+    due = np.flatnonzero(n_eff < params.neff_fraction * N)
+    if not len(due):
+        return due, np.empty((0, N), dtype=np.intp)
+    w = np.exp(logw[due])
+    if params.resampler == "stratified":
+        return due, stratified_resample(w, np.stack([resample_rngs[b].random(N) for b in due]))
+    return due, systematic_resample(w, np.array([resample_rngs[b].random() for b in due]))
+
+
+def estimate(ps: ParticleSet):
+    """Highest-weight particle's pose and the weighted mean pose (circular mean heading), (B, 3) each."""
+    best = np.argmax(ps.logw, axis=1)
+    best_pose = ps.poses[np.arange(len(best)), best]
+    w = np.exp(ps.logw)
+    mean_xy = np.einsum("bn,bnk->bk", w, ps.poses[..., :2])
+    mean_pose = np.concatenate([mean_xy, circular_mean(ps.poses[..., 2], w, axis=1)[:, None]], axis=1)
+    return best, best_pose, mean_pose
+
+
+def map_rmse(ps: ParticleSet, best, truth_landmarks):
+    """RMSE of particle ``best[b]``'s landmark means against the truth, per row, (B,).
+
+    NaN for a row whose particle holds no landmark (the RMSE of nothing is undefined).
+    """
+    B = len(best)
+    if truth_landmarks is None:
+        return np.full(B, np.nan)
+    rows = np.arange(B)
+    held = ps.exists[rows, best]                                                # (B, M)
+    err = ps.means[rows, best] - truth_landmarks                                # (B, M, 2)
+    sq = (err * err).sum(axis=-1)
+    count = held.sum(axis=1)
+    rmse = np.sqrt((sq * held).sum(axis=1) / np.maximum(count, 1))
+    rmse[count == 0] = np.nan
+    return rmse
+
 
 
 # --------------------------------------------------------------------------- policies

@@ -160,13 +160,13 @@ class _Recorder:
     def __init__(self, rng, log):
         self._rng, self._log = rng, log
 
-    def standard_normal(self, size):
-        self._log.append(("standard_normal", size))
-        return self._rng.standard_normal(size)
+    def standard_normal(self, size=None, out=None):
+        self._log.append(("standard_normal", size if out is None else out.size))
+        return self._rng.standard_normal(size, out=out)
 
-    def random(self, size=None):
-        self._log.append(("random", size))
-        return self._rng.random(size)
+    def random(self, size=None, out=None):
+        self._log.append(("random", size if out is None else out.size))
+        return self._rng.random(size, out=out)
 
 
 def test_no_random_draw_depends_on_the_map(monkeypatch):

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fastslam_lite.filter import ParticleSet, log_normalise, neff, stratified_resample, systematic_resample
-from fastslam_lite.reference import (ekf_update, expected_candidates, initialise_landmark, observation_step,
-                                     resample_rows)
+from fastslam_lite.filter import ParticleSet
+from fastslam_lite.reference import (ekf_update, expected_candidates, initialise_landmark, log_normalise, neff,
+                                     observation_step, resample_rows, stratified_resample, systematic_resample)
 from fastslam_lite.negative import Counter, Ellipse, Original, expected
 from fastslam_lite.sensor import SensorParams, jacobian_inverse, jacobian_landmark, observe
 

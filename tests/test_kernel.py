@@ -147,28 +147,46 @@ def test_in_place_resampling_equals_a_gather(seed):
     expected = {name: getattr(ps, name).copy() for name in ("poses", "means", "covs", "exists", "seen", "missed", "streak")}
     for name, arr in expected.items():
         arr[due] = arr[due[:, None], ancestors]
-    map_size = np.zeros(B)
-    kernel.resample_and_count(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak,
-                              due, ancestors, map_size)
+    for b, a in zip(due, ancestors):
+        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, b, a)
     for name, arr in expected.items():
         assert np.array_equal(getattr(ps, name), arr), name
-    assert np.array_equal(map_size, ps.exists.sum(axis=2).mean(axis=1))
     with pytest.raises(ValueError, match="sorted"):
-        kernel.resample_and_count(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak,
-                                  due[:1], ancestors[:1, ::-1].copy(), map_size)
+        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, 0,
+                            ancestors[0, ::-1].copy())
+
+
+@pytest.mark.parametrize("stratified", [True, False])
+def test_kernel_ancestors_are_numpys_inverse_cdf(stratified):
+    # Weights with zeros, ties and one dominant particle; the CDF may end a hair below 1.
+    rng = np.random.default_rng(3)
+    for N in (1, 2, 7, 100):
+        for w in (rng.dirichlet(np.ones(N)), rng.dirichlet(np.full(N, 0.05)), np.eye(N)[N // 2]):
+            u = rng.random(N)
+            want = (reference.stratified_resample(w, u) if stratified
+                    else reference.systematic_resample(w, u[0]))
+            got = np.zeros(N, dtype=np.int64)
+            kernel.ancestors_from_weights(w, u, stratified, np.zeros(N), got)
+            assert np.array_equal(got, want)
 
 
 def test_chunked_prediction_noise_is_the_per_step_stream():
+    # The kernel reads each step's (2, N, K) block out of a reused chunk buffer; the blocks must be
+    # the draws of one standard_normal((2, N, K)) call per step, whatever the chunk size.
     N, intervals = 3, np.array([8, 8, 5, 8, 1, 8])
-    blocks = list(flt._noise_blocks([np.random.default_rng(7)], N, intervals))
-    with mock.patch.object(flt, "NOISE_CHUNK", 2 * N * 9):
-        small = list(flt._noise_blocks([np.random.default_rng(7)], N, intervals))
     rng = np.random.default_rng(7)
-    for K, (noise, off), (noise_s, off_s) in zip(intervals, blocks, small):
-        want = rng.standard_normal((2, N, K)).ravel()
-        assert np.array_equal(noise[0, off:off + 2 * N * K], want)
-        assert np.array_equal(noise_s[0, off_s:off_s + 2 * N * K], want)
-    assert max(len(n[0]) for n, _ in small) < len(blocks[0][0][0])
+    per_step = [rng.standard_normal((2, N, K)).ravel() for K in intervals]
+    for chunk in (flt.NOISE_CHUNK, 2 * N * 9, 1):
+        with mock.patch.object(flt, "NOISE_CHUNK", chunk):
+            blocks = flt._noise_blocks([np.random.default_rng(7)], N, intervals)
+            offsets = []
+            for K, want, (noise, off) in zip(intervals, per_step, blocks):
+                assert np.array_equal(noise[0, off:off + 2 * N * K], want)
+                offsets.append(off)
+        if chunk == 1:  # one block per draw
+            assert offsets == [0] * len(intervals)
+        if chunk == flt.NOISE_CHUNK:  # all blocks in one draw
+            assert offsets == list(np.cumsum(2 * N * intervals) - 2 * N * intervals)
 
 
 @pytest.mark.slow

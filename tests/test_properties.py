@@ -19,8 +19,8 @@ from hypothesis import strategies as st
 from fastslam_lite import negative
 from fastslam_lite.angles import wrap_angle
 from fastslam_lite.experiment import ALL_VARIANTS, MISS_MODELS, ExperimentConfig, run_configuration
-from fastslam_lite.filter import RESAMPLERS, FilterParams, ParticleSet, log_normalise, neff
-from fastslam_lite.reference import initialise_landmark, observation_step, predict, resample_due
+from fastslam_lite.filter import RESAMPLERS, FilterParams, ParticleSet
+from fastslam_lite.reference import initialise_landmark, log_normalise, neff, observation_step, predict, resample_due
 from fastslam_lite.negative import Counter, Ellipse, Original
 from fastslam_lite.sensor import SensorParams, in_view, observe
 from fastslam_lite.vehicle import VehicleParams
