@@ -68,7 +68,7 @@ def _tiny_study(folder) -> studies.Study:
 
 def test_the_thesis_is_one_value_of_the_registry(tmp_path):
     thesis = studies.get_study("thesis")
-    assert thesis is studies.THESIS and studies.STUDIES == {"thesis": thesis}
+    assert thesis is studies.THESIS is studies.STUDIES["thesis"]
     assert [a.key for a in thesis.axes] == ["environments", "landmarks", "miss_rates"]
     assert thesis.managed_parameters == ("environment", "landmarks", "miss_rate", "out")
     assert [(s.name, s.page, s.optional) for s in thesis.reports] == [
@@ -77,7 +77,7 @@ def test_the_thesis_is_one_value_of_the_registry(tmp_path):
     assert plan.name == "thesis" and plan.settings["seeds"] == studies.CANONICAL_SEEDS
     assert [c.config_id for c in plan.configurations][:4] == ["e2-l25-p0.1", "e2-l25-p0.25", "e2-l25-p0.5", "e2-l50-p0.1"]
     assert len(plan.configurations) == 9
-    with pytest.raises(ConfigError, match="study: unknown study 'nope'; known studies: thesis"):
+    with pytest.raises(ConfigError, match="study: unknown study 'nope'; known studies: .*thesis"):
         studies.get_study("nope")
 
 
