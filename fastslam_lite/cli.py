@@ -4,7 +4,11 @@
 The ``sweep`` flags of the grid (``--environments``, ...) and of optional reports (``--sensitivity``)
 are those of the registered studies (:data:`fastslam_lite.studies.STUDIES`).
 
-Bad input is refused before any work with exit status 2 and a message that names the parameter.
+Bad input is refused before any work with exit status 2 and a message that names the parameter;
+an unknown flag shows the usage of its sub-command.  Ctrl-C ends a command with exit status 130
+and a message that says what the command leaves behind (only ``sweep`` resumes); output into a
+closed pipe (``fastslam-lite status | head``) ends it quietly with exit status 141, as SIGPIPE
+would.
 """
 
 from __future__ import annotations
@@ -24,6 +28,9 @@ from .sweep import run_sweep
 from .world import MapFormatError
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+#: 128 + SIGPIPE, what a shell reports for a command killed by writing into a closed pipe.
+EXIT_BROKEN_PIPE = 141
 
 
 def _csv_list(text):
@@ -61,7 +68,9 @@ def _add_run(sub):
     p.add_argument("--map", dest="map_path", default=None,
                    help="your own kind,x,y map CSV instead of --environment (default: none)")
     p.add_argument("--out", required=True, help="output file, ending in .parquet (required)")
-    p.set_defaults(func=_cmd_run)
+    p.set_defaults(func=_cmd_run, parser=p,
+                   interrupted="interrupted; run does not resume (it writes its file only once every "
+                               "run has finished): rerun the command to start again")
 
 
 def _cmd_run(args) -> int:
@@ -103,7 +112,7 @@ def _add_tum(sub):
     p.add_argument("--seed", type=int, default=0, help="seed to export")
     p.add_argument("--estimate", default="est", help="est: highest-weight particle; mean: weighted mean")
     p.add_argument("--out-dir", default=".", help="folder for the two .tum files")
-    p.set_defaults(func=_cmd_tum)
+    p.set_defaults(func=_cmd_tum, parser=p, interrupted="interrupted; rerun the command to export again")
 
 
 def _cmd_tum(args) -> int:
@@ -175,7 +184,9 @@ def _add_sweep(sub):
                    help="worker processes (default: the number of CPUs)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PARAM=VALUE",
                    help="override a parameter of the configuration notebook (a Python literal, else text); "
-                        "repeatable, e.g. --set ellipse_threshold=0.3")
+                        "repeatable, e.g. --set ellipse_threshold=0.05; not the grid's own parameters (thesis: "
+                        "environment, landmarks, miss_rate: use --environments, --landmarks, --miss-rates) "
+                        "nor out")
     for key, owners in _grid_axes().items():
         axis = owners[0][1]
         if len({a.kind for _, a in owners}) > 1:
@@ -198,7 +209,8 @@ def _add_sweep(sub):
     p.add_argument("--notebook", default=None, metavar="PATH",
                    help="configuration notebook to execute (default: the study's; thesis: "
                         "notebooks/10_configuration.ipynb)")
-    p.set_defaults(func=_cmd_sweep)
+    p.set_defaults(func=_cmd_sweep, parser=p,
+                   interrupted="interrupted; finished configurations are kept: rerun the same command to resume")
 
 
 def _cmd_sweep(args) -> int:
@@ -227,6 +239,8 @@ def _cmd_sweep(args) -> int:
     print(summary.line(), flush=True)
     if study.front_page in summary.pages:
         print(f"reports: {summary.pages[study.front_page]}")
+    if summary.index is not None:
+        print(f"every page of the set: {summary.index}")
     return summary.exit_code
 
 
@@ -237,7 +251,7 @@ def _add_status(sub):
                                    "file made with other parameters or another code version.")
     s.add_argument("--name", default=None, help="run set (default: every set under ROOT/data/runs)")
     s.add_argument("--root", default=".", metavar="DIR", help="folder holding data/ (default: the current folder)")
-    s.set_defaults(func=_cmd_status)
+    s.set_defaults(func=_cmd_status, parser=s, interrupted="interrupted")
 
 
 def _cmd_status(args) -> int:
@@ -272,17 +286,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None) -> int:
+def _run_command(argv) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # the top-level parser would show its own usage; the sub-command's is the useful one
+        args.parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     try:
         return args.func(args)
     except (ConfigError, MapFormatError) as e:
         print(f"fastslam-lite {args.command}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print(f"fastslam-lite {args.command}: interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
+        print(f"fastslam-lite {args.command}: {args.interrupted}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def main(argv=None) -> int:
+    """The ``fastslam-lite`` command; returns its exit status."""
+    try:
+        try:
+            return _run_command(argv)
+        finally:
+            # Flushed here, also after --help, so that a closed pipe raises inside this handler
+            # rather than as "Exception ignored" at interpreter exit.
+            sys.stdout.flush()
+    except BrokenPipeError:
+        # Nothing more can reach the reader; point stdout at /dev/null so that the interpreter's
+        # own final flush stays quiet too.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

@@ -1,15 +1,14 @@
-"""Notebooks as functions: their ``parameters`` cell, ``--set`` values, papermill execution, HTML.
+"""Notebooks as functions: their ``parameters`` cell, ``--set`` values, papermill execution.
 
 * :func:`parameters_cell`, :func:`notebook_parameters` - the one cell tagged ``parameters`` and its
   ``name = literal`` defaults, read without running anything;
 * :func:`parse_value`, :func:`parse_assignments` - ``--set PARAM=VALUE`` items as Python values;
 * :func:`execute_notebook` - one papermill run in a ``python3`` kernel that talks over private Unix
   sockets (:data:`KERNEL_NAME`, :data:`KERNEL_START_TIMEOUT`, :data:`KERNEL_ENV_DROP`);
-* :func:`execute_to` - the same, written atomically, with a cell's error returned rather than raised;
-* :func:`render_html` - executed notebooks to HTML beside them.
+* :func:`execute_to` - the same, written atomically, with a cell's error returned rather than raised.
 
 Nothing here knows what a study or a run set is; the sweep's other rooms decide which notebook runs
-with which parameters.
+with which parameters.  Executed notebooks become HTML pages in :mod:`fastslam_lite.pages`.
 """
 
 from __future__ import annotations
@@ -20,7 +19,7 @@ import tempfile
 from pathlib import Path
 
 from .experiment import ConfigError
-from .files import atomic_target, atomic_write_text
+from .files import atomic_target
 
 KERNEL_NAME = "python3"
 #: Seconds papermill waits for a kernel to start.
@@ -173,20 +172,3 @@ def execute_to(notebook, output, parameters: dict, cwd) -> str | None:
             error = cell_error(e)
     return error
 
-
-def render_html(notebooks) -> list:
-    """Render executed notebooks to HTML beside them, in one batch, skipping those already current."""
-    from nbconvert import HTMLExporter
-
-    exporter = None
-    written = []
-    for nb_path in notebooks:
-        nb_path = Path(nb_path)
-        html = nb_path.with_suffix(".html")
-        if html.exists() and html.stat().st_mtime >= nb_path.stat().st_mtime:
-            continue
-        exporter = exporter or HTMLExporter()
-        body, _ = exporter.from_filename(str(nb_path))
-        atomic_write_text(html, body)
-        written.append(html)
-    return written

@@ -8,7 +8,8 @@ root folder (default: the current directory)::
     data/runs/NAME/<config-id>.parquet     one run table per configuration (the "done" marker)
     data/runs/NAME/<config-id>.failed.json why a configuration failed (removed once it succeeds)
     reports/NAME/runs/<config-id>.ipynb    the executed configuration notebook (kept on failure)
-    reports/NAME/runs/<config-id>.html
+    reports/NAME/runs/<config-id>.html     its reader's page; <config-id>-code.html with the code
+    reports/NAME/index.html                every page, figure and table of the set
     reports/NAME/<page>.ipynb|html         the study's report steps, executed on the set
     reports/NAME/figures/*.png|svg, reports/NAME/tables/*.csv|md
 
@@ -26,6 +27,7 @@ else is recomputed.  Reading a finished set for analysis is :mod:`fastslam_lite.
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import itertools
 import json
@@ -41,7 +43,7 @@ from . import experiment
 from .experiment import ConfigError
 from .files import atomic_write_bytes, atomic_write_text
 from .notebooks import notebook_parameters
-from .studies import THESIS, Study, get_study
+from .studies import OUT_PARAMETER, THESIS, Study, get_study
 
 STATES = ("done", "missing", "failed", "stale")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -339,19 +341,59 @@ def lock(plan: SweepPlan):
         os.close(fd)
 
 
+def _replace_text(node, old: str, new: str):
+    """``node`` (JSON values) with ``old`` replaced by ``new`` in every string."""
+    if isinstance(node, str):
+        return node.replace(old, new)
+    if isinstance(node, list):
+        return [_replace_text(v, old, new) for v in node]
+    if isinstance(node, dict):
+        return {k: _replace_text(v, old, new) for k, v in node.items()}
+    return node
+
+
+def _as_stored(plan: SweepPlan, c: Configuration, notebook: bytes) -> bytes:
+    """The executed notebook as the set keeps it: the worker's temporary run file renamed.
+
+    A worker runs the notebook with ``out`` in its private temporary folder, which is gone once
+    the result is stored; papermill's injected-parameters cell and whatever the notebook printed
+    would show that folder on the pages.  Every mention of it becomes the run file's path relative
+    to the set's root, and the cell says so.  A notebook without that cell is kept as it is.
+    """
+    try:
+        nb = json.loads(notebook)
+        cell = next(x for x in nb["cells"] if "injected-parameters" in x.get("metadata", {}).get("tags", []))
+        source = "".join(cell["source"]) if isinstance(cell["source"], list) else cell["source"]
+        temporary = next(ast.literal_eval(node.value) for node in ast.parse(source).body
+                         if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", None) == OUT_PARAMETER)
+    except (ValueError, KeyError, StopIteration, SyntaxError, TypeError):
+        return notebook
+    if not isinstance(temporary, str) or not temporary:
+        return notebook
+    stored = Path(os.path.relpath(plan.parquet(c), plan.root)).as_posix()
+    nb = _replace_text(nb, temporary, stored)
+    cell = next(x for x in nb["cells"] if "injected-parameters" in x.get("metadata", {}).get("tags", []))
+    source = "".join(cell["source"]) if isinstance(cell["source"], list) else cell["source"]
+    cell["source"] = source.replace(f"{OUT_PARAMETER} = {json.dumps(stored)}",
+                                    f"{OUT_PARAMETER} = {json.dumps(stored)}  # as stored by the sweep; "
+                                    "the worker wrote it to a temporary folder", 1)
+    return (json.dumps(nb, indent=1, ensure_ascii=False) + "\n").encode("utf-8")
+
+
 def store_result(plan: SweepPlan, c: Configuration, res: dict) -> str | None:
     """Client side: write a worker's result atomically; return the error, or None on success.
 
     ``res`` is what :func:`fastslam_lite.executors.execute_configuration` returns.  The result is
     accepted only if its parquet file holds the configuration asked for and was made by this
-    code version.  The executed notebook is written first and the parquet file last, since the
-    parquet file is what marks the configuration done.
+    code version.  The executed notebook is written first (its temporary paths renamed,
+    :func:`_as_stored`) and the parquet file last, since the parquet file is what marks the
+    configuration done.
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     if res.get("notebook"):
-        atomic_write_bytes(plan.executed(c), res["notebook"])
+        atomic_write_bytes(plan.executed(c), _as_stored(plan, c, res["notebook"]))
     error = res.get("error")
     if res.get("ok"):
         try:

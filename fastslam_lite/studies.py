@@ -18,6 +18,7 @@ machinery take any study.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -72,7 +73,11 @@ class Axis:
 
 @dataclass(frozen=True)
 class ReportContext:
-    """What a report step's parameters may depend on: the run set, its folders, the sweep's options."""
+    """What a report step's parameters may depend on: the run set, its folders, the sweep's options.
+
+    The report notebook's kernel runs in ``root``; :meth:`relative` gives a folder as a path from
+    there, so that the parameters a page shows name no machine's absolute path.
+    """
 
     name: str
     root: Path
@@ -81,6 +86,10 @@ class ReportContext:
     settings: Mapping[str, Any]
     allow_mixed: bool
     workers: int
+
+    def relative(self, path) -> str:
+        """``path`` relative to ``root`` (the kernel's working folder), in POSIX form."""
+        return Path(os.path.relpath(Path(path), self.root)).as_posix()
 
 
 @dataclass(frozen=True)
@@ -95,7 +104,8 @@ class ReportStep:
     page : str
         File stem of the executed notebook and its HTML under ``reports/NAME/``.
     parameters : callable
-        :class:`ReportContext` -> the notebook's parameters.
+        :class:`ReportContext` -> the notebook's parameters; the kernel runs in the set's root
+        folder, so paths may be relative to it (:meth:`ReportContext.relative`).
     needs_every_configuration : bool
         Skipped while a configuration of the set has failed (an analysis of part of the grid would
         look like one of the whole).
@@ -245,17 +255,19 @@ def _thesis_stem(parameters: dict) -> str:
 
 
 def _environments_parameters(ctx: ReportContext) -> dict:
-    return {"out_dir": str(ctx.root / "data" / "environments"), "figures_dir": str(ctx.reports_dir / "figures")}
+    return {"out_dir": ctx.relative(ctx.root / "data" / "environments"),
+            "figures_dir": ctx.relative(ctx.reports_dir / "figures")}
 
 
 def _aggregate_parameters(ctx: ReportContext) -> dict:
     # The aggregate notebook takes the folders of all sets and finds this one by its name.
-    return {"run_set": ctx.name, "data_dir": str(ctx.data_dir.parent), "reports_dir": str(ctx.reports_dir.parent),
-            "allow_mixed": bool(ctx.allow_mixed)}
+    return {"run_set": ctx.name, "data_dir": ctx.relative(ctx.data_dir.parent),
+            "reports_dir": ctx.relative(ctx.reports_dir.parent), "allow_mixed": bool(ctx.allow_mixed)}
 
 
 def _sensitivity_parameters(ctx: ReportContext) -> dict:
-    return {"reports_dir": str(ctx.reports_dir), "workers": ctx.workers, "particles": ctx.settings["particles"]}
+    return {"reports_dir": ctx.relative(ctx.reports_dir), "workers": ctx.workers,
+            "particles": ctx.settings["particles"]}
 
 
 THESIS = Study(

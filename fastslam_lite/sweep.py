@@ -2,13 +2,15 @@
 
 * :func:`run_sweep` -> :class:`SweepSummary` - every configuration of a
   :class:`~fastslam_lite.runsets.SweepPlan` that is not done, one task each on an executor, each
-  result stored as it arrives; then the study's report notebooks and the HTML of every notebook.
+  result stored as it arrives; then the study's report notebooks, the HTML pages of every
+  notebook (a reader's page and one with the code, :mod:`~fastslam_lite.pages`) and the set's
+  ``index.html``.
 
 The other rooms: :mod:`~fastslam_lite.studies` (what a study is; the thesis's),
 :mod:`~fastslam_lite.runsets` (the plan, the set's files, configuration states, storing a result),
 :mod:`~fastslam_lite.executors` (process pool, Dask, the worker's task),
-:mod:`~fastslam_lite.notebooks` (parameters cells, papermill, HTML) and
-:mod:`~fastslam_lite.results` (reading a finished set, writing tables).
+:mod:`~fastslam_lite.notebooks` (parameters cells, papermill), :mod:`~fastslam_lite.pages` (HTML
+pages and the index) and :mod:`~fastslam_lite.results` (reading a finished set, writing tables).
 
 Reliability rules:
 
@@ -32,13 +34,12 @@ import json
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
-from . import experiment, notebooks
+from . import experiment, notebooks, pages
 from .executors import execute_configuration, make_task, open_executor
 from .experiment import ConfigError
 from .files import atomic_write_text, remove_leftovers
-# notebooks/20_aggregate.ipynb reads its run set as sweep.load_run_set; results is its home.
-from .results import load_run_set  # noqa: F401
 from .runsets import SweepPlan, configuration_state, lock, store_result
 from .studies import ReportContext
 
@@ -51,7 +52,7 @@ class SweepSummary:
 
     ``failed`` maps config ids and report step names to errors; ``seconds`` the phases (``sweep``,
     each report step, ``html``, ``total``) to wall seconds; ``pages`` each report step that
-    succeeded to its HTML page.
+    succeeded to its reader's page; ``index`` the set's ``index.html`` once written.
     """
 
     name: str
@@ -61,6 +62,7 @@ class SweepSummary:
     failed: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
     pages: dict = field(default_factory=dict)
+    index: Path | None = None
 
     @property
     def exit_code(self) -> int:
@@ -193,7 +195,8 @@ def _run_configurations(plan, todo, executor, client_retries, summary, progress,
 
 
 def _reports(plan, summary, context, asked, log):
-    """The study's report steps in order on this machine, then HTML for every executed notebook."""
+    """The study's report steps in order on this machine, then the pages of every executed
+    notebook and the set's index."""
     executed = [plan.executed(c) for c in plan.configurations if plan.executed(c).is_file()]
     failed = summary.failed.keys() & {c.config_id for c in plan.configurations}
     for step in plan.study.reports:
@@ -210,9 +213,11 @@ def _reports(plan, summary, context, asked, log):
             summary.failed[step.name] = error
             log(f"sweep {plan.name}: the {step.name} notebook failed: {error} (see {page})")
         else:
-            summary.pages[step.name] = page.with_suffix(".html")
+            summary.pages[step.name] = pages.reader_page(page)
         executed.append(page)
         summary.seconds[step.name] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    notebooks.render_html([p for p in executed if p.is_file()])
+    index = plan.reports_dir / "index.html"
+    pages.render_html([p for p in executed if p.is_file()], index=index)
+    summary.index = pages.write_index(plan)
     summary.seconds["html"] = time.perf_counter() - t0
