@@ -132,3 +132,62 @@ def test_every_option_help_shows_its_default(command, monkeypatch):
     if command == "run":
         args = parser.parse_args(["run", "--out", "x.parquet"])
         assert args.variants == ("original-nomiss", "original", "counter", "ellipse")
+
+
+# --------------------------------------------------------------------------- rough edges
+
+
+def test_ctrl_c_during_run_does_not_promise_a_resume(tmp_path, capsys, monkeypatch):
+    from fastslam_lite import cli, experiment
+
+    def interrupted(config):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(experiment, "run_configuration", interrupted)
+    assert main(BASE + ["--out", str(tmp_path / "r.parquet")]) == 130
+    err = capsys.readouterr().err
+    assert "fastslam-lite run: interrupted" in err and "does not resume" in err and "to resume" not in err
+    assert not list(tmp_path.iterdir())
+    # The sweep, which does resume, still says so.
+    monkeypatch.setattr(cli, "run_sweep", lambda *a, **k: interrupted(None))
+    assert main(["sweep", "--root", str(tmp_path), "--environments", "1", "--landmarks", "25",
+                 "--miss-rates", "0.5"]) == 130
+    assert "rerun the same command to resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args", [["status"], ["sweep", "--help"], ["run", "--help"]], ids=" ".join)
+def test_output_into_a_closed_pipe_ends_quietly(tmp_path, args):
+    """As in `fastslam-lite status | head`: the reader is gone before the command writes."""
+    exe = os.path.join(os.path.dirname(sys.executable), "fastslam-lite")
+    extra = ["--root", str(tmp_path)] if args == ["status"] else []
+    proc = subprocess.Popen([exe, *args, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # nobody reads: every write to stdout fails with EPIPE
+    err = proc.stderr.read().decode()
+    proc.stderr.close()
+    # 141 as for SIGPIPE; argparse itself drops a help text it cannot write whole, and exits with 0.
+    assert proc.wait(timeout=60) == (0 if "--help" in args else 141) or proc.returncode == 141, err
+    assert err == ""  # no BrokenPipeError traceback, no "Exception ignored"
+
+
+@pytest.mark.parametrize("command, args", [
+    ("run", ["--out", "x.parquet", "--partciles", "5"]),
+    ("sweep", ["--seedz", "2"]),
+    ("status", ["--nmae", "thesis"]),
+    ("tum", ["r.parquet", "--varaint", "ellipse"]),
+])
+def test_a_typo_in_a_flag_shows_the_sub_commands_usage(capsys, command, args):
+    with pytest.raises(SystemExit) as exit_:
+        main([command, *args])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert f"usage: fastslam-lite {command} " in err and "unrecognized arguments" in err
+    assert args[-2] in err or args[-1] in err
+
+
+def test_sweep_help_gives_an_example_that_changes_the_result():
+    from fastslam_lite.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices["sweep"]
+    text = " ".join(sub.format_help().split())
+    assert "--set ellipse_threshold=0.05" in text and "ellipse_threshold=0.3" not in text
+    assert "not the grid's own parameters" in text and "--miss-rates" in text
