@@ -1,8 +1,8 @@
-"""Scaling: filter time against the particle count N and against the map size M, with peak memory.
+"""Scaling of the compiled filter: time against the particle count N and against the map size M.
 
 * N = 100, 300, 1,000, 3,000, 10,000 (environment 1, 25 landmarks, one variant 'original', seed 0).
-* M = 25, 100, 300, 1,000 landmarks at N = 100, in two layouts built on environment 1 (its own 25
-  landmarks first, then M - 25 more, written as a map file):
+* M = 100, 300, 1,000 landmarks at N = 100, in two layouts built on environment 1 (its own 25
+  landmarks first, then M - 25 more, written as a map file); M = 25 is the N = 100 case above:
 
   - ``far``: the extra landmarks lie 100-400 m from the loop, never in view.  The filter's arrays
     (B, N, M) grow, the observations do not: the pure map-size effect.
@@ -10,11 +10,12 @@
     without the study's one-pass checks), so every particle's map holds them and the number of
     observations per step grows with M as well.
 
-Every case runs in its own process (its peak RSS is its own); cases of N <= 1,000 (and every map-size
-case) are repeated 5 times, N = 3,000 and 10,000 3 times (medians).  Cost in N is checked with a least-squares slope on log-log axes (1 = linear) and a fit
-``t = a + b N`` (a = fixed cost per run, b = marginal cost per particle).
+Every case runs on the compiled filter (3 repeats; 2 at N = 3,000 and 10,000) and, for the speed-up,
+once on the numpy filter, each repeat in its own process (its peak RSS is its own), all cases
+interleaved in rounds.  Cost in N is checked with a least-squares slope on log-log axes (1 = linear)
+and a fit ``t = a + b N`` (a = fixed cost per run, b = marginal cost per particle).
 
-    .venv/bin/python benchmarks/bench_scaling.py [--repeats 5] [--mid-repeats 3] [--large-repeats 3]
+    .venv/bin/python benchmarks/bench_scaling.py [--repeats 3] [--large-repeats 2] [--numpy-repeats 1]
 
 Writes the ``bench_scaling`` section of benchmarks/results.md.
 """
@@ -35,10 +36,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common as C  # noqa: E402
 
 PARTICLES = (100, 300, 1_000, 3_000, 10_000)
-MAP_SIZES = (25, 100, 300, 1_000)
+#: Map sizes beyond environment 1's own 25 landmarks (M = 25 is the N = 100 case).
+MAP_SIZES = (100, 300, 1_000)
 ENVIRONMENT = "1"
-BASE = {"miss_rate": 0.25, "seeds": [0], "variants": ["original"], "laps": 3, "noise": True}
-PHASE_KEYS = ("predict", "update", "expected-set", "resample", "other")
+BASE = {"miss_rate": 0.25, "seeds": [0], "variants": ["original"], "laps": 3}
+PHASE_KEYS = [k for k, _ in C.PHASE_COLUMNS[:5]]
 
 
 def along_path_landmarks(world, extra: int, seed: int = 0) -> np.ndarray:
@@ -73,9 +75,9 @@ def loglog_slope(x, y) -> float:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5, help="repeats of the N <= 1,000 and map-size cases (median)")
-    ap.add_argument("--mid-repeats", type=int, default=3, help="repeats of the N = 3,000 case")
-    ap.add_argument("--large-repeats", type=int, default=3, help="repeats of the N = 10,000 case")
+    ap.add_argument("--repeats", type=int, default=3, help="compiled repeats of N <= 1,000 and the map-size cases")
+    ap.add_argument("--large-repeats", type=int, default=2, help="compiled repeats of N = 3,000 and 10,000")
+    ap.add_argument("--numpy-repeats", type=int, default=1, help="numpy repeats of every case (the speed-up)")
     args = ap.parse_args(argv)
     info = C.machine_info()
 
@@ -84,10 +86,13 @@ def main(argv=None) -> int:
     base_world = make_world(ENVIRONMENT, 25)
     tmp = Path(tempfile.mkdtemp(prefix="fastslam-bench-maps-"))
     try:
-        n_cases = [{**BASE, "environment": ENVIRONMENT, "landmarks": 25, "particles": n,
-                    "repeats": args.repeats if n <= 1_000 else args.mid_repeats if n <= 3_000 else args.large_repeats}
-                   for n in PARTICLES]
-        m_specs, m_cases = [], []
+        cases = []
+        for n in PARTICLES:
+            # The wrappers' cost matters below N = 3,000: the split comes from an extra run there.
+            cases += C.engine_pair({**BASE, "environment": ENVIRONMENT, "landmarks": 25, "particles": n,
+                                    "repeats": args.repeats if n <= 1_000 else args.large_repeats,
+                                    "phases": "separate" if n <= 1_000 else "measured"}, args.numpy_repeats)
+        m_specs = []
         for layout in ("far", "along"):
             for m in MAP_SIZES:
                 extra = m - base_world.n_landmarks
@@ -96,16 +101,21 @@ def main(argv=None) -> int:
                 path = C.write_world(tmp / f"env1-{layout}-{m}.csv", base_world.waypoints,
                                      np.vstack([base_world.landmarks, add]))
                 m_specs.append(layout)
-                m_cases.append({**BASE, "map_path": str(path), "particles": 100, "repeats": args.repeats})
-        results = C.run_cases(n_cases + m_cases, log=print)
+                cases += C.engine_pair({**BASE, "map_path": str(path), "particles": 100, "repeats": args.repeats,
+                                        "phases": "separate"}, args.numpy_repeats)
+        results = [C.summarise(r) for r in C.run_cases(cases, log=print)]
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    rows = [C.compare(k, p) for k, p in zip(results[::2], results[1::2])]
+    for r in rows:
+        r["repeats_both"] = f"{r['repeats']} / {r['np_repeats']}"
 
     # ------------------------------------------------------------------ N
-    n_rows = [C.summarise(r) for r in results[:len(n_cases)]]
+    n_rows = rows[:len(PARTICLES)]
     ns = np.array([r["particles"] for r in n_rows], float)
     big = ns >= 1_000
     steps = n_rows[0]["steps"]
+    n_obs = steps // 8
     fits = {}
     for label, key in (("median wall", "filter_s"), ("min wall", "filter_min_s"), ("median CPU", "cpu_s")):
         ts = np.array([r[key] for r in n_rows])
@@ -118,135 +128,128 @@ def main(argv=None) -> int:
                     for k in PHASE_KEYS}
     for s in n_rows:
         print(f"N={s['particles']:>6}: {s['filter_s']:.3f} s, {s['us_per_pstep']:.3f} µs/particle-step, "
-              f"peak RSS {s['peak_rss_mib']:.0f} MiB", flush=True)
+              f"speed-up {s['speedup']:.1f}x, peak RSS {s['peak_rss_mib']:.0f} MiB", flush=True)
 
     # ------------------------------------------------------------------ M
     m_rows = []
-    for layout, res in zip(m_specs, results[len(n_cases):]):
-        s = C.summarise(res)
-        s["layout"] = layout
+    for layout, r in [(layout, n_rows[0]) for layout in ("far", "along")] + list(zip(m_specs, rows[len(PARTICLES):])):
+        s = {**r, "layout": layout}
         obs = s["observed"] * s["particles"]  # particle-observations (update or initialise)
-        s["update_per_obs_us"] = s["update_s"] / obs * 1e6 if obs else float("nan")
-        s["update_per_obs_min_us"] = s["update_min_s"] / obs * 1e6 if obs else float("nan")
-        s["obs_per_step"] = s["observed"] / (s["steps"] // 8)
-        s["resample_per_event_ms"] = (s["resample_s"] / s["resamplings"] * 1e3 if s["resamplings"]
-                                      else float("nan"))
-        s["resample_per_event_min_ms"] = (s["resample_min_s"] / s["resamplings"] * 1e3 if s["resamplings"]
-                                          else float("nan"))
+        for suffix in ("", "_min"):
+            s[f"update_per_obs{suffix}_us"] = s[f"update{suffix}_s"] / obs * 1e6 if obs else float("nan")
+            s[f"resample_per_event{suffix}_ms"] = (s[f"resample{suffix}_s"] / s["resamplings"] * 1e3
+                                                   if s["resamplings"] else float("nan"))
+        s["obs_per_step"] = s["observed"] / n_obs
         m_rows.append(s)
-        print(f"{layout:>5} M={s['landmarks']:>5}: {s['filter_s']:.3f} s, predict {s['predict_us']:.3f} µs/p-step, "
-              f"update {s['update_per_obs_us']:.3f} µs/particle-observation, "
+    m_rows.sort(key=lambda r: (r["layout"] != "far", r["landmarks"]))
+    for s in m_rows[1:]:
+        print(f"{s['layout']:>5} M={s['landmarks']:>5}: {s['filter_s']:.3f} s, speed-up {s['speedup']:.1f}x, "
               f"peak RSS {s['peak_rss_mib']:.0f} MiB", flush=True)
 
     # The statements below compare cases on their fastest repeat (see _common.summarise).
     def minkey(key):
         for suffix in ("_us", "_ms", "_s"):
-            if key.endswith(suffix) and key != "obs_per_step":
+            if key.endswith(suffix):
                 return key[: -len(suffix)] + "_min" + suffix
         return key
 
+    def of(layout):
+        return {r["landmarks"]: r for r in m_rows if r["layout"] == layout}
+
     def m_slope(layout, key):
-        key = minkey(key)
-        rows = [r for r in m_rows if r["layout"] == layout]
-        return loglog_slope([r["landmarks"] for r in rows], [r[key] for r in rows])
+        rows_ = of(layout).values()
+        return loglog_slope([r["landmarks"] for r in rows_], [r[minkey(key)] for r in rows_])
+
+    def ratio(layout, key):
+        rows_ = of(layout)
+        return rows_[MAP_SIZES[-1]][minkey(key)] / rows_[25][minkey(key)]
 
     def flat(r):
         """Words for a ratio of per-unit costs between M = 25 and M = 1,000 (within 25 %: noise here)."""
         return "does not depend on the map size" if 0.8 <= r <= 1.25 else (
             "grows with the map size" if r > 1.25 else "falls with the map size")
 
-    def ratio(layout, key):
-        key = minkey(key)
-        rows = {r["landmarks"]: r for r in m_rows if r["layout"] == layout}
-        return rows[MAP_SIZES[-1]][key] / rows[MAP_SIZES[0]][key]
-
     # ------------------------------------------------------------------ write
     out = ["## Scaling (`bench_scaling.py`)\n\n", C.machine_header(info), "\n"]
     out.append(f"### Time against N\n\nEnvironment {ENVIRONMENT}, 25 landmarks, miss rate 0.25, one variant "
-               f"(`original`), seed 0, 3 laps ({steps:,} control steps).  Median of {args.repeats} repeats for "
-               f"N <= 1,000, {args.mid_repeats} at N = 3,000, {args.large_repeats} at N = 10,000; every repeat in a "
-               "fresh process after an untimed 1-particle warm-up, all cases of this script interleaved in "
-               "rounds.  *CPU*: the filter's process CPU time.  Phase columns: µs per particle-step.\n\n")
+               f"(`original`), seed 0, 3 laps ({steps:,} control steps).  Compiled filter: median of {args.repeats} "
+               f"repeats for N <= 1,000, {args.large_repeats} at N = 3,000 and 10,000; numpy filter: "
+               f"{args.numpy_repeats} (*repeats* = compiled / numpy); every repeat in a fresh process after an untimed "
+               "kernel load and 1-particle warm-up, all cases of this script interleaved in rounds.  *CPU*: the "
+               "filter's process CPU time.  Phase columns (compiled): µs per particle-step, for N <= 1,000 from an "
+               "extra run with the timing wrappers.  *speed-up* = numpy / compiled filter s.\n\n")
     out.append(C.md_table(n_rows, [
-        ("particles", "N"), ("repeats", "repeats"), ("filter_s", "filter s"), ("filter_min_s", "min"),
+        ("particles", "N"), ("repeats_both", "repeats"), ("filter_s", "compiled s"), ("filter_min_s", "min"),
         ("filter_max_s", "max"), ("cpu_s", "CPU s"), ("us_per_pstep", "µs / particle-step"),
-        ("cpu_us_per_pstep", "CPU µs / particle-step"), ("predict_us", "predict"),
-        ("update_us", "update"), ("expected-set_us", "expected-set"), ("resample_us", "resample"),
-        ("other_us", "other"), ("noise_s", "noise draws s"), ("peak_rss_mib", "peak RSS MiB"),
+        ("cpu_us_per_pstep", "CPU µs / particle-step")] + [(f"{k}_us", h) for k, h in C.PHASE_COLUMNS] + [
+        ("np_filter_s", "numpy s"), ("speedup", "speed-up"), ("identical", "identical"),
+        ("peak_rss_mib", "peak RSS MiB"),
     ]))
     fw, fc = fits["median wall"], fits["median CPU"]
     out.append(
-        f"\n- log-log slope of filter time on N over N = 1,000-10,000: **{fw['slope_big']:.2f}** (median wall), "
-        f"{fits['min wall']['slope_big']:.2f} (min wall), {fc['slope_big']:.2f} (CPU); over N = 100-10,000: "
-        f"{fw['slope_all']:.2f} / {fits['min wall']['slope_all']:.2f} / {fc['slope_all']:.2f} (1 = proportional).  "
-        "Below 1 because of a fixed cost per run, not a sub-linear term: the cost is affine in N (next line) and "
-        "tends to proportional as N grows.\n"
-        f"- Fit `t = a + b N` over all five points (median wall): a = {fw['a']:.3f} s fixed per run (about "
-        f"{fw['a'] / (steps // 8) * 1e3:.2f} ms per observation step, the same for any N: Python and numpy call overhead), "
-        f"b = {fw['b'] * 1e3:.3f} ms per particle per run = {fw['b'] / steps * 1e6:.3f} µs per particle-step; "
-        f"R^2 = {fw['r2']:.4f}, largest relative residual {fw['resid'] * 100:.0f} %.  On CPU time: a = {fc['a']:.3f} s, "
-        f"{fc['b'] / steps * 1e6:.3f} µs per particle-step, R^2 = {fc['r2']:.4f}, largest residual "
-        f"{fc['resid'] * 100:.0f} %.\n"
+        f"\n- log-log slope of the compiled filter's time on N over N = 1,000-10,000: **{fw['slope_big']:.2f}** "
+        f"(median wall), {fits['min wall']['slope_big']:.2f} (min wall), {fc['slope_big']:.2f} (CPU); over "
+        f"N = 100-10,000: {fw['slope_all']:.2f} / {fits['min wall']['slope_all']:.2f} / {fc['slope_all']:.2f} "
+        "(1 = proportional).\n"
+        f"- Fit `t = a + b N` over all five points (median wall): a = {fw['a'] * 1e3:.1f} ms fixed per run (about "
+        f"{fw['a'] / n_obs * 1e6:.0f} µs per observation step, the same for any N), b = {fw['b'] * 1e3:.4f} ms per "
+        f"particle per run = {fw['b'] / steps * 1e6:.3f} µs per particle-step; R^2 = {fw['r2']:.4f}, largest relative "
+        f"residual {fw['resid'] * 100:.0f} %.  On CPU time: a = {fc['a'] * 1e3:.1f} ms, {fc['b'] / steps * 1e6:.3f} µs "
+        f"per particle-step, R^2 = {fc['r2']:.4f}, largest residual {fc['resid'] * 100:.0f} %.\n"
         "- Per-phase log-log slopes over N = 1,000-10,000: "
-        + ", ".join(f"{k} {v:.2f}" for k, v in phase_slopes.items()) + ".\n")
+        + ", ".join(f"{h} {phase_slopes[k]:.2f}" for k, h in C.PHASE_COLUMNS[:5]) + ".\n"
+        f"- Speed-up numpy / compiled: " + ", ".join(f"{r['speedup']:.1f}x at N = {r['particles']:,}" for r in n_rows)
+        + f"; identical tables in every case: {'yes' if all(r['identical'] for r in rows) else 'NO'}.\n")
 
     out.append(
         "\n### Time against map size\n\nN = 100, environment 1's path and its 25 landmarks plus M - 25 more "
-        f"(a map file), miss rate 0.25, `original`, seed 0, median of {args.repeats} repeats.  *far*: the extra "
-        "landmarks are 100-400 m away and never seen (pure size of the (B, N, M) arrays); *along*: they lie "
-        "along the path, so the particles' maps hold them and more are observed per step.  predict, "
-        "expected-set, resample, other: µs per particle-step; *update / obs*: µs per particle-observation "
-        "(`observe_landmarks` time / (observations x N)); *resample / event*: ms per resampling.\n\n")
+        f"(a map file; M = 25 is the N = 100 row above), miss rate 0.25, `original`, seed 0, compiled median of "
+        f"{args.repeats} repeats.  *far*: the extra landmarks are 100-400 m away and never seen (pure size of the "
+        "(B, N, M) arrays); *along*: they lie along the path, so the particles' maps hold them and more are "
+        "observed per step.  Phase columns: µs per particle-step; *update / obs*: update + misses/policies per "
+        "particle-observation (µs, its time / (observations x N)); *resample / event*: resample + map size per "
+        "resampling (ms; the kernel also counts the map sizes at every step).\n\n")
     out.append(C.md_table(m_rows, [
-        ("layout", "layout"), ("landmarks", "M"), ("filter_s", "filter s"), ("cpu_s", "CPU s"),
-        ("us_per_pstep", "µs / particle-step"),
-        ("predict_us", "predict"), ("update_us", "update"), ("update_per_obs_us", "update / obs"),
-        ("obs_per_step", "obs / step"), ("expected-set_us", "expected-set"), ("checks", "exact checks"),
-        ("resample_us", "resample"), ("resample_per_event_ms", "resample / event ms"), ("resamplings", "resamplings"),
-        ("other_us", "other"), ("peak_rss_mib", "peak RSS MiB"), ("estimate_mib", "estimate MiB"),
+        ("layout", "layout"), ("landmarks", "M"), ("filter_s", "compiled s"), ("cpu_s", "CPU s"),
+        ("us_per_pstep", "µs / particle-step")] + [(f"{k}_us", h) for k, h in C.PHASE_COLUMNS[:5]] + [
+        ("update_per_obs_us", "update / obs"), ("obs_per_step", "obs / step"), ("checks", "exact checks"),
+        ("resample_per_event_ms", "resample / event ms"), ("resamplings", "resamplings"),
+        ("np_filter_s", "numpy s"), ("speedup", "speed-up"), ("identical", "identical"),
+        ("peak_rss_mib", "peak RSS MiB"), ("estimate_mib", "estimate MiB"),
     ]))
-    out.append("\nThe same cases in seconds per run, \"other\" broken down as in `bench_filter.py`:\n\n")
-    out.append(C.md_table(m_rows, [
-        ("layout", "layout"), ("landmarks", "M"), ("filter_s", "total s"), ("filter_min_s", "min"),
-        ("filter_max_s", "max"), ("predict_s", "predict"), ("update_s", "update"),
-        ("expected-set_s", "expected-set"), ("resample_s", "resample"), ("other_s", "other"),
-        ("misses_s", "misses"), ("weights+estimate_s", "weights+estimate"), ("map-size record_s", "map-size record"),
-        ("remainder_s", "remainder"),
-    ]))
-    far = {r["landmarks"]: r for r in m_rows if r["layout"] == "far"}
-    lo, hi = far[MAP_SIZES[0]], far[MAP_SIZES[-1]]
+    out.append("\nThe same cases in seconds per run (compiled, timed run):\n\n")
+    out.append(C.md_table(m_rows, [("layout", "layout"), ("landmarks", "M"), ("split_total_s", "total s")]
+                          + [(f"{k}_s", h) for k, h in C.PHASE_COLUMNS]))
+    lo, hi = of("far")[25], of("far")[MAP_SIZES[-1]]
     out.append(
         "\nRatios and slopes below compare the cases' fastest repeats (other processes only add time, so "
         "minima are steadier than medians on this shared machine); the tables show medians.\n"
-        f"\n- **predict** {flat(ratio('far', 'predict_us'))} (far layout): {ratio('far', 'predict_us'):.2f}x from "
-        f"M = 25 to 1,000 (log-log slope {m_slope('far', 'predict_us'):.2f}); along the path "
-        f"{ratio('along', 'predict_us'):.2f}x (slope {m_slope('along', 'predict_us'):.2f}), although predict "
-        "touches only the poses.\n"
-        f"- **update** per particle-observation {flat(ratio('far', 'update_per_obs_us'))} (far layout): "
-        f"{ratio('far', 'update_per_obs_us'):.2f}x (far, slope "
-        f"{m_slope('far', 'update_per_obs_us'):.2f}) and {ratio('along', 'update_per_obs_us'):.2f}x (along, slope "
-        f"{m_slope('along', 'update_per_obs_us'):.2f}) from M = 25 to 1,000; per particle-step update grows "
-        f"{ratio('along', 'update_us'):.1f}x in the along layout because {ratio('along', 'obs_per_step'):.0f}x as "
-        "many landmarks are observed per step; per observation it gets cheaper there, since the fixed cost of "
-        "each call is shared by more observations.\n"
-        f"- **expected-set**: {ratio('far', 'expected-set_us'):.2f}x (far) / {ratio('along', 'expected-set_us'):.2f}x "
-        f"(along) from M = 25 to 1,000.  Never-seen landmarks are ruled out by the cheap bound: the exact checks "
-        f"{'stay at ' + format(lo['checks'], ',') if lo['checks'] == hi['checks'] else 'go from ' + format(lo['checks'], ',') + ' to ' + format(hi['checks'], ',')} in the far layout; in the along layout every landmark near "
-        "the path becomes a candidate, and the exact checks grow with the number of landmarks near the vehicle.\n"
-        f"- **resample** per resampling event: {ratio('far', 'resample_per_event_ms'):.1f}x (far, slope "
+        f"\n- **predict + expected set** per particle-step {flat(ratio('far', 'predict_us'))} (far layout): "
+        f"{ratio('far', 'predict_us'):.2f}x from M = 25 to 1,000 (log-log slope {m_slope('far', 'predict_us'):.2f}); "
+        f"along the path {ratio('along', 'predict_us'):.2f}x (slope {m_slope('along', 'predict_us'):.2f}), where "
+        "every landmark near the path becomes a candidate for the exact in-view test (exact checks "
+        f"{of('along')[25]['checks']:,} -> {of('along')[MAP_SIZES[-1]]['checks']:,}; far layout "
+        f"{lo['checks']:,} -> {hi['checks']:,}).\n"
+        f"- **update + misses/policies** per particle-observation {flat(ratio('far', 'update_per_obs_us'))} (far "
+        f"layout): {ratio('far', 'update_per_obs_us'):.2f}x (far, slope {m_slope('far', 'update_per_obs_us'):.2f}) and "
+        f"{ratio('along', 'update_per_obs_us'):.2f}x (along, slope {m_slope('along', 'update_per_obs_us'):.2f}) from "
+        f"M = 25 to 1,000; along the path {ratio('along', 'obs_per_step'):.0f}x as many landmarks are observed per "
+        "step.\n"
+        f"- **resample + map size** per resampling: {ratio('far', 'resample_per_event_ms'):.1f}x (far, slope "
         f"{m_slope('far', 'resample_per_event_ms'):.2f}) / {ratio('along', 'resample_per_event_ms'):.1f}x (along) "
-        "from M = 25 to 1,000: it copies every particle's whole (M-sized) map arrays, so it is the part that "
-        "grows with the map.\n"
-        f"- **other** (far layout): {lo['other_min_s']:.3f} s at M = 25, {hi['other_min_s']:.3f} s at M = 1,000; of it the "
-        f"per-step `map_size` record (a sum over the (B, N, M) existence array) {lo['map-size record_min_s']:.3f} -> "
-        f"{hi['map-size record_min_s']:.3f} s, misses {lo['misses_min_s']:.3f} -> {hi['misses_min_s']:.3f} s, weights+estimate "
-        f"{lo['weights+estimate_min_s']:.3f} -> {hi['weights+estimate_min_s']:.3f} s, remainder {lo['remainder_min_s']:.3f} -> "
-        f"{hi['remainder_min_s']:.3f} s.\n"
-        f"- Peak RSS: {lo['peak_rss_mib']:.0f} MiB at M = 25 and {hi['peak_rss_mib']:.0f} MiB at M = 1,000 (N = 100; "
-        f"the particle arrays themselves are about {hi['estimate_mib'] / 3:.0f} MiB there, the package's estimate "
-        f"with room for resampling {hi['estimate_mib']:.0f} MiB, so the growth is mostly the simulated measurements, "
-        f"arrays of observation steps x M); at N = 10,000 x 25 landmarks it is {n_rows[-1]['peak_rss_mib']:.0f} MiB.  "
-        f"{n_rows[0]['base_rss_mib']:.0f} MiB is the interpreter with numpy/pandas/scipy before any run.\n")
+        "from M = 25 to 1,000: it copies every resampled particle's whole (M-sized) map arrays and counts every "
+        "map's size at every step (B x N x M per step), so it is the part that grows with the map.\n"
+        f"- **weights + estimate** (far): {lo['weights_min_s'] * 1e3:.1f} -> {hi['weights_min_s'] * 1e3:.1f} ms per run "
+        f"(the best particle's map RMSE runs over M); **other**: {lo['other_min_s'] * 1e3:.1f} -> "
+        f"{hi['other_min_s'] * 1e3:.1f} ms (noise draws {lo['noise_min_s'] * 1e3:.1f} -> {hi['noise_min_s'] * 1e3:.1f}, "
+        f"numpy between kernels and Python {lo['between_min_s'] * 1e3:.1f} -> {hi['between_min_s'] * 1e3:.1f}).\n"
+        f"- Speed-up numpy / compiled at M = 1,000: {hi['speedup']:.1f}x (far), "
+        f"{of('along')[MAP_SIZES[-1]]['speedup']:.1f}x (along); at M = 25 {lo['speedup']:.1f}x.\n"
+        f"- Peak RSS (compiled): {lo['peak_rss_mib']:.0f} MiB at M = 25 and {hi['peak_rss_mib']:.0f} MiB at M = 1,000 "
+        f"(N = 100; the package's estimate with room for resampling is {hi['estimate_mib']:.0f} MiB there, so the "
+        f"growth is mostly the simulated measurements, arrays of observation steps x M); at N = 10,000 x 25 "
+        f"landmarks it is {n_rows[-1]['peak_rss_mib']:.0f} MiB.  {n_rows[0]['base_rss_mib']:.0f} MiB is the "
+        "interpreter with numpy/pandas/scipy/numba and the loaded kernels before any run.\n")
     C.write_section("bench_scaling", "".join(out))
     print(f"wrote {C.RESULTS}")
     return 0
