@@ -223,6 +223,8 @@ def _cmd_sweep(args) -> int:
     plan = make_plan(study, name=args.name, root=args.root, seeds=args.seeds, particles=args.particles,
                      overrides=parse_assignments(args.overrides), notebook=args.notebook,
                      grid={key: getattr(args, f"axis_{key}") for key in _grid_axes()})
+    if plan.notebook_changes:
+        print(f"fastslam-lite sweep: warning: {plan.notebook_note()}", file=sys.stderr, flush=True)
     asked = [name for name in _optional_reports() if getattr(args, f"report_{name}")]
     where = "a local process pool" if scheduler is None else (
         "a Dask LocalCluster" if scheduler == "local" else f"the Dask scheduler {scheduler}")

@@ -16,6 +16,9 @@ root folder (default: the current directory)::
 * :class:`Configuration`, :class:`SweepPlan` - one grid point, and a validated set with its paths;
 * :func:`make_plan` (from user input, everything validated, nothing written) and :func:`load_plan`
   (from ``sweep.json``); :func:`run_set_names`;
+* :func:`notebook_changes` - how a configuration notebook differs from its committed version (a
+  JupyterLab autosave of a tweak), which the plan carries, the command line warns about and every
+  refusal it could explain names (:meth:`SweepPlan.notebook_note`);
 * :func:`configuration_state`, :func:`status` - done, missing, failed or stale (:data:`STATES`);
 * :func:`store_result` - accept or refuse a worker's result and write it; :func:`lock` - one sweep
   per set at a time.
@@ -33,6 +36,8 @@ import itertools
 import json
 import os
 import re
+import subprocess
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,6 +85,8 @@ class SweepPlan:
     grid: dict
     configurations: list
     notebook: Path
+    #: :func:`notebook_changes` of ``notebook`` when planned (None: unknown, e.g. without git).
+    notebook_changes: tuple | None = ()
 
     @property
     def data_dir(self) -> Path:
@@ -110,7 +117,67 @@ class SweepPlan:
         """What ``sweep.json`` holds; ``study``, ``settings`` and ``grid`` define the set."""
         return {"name": self.name, "study": self.study.name, "settings": _jsonable(self.settings),
                 "grid": _jsonable(self.grid), "notebook": self.notebook.name,
+                "notebook_changes": None if self.notebook_changes is None else list(self.notebook_changes),
                 "package_version": experiment.__version__}
+
+    def notebook_note(self) -> str:
+        """A sentence naming the notebook and how it differs from its committed version, or ''."""
+        if not self.notebook_changes:
+            return ""
+        shown = _shown_path(self.notebook)
+        return (f"{shown} differs from its committed version (git HEAD): {'; '.join(self.notebook_changes)}. "
+                f"The sweep takes its defaults and code from the notebook as it is; restore it with "
+                f"`git checkout -- {shown}`, or tweak with --set NAME=VALUE or in a copy run with --notebook COPY")
+
+
+def _shown_path(path: Path) -> str:
+    """``path`` relative to the current folder when it is inside it, else as it is."""
+    rel = os.path.relpath(path)
+    return path.as_posix() if rel.startswith("..") else Path(rel).as_posix()
+
+
+def notebook_changes(notebook) -> tuple | None:
+    """How ``notebook`` differs from its version in git's ``HEAD``.
+
+    Returns
+    -------
+    tuple of str or None
+        One item per parameter whose default differs (``ellipse_threshold = 0.05 (committed:
+        0.5)``), was added or removed, and one if the source of any other code cell differs;
+        outputs, execution counts and markdown do not count.  Empty when the notebook is as
+        committed; None when that cannot be told: no git, not in a repository, not committed, or
+        a committed version that cannot be read.
+    """
+    import nbformat
+
+    notebook = Path(notebook).resolve()
+    try:
+        shown = subprocess.run(["git", "show", f"HEAD:./{notebook.name}"], cwd=notebook.parent,
+                               capture_output=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if shown.returncode != 0:
+        return None
+    with tempfile.TemporaryDirectory(prefix="fastslam-lite-committed-") as tmp:
+        committed_path = atomic_write_bytes(Path(tmp) / notebook.name, shown.stdout)
+        try:
+            committed, current = notebook_parameters(committed_path), notebook_parameters(notebook)
+            code = [nbformat.read(p, as_version=4) for p in (committed_path, notebook)]
+        except (ConfigError, ValueError):
+            return None
+    changes = []
+    for key in list(current) + [k for k in committed if k not in current]:
+        if key not in committed:
+            changes.append(f"{key} = {current[key]!r} (not in the committed version)")
+        elif key not in current:
+            changes.append(f"{key} removed (committed: {committed[key]!r})")
+        elif _jsonable(current[key]) != _jsonable(committed[key]) or type(current[key]) is not type(committed[key]):
+            changes.append(f"{key} = {current[key]!r} (committed: {committed[key]!r})")
+    sources = [[c.source for c in nb.cells if c.cell_type == "code" and "parameters" not in c.metadata.get("tags", [])]
+               for nb in code]
+    if sources[0] != sources[1]:
+        changes.append("its code cells differ")
+    return tuple(changes)
 
 
 def _configurations(study: Study, settings: dict, grid: dict) -> list:
@@ -189,6 +256,7 @@ def make_plan(study: Study = THESIS, name=None, root=".", seeds=None, particles=
     root = Path(root).resolve()
     notebook = Path(study.notebook if notebook is None else notebook).resolve()
     defaults = notebook_parameters(notebook)
+    changes = notebook_changes(notebook)
     managed = study.managed_parameters
     missing = [p for p in (*managed, *study.defaults) if p not in defaults]
     if missing:
@@ -224,7 +292,7 @@ def make_plan(study: Study = THESIS, name=None, root=".", seeds=None, particles=
     if study.check is not None:
         study.check([c.config for c in configurations])
     _check_writable_root(root)
-    plan = SweepPlan(name, root, study, settings, grid, configurations, notebook)
+    plan = SweepPlan(name, root, study, settings, grid, configurations, notebook, changes)
     _check_same_set(plan)
     return plan
 
@@ -249,9 +317,11 @@ def _check_same_set(plan: SweepPlan):
             if a.get(key, "<absent>") != b.get(key, "<absent>"):
                 diffs.append(f"{key} = {b.get(key, '<absent>')!r} (the set has {a.get(key, '<absent>')!r})")
     if diffs:
+        note = plan.notebook_note()
         raise ConfigError(f"name: the run set {plan.name!r} exists with other parameters: {'; '.join(diffs)}. "
                           f"A set is never redefined; choose a new --name (e.g. --name {plan.name}-2), "
-                          "or rerun with the set's own parameters to resume it")
+                          "or rerun with the set's own parameters to resume it"
+                          + (f". The other parameters may come from the notebook: {note}" if note else ""))
 
 
 def run_set_names(root=".") -> list:
@@ -403,7 +473,8 @@ def store_result(plan: SweepPlan, c: Configuration, res: dict) -> str | None:
         else:
             if _jsonable(meta.get("config")) != _jsonable(c.config.to_dict()):
                 error = ("the notebook ran another configuration than the sweep asked for: "
-                         f"{meta.get('config')} instead of {c.config.to_dict()}")
+                         f"{meta.get('config')} instead of {c.config.to_dict()}"
+                         + (f" ({plan.notebook_note()})" if plan.notebook_changes else ""))
             elif meta.get("code_hash") != experiment.code_hash():
                 error = (f"the kernel ran another version of fastslam_lite (code_hash {meta.get('code_hash')}) "
                          f"than this sweep (code_hash {experiment.code_hash()}): the package changed during "
