@@ -6,7 +6,7 @@
   ``tcp://HOST:PORT``; the command line also reads :data:`SCHEDULER_ENV`);
 * :func:`make_task`, :func:`execute_configuration` - the worker's task: one configuration notebook
   executed in a private temporary folder, its parquet bytes and executed notebook returned to the
-  client.
+  client; each worker process keeps one kernel for all its tasks (:func:`worker_kernel`).
 
 Workers need no filesystem shared with the client, only the same version of fastslam_lite and a
 ``python3`` Jupyter kernel (and a ``map_path`` file, if one is used, at the same path); the client
@@ -15,8 +15,10 @@ writes what they return (:func:`fastslam_lite.runsets.store_result`).
 
 from __future__ import annotations
 
+import atexit
 import concurrent.futures as cf
 import contextlib
+import functools
 import json
 import multiprocessing
 import os
@@ -75,6 +77,14 @@ def open_executor(workers: int = 2, scheduler: str | None = None, retries: int =
             cluster.close()
 
 
+@functools.lru_cache(maxsize=1)
+def worker_kernel() -> notebooks.KernelSession:
+    """This worker process's kernel, started at its first task and stopped when the process exits."""
+    session = notebooks.KernelSession()
+    atexit.register(session.shutdown)
+    return session
+
+
 def make_task(config_id: str, notebook_text: str, parameters: dict, cwd) -> dict:
     """The task of one configuration for :func:`execute_configuration`.
 
@@ -114,7 +124,7 @@ def execute_configuration(task: dict) -> dict:
         cwd = task.get("cwd") if task.get("cwd") and os.path.isdir(task["cwd"]) else tmp
         result = {"config_id": cid, "ok": False, "parquet": None, "notebook": None, "error": None}
         try:
-            notebooks.execute_notebook(nb_in, nb_out, {**task["parameters"], OUT_PARAMETER: str(out)}, cwd)
+            worker_kernel().execute(nb_in, nb_out, {**task["parameters"], OUT_PARAMETER: str(out)}, cwd)
         except PapermillExecutionError as e:
             result["error"] = notebooks.cell_error(e)
         else:

@@ -5,6 +5,8 @@
 * :func:`parse_value`, :func:`parse_assignments` - ``--set PARAM=VALUE`` items as Python values;
 * :func:`execute_notebook` - one papermill run in a ``python3`` kernel that talks over private Unix
   sockets (:data:`KERNEL_NAME`, :data:`KERNEL_START_TIMEOUT`, :data:`KERNEL_ENV_DROP`);
+* :class:`KernelSession` - the same in one kernel kept alive and reset between notebooks (a sweep
+  worker's: no kernel start and no imports per configuration);
 * :func:`execute_to` - the same, written atomically, with a cell's error returned rather than raised.
 
 Nothing here knows what a study or a run set is; the sweep's other rooms decide which notebook runs
@@ -14,6 +16,7 @@ with which parameters.  Executed notebooks become HTML pages in :mod:`fastslam_l
 from __future__ import annotations
 
 import ast
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -149,6 +152,109 @@ def execute_notebook(input_path, output_path, parameters: dict, cwd) -> None:
         pm.execute_notebook(str(input_path), str(output_path), parameters=parameters, kernel_name=KERNEL_NAME,
                             progress_bar=False, log_output=False, cwd=str(cwd), start_timeout=KERNEL_START_TIMEOUT,
                             kernel_manager_class=_kernel_manager_class(sockets))
+
+
+class KernelSession:
+    """One Jupyter kernel kept alive for many notebook executions: a sweep worker's kernel.
+
+    Starting a kernel and importing the package (pandas, matplotlib, numba and the cached filter
+    kernels) costs about 2.5 s, more than the filter itself takes for a configuration.  A worker
+    therefore keeps one kernel and, before each notebook, resets it to a fresh state: the user
+    namespace is cleared (``%reset -f``), figures are closed and the working folder is set, so a
+    notebook sees no variable of the previous one.  What survives is what should: imported modules,
+    compiled numba code and the read-only caches of the package (the true path of a layout).
+    Results cannot differ from a fresh kernel's, since every number is a function of the notebook's
+    parameters alone (seeded streams); the tests compare both.
+
+    A kernel that died is replaced by a new one at the next :meth:`execute`.
+    """
+
+    RESET = ("get_ipython().run_line_magic('reset', '-f')\n"
+             "import os as _os, sys as _sys\n"
+             "if 'matplotlib.pyplot' in _sys.modules: _sys.modules['matplotlib.pyplot'].close('all')\n"
+             "_os.chdir({cwd!r})\n"
+             "del _os, _sys\n")
+
+    def __init__(self):
+        self._km = None
+        self._sockets = None
+
+    def _kernel(self, cwd):
+        from jupyter_client.manager import KernelManager
+
+        if self._km is not None and self._km.is_alive():
+            return self._km
+        self.shutdown()
+        for name in KERNEL_ENV_DROP:
+            os.environ.pop(name, None)
+        self._sockets = tempfile.TemporaryDirectory(prefix="fastslam-lite-kernel-")
+        prefix = str(Path(self._sockets.name) / "kernel")
+        # Unix sockets as in execute_notebook; TCP when the path is too long for a socket name.
+        traits = {"transport": "ipc", "ip": prefix} if len(prefix) <= 90 else {}
+        km = KernelManager(kernel_name=KERNEL_NAME, **traits)
+        km.start_kernel(cwd=str(cwd))
+        self._km = km
+        return km
+
+    def execute(self, input_path, output_path, parameters: dict, cwd) -> None:
+        """:func:`execute_notebook` in this session's kernel, reset first; same errors."""
+        import papermill as pm
+
+        km = self._kernel(cwd)
+        kc = km.client()
+        kc.start_channels()
+        try:
+            kc.wait_for_ready(timeout=KERNEL_START_TIMEOUT)
+            reply = kc.execute_interactive(self.RESET.format(cwd=str(cwd)), store_history=False, timeout=60,
+                                           output_hook=lambda msg: None)
+            if reply["content"]["status"] != "ok":
+                raise RuntimeError(f"resetting the worker's kernel failed: {reply['content'].get('evalue')}")
+        finally:
+            kc.stop_channels()
+        pm.execute_notebook(str(input_path), str(output_path), parameters=parameters, kernel_name=KERNEL_NAME,
+                            progress_bar=False, log_output=False, start_timeout=KERNEL_START_TIMEOUT,
+                            engine_name=_reused_kernel_engine(), km=km)
+
+    def shutdown(self):
+        """Stop the kernel (if any) and remove its socket folder."""
+        if self._km is not None:
+            with contextlib.suppress(Exception):
+                self._km.shutdown_kernel(now=True)
+            self._km = None
+        if self._sockets is not None:
+            self._sockets.cleanup()
+            self._sockets = None
+
+
+def _reused_kernel_engine() -> str:
+    """Register (once) and name papermill's engine for a kernel the caller owns.
+
+    papermill's default engine hands a given kernel manager to its notebook client, which then
+    leaves the kernel running (it does not own it) but also leaves its own client's channels open;
+    this engine closes them after each notebook.
+    """
+    from papermill.clientwrap import PapermillNotebookClient
+    from papermill.engines import NBClientEngine, papermill_engines
+
+    name = "fastslam_lite_reused_kernel"
+    if name in papermill_engines._engines:
+        return name
+
+    class ReusedKernelEngine(NBClientEngine):
+        @classmethod
+        def execute_managed_notebook(cls, nb_man, kernel_name, log_output=False, stdout_file=None,
+                                     stderr_file=None, start_timeout=60, execution_timeout=None, km=None, **kwargs):
+            client = PapermillNotebookClient(nb_man, km=km, kernel_name=kernel_name, timeout=execution_timeout,
+                                             startup_timeout=start_timeout, log_output=log_output,
+                                             stdout_file=stdout_file, stderr_file=stderr_file)
+            try:
+                return client.execute()
+            finally:
+                if client.kc is not None:
+                    client.kc.stop_channels()
+
+    papermill_engines.register(name, ReusedKernelEngine)
+    return name
 
 
 def cell_error(e) -> str:

@@ -38,6 +38,7 @@ from pathlib import Path
 
 from . import experiment, notebooks, pages
 from .executors import execute_configuration, make_task, open_executor
+from .filter import warm_up
 from .experiment import ConfigError
 from .files import atomic_write_text, remove_leftovers
 from .runsets import SweepPlan, configuration_state, lock, store_result
@@ -131,6 +132,11 @@ def run_sweep(plan: SweepPlan, workers: int = 2, scheduler: str | None = None, e
             log(f"sweep {plan.name}: {summary.skipped} of {len(plan.configurations)} configurations are done "
                 "already (same parameters and code version); skipping them")
         if todo:
+            # Compile the filter kernels here, once, so that the workers only load them from numba's
+            # cache instead of compiling them side by side.
+            seconds = warm_up()
+            if seconds > 2.0:
+                log(f"sweep {plan.name}: compiled the filter kernels in {seconds:.0f} s (cached for later runs)")
             if executor is not None:
                 _run_configurations(plan, todo, executor, retries, summary, progress)
             else:

@@ -21,7 +21,7 @@ import nbformat
 import pandas as pd
 import pytest
 
-from fastslam_lite import cli, experiment, notebooks, results, runsets, studies, sweep
+from fastslam_lite import cli, executors, experiment, notebooks, results, runsets, studies, sweep
 
 NAME = "tiny"
 GRID = {"environments": ["1", "2"], "landmarks": [25], "miss_rates": [0.5]}
@@ -228,7 +228,7 @@ def _fake_notebook_run(failures):
 @pytest.mark.parametrize("failures, done", [(1, 1), (2, 0)])
 def test_kernel_start_failure_is_retried_once(tmp_path, monkeypatch, failures, done):
     fake, calls = _fake_notebook_run(failures)
-    monkeypatch.setattr(notebooks, "execute_notebook", fake)
+    monkeypatch.setattr(notebooks.KernelSession, "execute", lambda self, *args: fake(*args))
     plan = _plan(tmp_path, environments=["1"])
     with cf.ThreadPoolExecutor(1) as ex:
         summary = sweep.run_sweep(plan, executor=ex, reports=False, progress=False, log=lambda *a: None)
@@ -337,3 +337,45 @@ def test_load_run_set_refuses_corrupt_mixed_and_duplicate_files(tiny, tmp_path):
     shutil.copy(dup / "e1-l25-p0.5.parquet", dup / "copy.parquet")
     with pytest.raises(results.RunSetError, match="hold the same runs"):
         results.load_run_set(dup)
+
+
+def test_a_reused_kernel_gives_a_fresh_kernels_notebook(tmp_path):
+    # A worker runs its configurations one after another in one kernel, reset in between: the
+    # second notebook must see none of the first one's variables, run in its own folder, and give
+    # the data a fresh kernel gives (the tiny set's, made by workers whose kernels were reused too,
+    # so compare with a fresh kernel's run of one configuration here).
+    nb = nbformat.v4.new_notebook(metadata={"kernelspec": {"name": "python3", "language": "python",
+                                                           "display_name": "Python 3"}})
+    nb.cells = [nbformat.v4.new_code_cell("x = 1", metadata={"tags": ["parameters"]}),
+                nbformat.v4.new_code_cell("assert 'leftover' not in dir(), 'state leaked'\n"
+                                          "import os\nleftover = x\nopen('here.txt', 'w').write(os.getcwd())")]
+    src = tmp_path / "probe.ipynb"
+    nbformat.write(nb, src)
+    session = notebooks.KernelSession()
+    try:
+        for i in range(2):
+            cwd = tmp_path / f"cwd{i}"
+            cwd.mkdir()
+            session.execute(src, tmp_path / f"out{i}.ipynb", {"x": i}, cwd)
+            assert (cwd / "here.txt").read_text() == str(cwd)
+            pids = [session._km.provisioner.pid] if i == 0 else pids + [session._km.provisioner.pid]
+        assert pids[0] == pids[1]  # one kernel for both
+        pid = pids[0]
+        # A dead kernel is replaced by a new one at the next execution.
+        session._km.shutdown_kernel(now=True)
+        cwd = tmp_path / "cwd2"
+        cwd.mkdir()
+        session.execute(src, tmp_path / "out2.ipynb", {"x": 2}, cwd)
+        assert session._km.provisioner.pid != pid
+    finally:
+        session.shutdown()
+
+
+def test_reused_and_fresh_kernels_write_the_same_configuration(tiny, tmp_path):
+    root, plan, _ = tiny
+    c = plan.configurations[-1]  # the second of a worker's notebooks, if one worker ran both
+    fresh = tmp_path / "fresh.parquet"
+    task = executors.make_task(c.config_id, "", c.parameters, tmp_path)
+    notebooks.execute_notebook(plan.study.notebook, tmp_path / "fresh.ipynb",
+                               {**task["parameters"], studies.OUT_PARAMETER: str(fresh)}, tmp_path)
+    pd.testing.assert_frame_equal(pd.read_parquet(fresh), _frames(root)[c.config_id], check_exact=True)
