@@ -176,8 +176,9 @@ def write_index(plan) -> Path:
                           ((reader_page(notebook), "page"), (code_page(notebook), "with code"),
                            (notebook, "notebook"))]
 
-    reports = [pages(plan.reports_dir / f"{s.page}.ipynb", html.escape(s.name)) for s in plan.study.reports
-               if (plan.reports_dir / f"{s.page}.ipynb").is_file()]
+    reports = [pages(plan.reports_dir / f"{s.page}.ipynb",
+                     html.escape(s.page if s.page == s.name else f"{s.page} ({s.name})"))
+               for s in plan.study.reports if (plan.reports_dir / f"{s.page}.ipynb").is_file()]
     configurations = [pages(plan.executed(c), html.escape(c.config_id)) for c in plan.configurations
                       if plan.executed(c).is_file()]
     settings = [[html.escape(k), f"<code>{html.escape(repr(v))}</code>"]

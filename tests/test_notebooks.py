@@ -193,3 +193,27 @@ def test_sensitivity_notebook_writes_what_the_package_computes(tmp_path):
     merged = table.merge(direct, on="variant", suffixes=("_nb", "_direct"))
     assert len(merged) == len(direct) == 1 + 2 + 2 + 2 + 2
     np.testing.assert_allclose(merged["median_normalised_nb"], merged["median_normalised_direct"], rtol=1e-3)
+
+
+def test_notebooks_read_run_sets_through_results_not_sweep():
+    """The aggregate reads its set with results.load_run_set; sweep keeps no re-export for it."""
+    from fastslam_lite import sweep
+
+    assert not hasattr(sweep, "load_run_set")
+    for path in NOTEBOOKS:
+        cells = nbformat.read(path, as_version=4).cells
+        imported = {alias.name for c in cells if c.cell_type == "code" for node in ast.walk(ast.parse(c.source))
+                    if isinstance(node, ast.ImportFrom) and node.module == "fastslam_lite" for alias in node.names}
+        assert "sweep" not in imported, path.name
+    source = "\n".join(c.source for c in nbformat.read(NOTEBOOK_DIR / "20_aggregate.ipynb", as_version=4).cells)
+    assert "results.load_run_set(" in source
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_provenance_comes_last(path):
+    """A reader meets the results first: the provenance is the last section of every notebook."""
+    cells = nbformat.read(path, as_version=4).cells
+    headings = [i for i, c in enumerate(cells) if c.cell_type == "markdown" and c.source.startswith("## ")]
+    assert cells[headings[-1]].source.startswith("## Provenance\n")
+    shown = {"20_aggregate": "runs.files"}.get(path.stem, "experiment.provenance()")
+    assert [i for i, c in enumerate(cells) if c.cell_type == "code" and c.source.strip() == shown] == [len(cells) - 1]
