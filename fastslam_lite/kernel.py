@@ -55,8 +55,16 @@ N_COUNTS = 7
 
 @njit(cache=True)
 def wrap(angle):
-    """Wrap an angle to [-pi, pi): ``(a + pi) mod 2 pi - pi``, with numpy's floored modulo."""
-    wrapped = (angle + math.pi) % TWO_PI - math.pi
+    """Wrap an angle to [-pi, pi): ``(a + pi) mod 2 pi - pi``, with numpy's floored modulo.
+
+    ``x mod 2 pi`` is exactly ``x`` for ``0 <= x < 2 pi`` (fmod returns its argument unchanged
+    there), so the common case skips the costly fmod and still gives numpy's very double.
+    """
+    shifted = angle + math.pi
+    if 0.0 <= shifted < TWO_PI:
+        wrapped = shifted - math.pi
+    else:
+        wrapped = shifted % TWO_PI - math.pi
     if wrapped >= math.pi:
         return -math.pi
     return wrapped
@@ -604,17 +612,21 @@ def ancestors_from_weights(w, uniforms, stratified, cdf, out):
 
 @njit(cache=True)
 def copy_particle(poses, means, covs, exists, seen, missed, streak, b, dst, src):
-    """Particle ``src`` of row b, map included, overwrites particle ``dst``."""
+    """Particle ``src`` of row b, map included, overwrites particle ``dst``.
+
+    The arrays are C-contiguous, so each particle's map is one contiguous block per array: copied
+    through flat views, which compile to block moves.
+    """
     M = exists.shape[2]
     for i in range(3):
         poses[b, dst, i] = poses[b, src, i]
+    flat_means = means[b].reshape(means.shape[1], 2 * M)
+    flat_covs = covs[b].reshape(covs.shape[1], 4 * M)
+    for k in range(2 * M):
+        flat_means[dst, k] = flat_means[src, k]
+    for k in range(4 * M):
+        flat_covs[dst, k] = flat_covs[src, k]
     for m in range(M):
-        means[b, dst, m, 0] = means[b, src, m, 0]
-        means[b, dst, m, 1] = means[b, src, m, 1]
-        covs[b, dst, m, 0, 0] = covs[b, src, m, 0, 0]
-        covs[b, dst, m, 0, 1] = covs[b, src, m, 0, 1]
-        covs[b, dst, m, 1, 0] = covs[b, src, m, 1, 0]
-        covs[b, dst, m, 1, 1] = covs[b, src, m, 1, 1]
         exists[b, dst, m] = exists[b, src, m]
         seen[b, dst, m] = seen[b, src, m]
         missed[b, dst, m] = missed[b, src, m]
@@ -645,10 +657,10 @@ def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak
         for n in range(N):
             logw[b, n] = -math.log(N)
     for b in range(B):
+        flat = exists[b].reshape(N * M)
         total = 0
-        for n in range(N):
-            for m in range(M):
-                total += exists[b, n, m]
+        for k in range(N * M):
+            total += flat[k]
         map_size[b] = total / N
 
 

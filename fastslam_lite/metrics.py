@@ -26,19 +26,25 @@ def headline(df: pd.DataFrame) -> pd.DataFrame:
     ``identical_before_prune`` (:func:`prune_onset`), and the computation counts ``updates`` and ``checks``
     (landmark EKF updates and exact expected-set tests, summed over particles and steps).
     """
+    # A run file's frame carries its configuration in ``attrs``, which pandas deep-copies into
+    # every intermediate frame; the metrics need none of it.
+    df = df.copy(deep=False)
+    df.attrs = {}
     last = df["lap"] == df.groupby(RUN_KEYS, sort=False)["lap"].transform("max")
     g_all = df.groupby(RUN_KEYS, sort=False)
     g_last = df[last].groupby(RUN_KEYS, sort=False)
+    runs_all = _run_rows(df)
+    runs_last = _run_rows(df[last])
     out = pd.DataFrame({
         "last_lap_error": g_last["position_error"].mean(),
-        "last_lap_rmse": np.sqrt(g_last["position_error"].apply(lambda e: np.mean(e ** 2))),
+        "last_lap_rmse": np.sqrt(_per_run(df[last], runs_last, "position_error", lambda e: np.mean(e ** 2))),
         "last_lap_error_mean": g_last["position_error_mean"].mean(),
-        "last_lap_heading_mae": g_last["heading_error"].apply(lambda e: np.mean(np.abs(e))),
-        "last_lap_heading_rmse": g_last["heading_error"].apply(lambda e: np.sqrt(np.mean(e ** 2))),
+        "last_lap_heading_mae": _per_run(df[last], runs_last, "heading_error", lambda e: np.mean(np.abs(e))),
+        "last_lap_heading_rmse": _per_run(df[last], runs_last, "heading_error", lambda e: np.sqrt(np.mean(e ** 2))),
         "run_error": g_all["position_error"].mean(),
-        "run_rmse": g_all["position_error"].apply(lambda e: np.sqrt(np.mean(e ** 2))),
-        "run_heading_mae": g_all["heading_error"].apply(lambda e: np.mean(np.abs(e))),
-        "run_heading_rmse": g_all["heading_error"].apply(lambda e: np.sqrt(np.mean(e ** 2))),
+        "run_rmse": _per_run(df, runs_all, "position_error", lambda e: np.sqrt(np.mean(e ** 2))),
+        "run_heading_mae": _per_run(df, runs_all, "heading_error", lambda e: np.mean(np.abs(e))),
+        "run_heading_rmse": _per_run(df, runs_all, "heading_error", lambda e: np.sqrt(np.mean(e ** 2))),
         "map_size": g_all["map_size"].last(),
         "map_rmse": g_all["map_rmse"].last(),
         "pruned": g_all["pruned"].sum(),
@@ -54,6 +60,22 @@ def headline(df: pd.DataFrame) -> pd.DataFrame:
     return out.reset_index()
 
 
+def _run_rows(df: pd.DataFrame) -> dict:
+    """Row positions of each run, ``{RUN_KEYS tuple: int array}``, in the frame's row order."""
+    return df.groupby(RUN_KEYS, sort=False).indices
+
+
+def _per_run(df: pd.DataFrame, runs: dict, column: str, func) -> pd.Series:
+    """``func`` of each run's values of ``column`` (a numpy array in row order), as a Series by run.
+
+    numpy on each run's slice gives the same doubles as the pandas ``Series`` reductions it
+    replaces (both sum pairwise, then divide), without pandas' per-group overhead.
+    """
+    values = df[column].to_numpy()
+    index = pd.MultiIndex.from_tuples(list(runs), names=RUN_KEYS)
+    return pd.Series([func(values[rows]) for rows in runs.values()], index=index, dtype=float)
+
+
 def prune_onset(df: pd.DataFrame, reference: str = "original") -> pd.DataFrame:
     """When each run first prunes, and whether it matched ``reference`` exactly until then.
 
@@ -64,19 +86,21 @@ def prune_onset(df: pd.DataFrame, reference: str = "original") -> pd.DataFrame:
     (same configuration and seed) bit for bit at every observation step before its first prune, or
     over the whole run if it never prunes.  NaN for the reference itself or without a reference run.
     """
-    pose = ["x_est", "y_est", "heading_est"]
-    ref = {key[:4]: g[pose].to_numpy() for key, g in df[df["variant"] == reference].groupby(RUN_KEYS[:4] + ["variant"], sort=False)}
-    rows = {}
-    for key, g in df.groupby(RUN_KEYS, sort=False):
-        pruned = g["pruned"].to_numpy() > 0
-        first = int(np.argmax(pruned)) if pruned.any() else len(g)
+    pose = df[["x_est", "y_est", "heading_est"]].to_numpy()
+    pruned_col, time_col = df["pruned"].to_numpy() > 0, df["time"].to_numpy()
+    runs = _run_rows(df)
+    ref = {key[:4]: pose[rows] for key, rows in runs.items() if key[4] == reference}
+    rows_out = {}
+    for key, rows in runs.items():
+        pruned = pruned_col[rows]
+        first = int(np.argmax(pruned)) if pruned.any() else len(rows)
         other = ref.get(key[:4])
         same = np.nan
-        if key[4] != reference and other is not None and len(other) == len(g):
-            same = bool(np.array_equal(g[pose].to_numpy()[:first], other[:first]))
-        rows[key] = {"first_prune_time": g["time"].iloc[first] if pruned.any() else np.nan,
-                     "identical_before_prune": same}
-    out = pd.DataFrame.from_dict(rows, orient="index")
+        if key[4] != reference and other is not None and len(other) == len(rows):
+            same = bool(np.array_equal(pose[rows][:first], other[:first]))
+        rows_out[key] = {"first_prune_time": time_col[rows][first] if pruned.any() else np.nan,
+                         "identical_before_prune": same}
+    out = pd.DataFrame.from_dict(rows_out, orient="index")
     out.index = pd.MultiIndex.from_tuples(out.index, names=RUN_KEYS)
     return out
 
