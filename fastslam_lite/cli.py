@@ -169,8 +169,9 @@ def _add_sweep(sub):
         description="Execute the study's configuration notebook (thesis: notebooks/10_configuration.ipynb) "
                     "once per grid point with papermill in long-lived worker processes, write "
                     "data/runs/NAME/*.parquet and reports/NAME/, then the study's report notebooks (thesis: "
-                    "environments and aggregate) and the HTML reports. Finished configurations (same "
-                    "parameters, same code) are skipped.")
+                    "environments and aggregate) and the HTML reports: per notebook a page without code and one "
+                    "with it (NAME-code.html), all linked from reports/NAME/index.html. Finished configurations "
+                    "(same parameters, same code) are skipped.")
     p.add_argument("--study", default=THESIS.name,
                    help=f"the study to run, one of: {', '.join(STUDIES)} (default: {THESIS.name})")
     p.add_argument("--name", default=None,
