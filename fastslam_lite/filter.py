@@ -146,6 +146,10 @@ class BatchInput:
         Which landmarks each row observes at each step.
     policies : tuple of B policy objects
         Negative-information policy of each row (:mod:`fastslam_lite.negative`).
+    n_true : int, optional
+        Ids ``0 .. n_true - 1`` are true landmarks; the ids above are false detections (clutter),
+        each observed once (known association: a false detection is a landmark of its own).
+        Default: every id is a true landmark.
     """
 
     start_pose: np.ndarray
@@ -156,6 +160,7 @@ class BatchInput:
     z: np.ndarray
     detected: np.ndarray
     policies: tuple
+    n_true: int | None = None
 
 
 RECORD_FIELDS = ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "map_size",
@@ -239,8 +244,9 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         identically seeded stream per row would give).
     resample_rngs : sequence of B numpy.random.Generator
         Resampling draws of each row: N uniforms (stratified) or 1 (systematic) per resampling.
-    truth_landmarks : (M, 2) ndarray, optional
-        Only to score the best particle's map (``map_rmse``); it never enters the estimate.
+    truth_landmarks : (n_true, 2) ndarray, optional
+        Only to score the best particle's map (``map_rmse``, over the true landmarks); it never
+        enters the estimate.
 
     Neither stream's use depends on the size or content of any map.  The estimate of a step is taken
     from the weighted particles just before the resampling test: after a resampling every weight is
@@ -278,7 +284,10 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     trig = np.zeros((N, 2))
     stratified = params.resampler == "stratified"
     has_truth = truth_landmarks is not None
-    truth = np.ascontiguousarray(truth_landmarks, dtype=float) if has_truth else np.zeros((M, 2))
+    n_true = M if inp.n_true is None else int(inp.n_true)
+    truth = np.ascontiguousarray(truth_landmarks, dtype=float) if has_truth else np.zeros((n_true, 2))
+    if truth.shape != (n_true, 2):
+        raise ValueError(f"truth_landmarks: expected shape ({n_true}, 2), got {truth.shape}")
     map_size = np.zeros(B)
     pruned_ids = np.zeros((B, M), dtype=np.int64)
 

@@ -550,6 +550,8 @@ def estimate(poses, logw, w, w2, means, exists, truth, has_truth, neff, best, be
         sin_cos  = (sum_n w_n sin phi_n, sum_n w_n cos phi_n)   (numpy takes their arctan2)
         rmse     = sqrt(sum_{m held} |mu_m - m_true|^2 / #held)  (NaN for an empty map or no truth)
 
+    over the true landmarks, ids ``0 .. len(truth) - 1``.
+
     ``work`` is scratch of at least ``max(N, M)`` doubles.
     """
     B, N, M = exists.shape
@@ -572,7 +574,7 @@ def estimate(poses, logw, w, w2, means, exists, truth, has_truth, neff, best, be
             rmse[b] = np.nan
             continue
         held = 0
-        for m in range(M):
+        for m in range(truth.shape[0]):  # the true landmarks' ids; false detections' come after
             if exists[b, k, m]:
                 e0 = means[b, k, m, 0] - truth[m, 0]
                 e1 = means[b, k, m, 1] - truth[m, 1]
@@ -580,7 +582,7 @@ def estimate(poses, logw, w, w2, means, exists, truth, has_truth, neff, best, be
                 held += 1
             else:
                 work[m] = 0.0
-        rmse[b] = math.sqrt(pairwise_sum(work, 0, M) / max(held, 1)) if held else np.nan
+        rmse[b] = math.sqrt(pairwise_sum(work, 0, truth.shape[0]) / max(held, 1)) if held else np.nan
 
 
 # --------------------------------------------------------------------------- phase 4: resampling
