@@ -94,10 +94,14 @@ class ParticleSet:
     # in row b lies within ``spread[b, m]`` of ``anchor[b, m]``.
     anchor: np.ndarray = field(repr=False)
     spread: np.ndarray = field(repr=False)
+    # Log odds that each landmark exists (the existence policy); a (1, 1, 1) placeholder when no
+    # row of the batch uses that policy, so that the others pay nothing for it.
+    logodds: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1)), repr=False)
 
     @classmethod
-    def start(cls, start_pose, n_rows, n_particles, n_landmarks):
-        """All particles at ``start_pose`` with weight 1/N and an empty map."""
+    def start(cls, start_pose, n_rows, n_particles, n_landmarks, existence=False):
+        """All particles at ``start_pose`` with weight 1/N and an empty map (``existence``: with
+        the log-odds array)."""
         B, N, M = n_rows, n_particles, n_landmarks
         poses = np.broadcast_to(np.asarray(start_pose, float), (B, N, 3)).copy()
         covs = np.zeros((B, N, M, 2, 2))
@@ -113,6 +117,7 @@ class ParticleSet:
             streak=np.zeros((B, N, M), dtype=np.int32),
             anchor=np.zeros((B, M, 2)),
             spread=np.full((B, M), -np.inf),
+            logodds=np.zeros((B, N, M) if existence else (1, 1, 1)),
         )
 
     @property
@@ -150,6 +155,9 @@ class BatchInput:
         Ids ``0 .. n_true - 1`` are true landmarks; the ids above are false detections (clutter),
         each observed once (known association: a false detection is a landmark of its own).
         Default: every id is a true landmark.
+    new_landmark_likelihood : float or (B,) array
+        p0, the weight factor of an observation that creates a landmark (a density in the
+        observation space); 1 (no factor) in the thesis.
     """
 
     start_pose: np.ndarray
@@ -161,6 +169,7 @@ class BatchInput:
     detected: np.ndarray
     policies: tuple
     n_true: int | None = None
+    new_landmark_likelihood: float | np.ndarray = 1.0
 
 
 RECORD_FIELDS = ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "map_size",
@@ -188,15 +197,19 @@ class BatchResult:
 
 
 def policy_arrays(policies, n_steps):
-    """The kernel's encoding of B policies: codes (B,), parameters (B, 3) and ``factor^(2k)`` tables.
+    """The kernel's encoding of B policies: codes (B,), parameters (B, N_PARAMETERS), the
+    ``factor^(2k)`` tables and ``log p0`` of a new landmark (B,).
 
     The table (B, n_steps + 2) serves the prune-only ellipse ablation, whose bound is
     ``P00 P11 factor^(2 streak)``; it is computed here with numpy's ``power`` (as the numpy filter
     did) and is all ones for every other policy.
     """
+    B = len(policies)
     kind = np.array([p.code for p in policies], dtype=np.int64)
-    par = np.array([p.parameters for p in policies], dtype=float).reshape(len(policies), 3)
-    virtual = np.ones((len(policies), n_steps + 2))
+    par = np.zeros((B, kernel.N_PARAMETERS))
+    for b, p in enumerate(policies):
+        par[b, :len(p.parameters)] = p.parameters
+    virtual = np.ones((B, n_steps + 2))
     exponents = 2.0 * np.arange(n_steps + 2, dtype=np.int32)
     with np.errstate(over="ignore"):
         for b, p in enumerate(policies):
@@ -255,13 +268,14 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     G, T, _ = inp.odometry.shape
     J, B, M = inp.detected.shape
     N = params.n_particles
-    ps = ParticleSet.start(inp.start_pose, B, N, M)
+    kind, par, virtual = policy_arrays(inp.policies, J)
+    ps = ParticleSet.start(inp.start_pose, B, N, M, existence=bool(np.any(kind == kernel.EXISTENCE)))
+    log_new = np.log(np.asarray(inp.new_landmark_likelihood, dtype=float) * np.ones(B))
     group = np.ascontiguousarray(inp.group, dtype=np.int64)
     odometry = np.ascontiguousarray(inp.odometry, dtype=float)
     detected = np.ascontiguousarray(inp.detected, dtype=bool)
     obs_step = np.asarray(inp.obs_step, dtype=np.int64)
     intervals = np.diff(obs_step, prepend=0)
-    kind, par, virtual = policy_arrays(inp.policies, J)
     R = np.ascontiguousarray(sensor.R)
     half_disc = sensor.fov_half_angle == math.pi / 2
     cos_fov = math.cos(sensor.fov_half_angle)
@@ -312,9 +326,9 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             np.log(scale[:n_pairs], out=log_scale[:n_pairs])
             logdet[:n_pairs] += 2.0 * log_scale[:n_pairs]
         kernel.update_and_miss(
-            ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.anchor,
-            ps.spread, z, group, n_pairs, pair_row, pair_id, bearing, logdet, R, detected[j], expect, cand,
-            kind, par, virtual, pruned_ids, counts)
+            ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
+            ps.anchor, ps.spread, z, group, n_pairs, pair_row, pair_id, bearing, logdet, R, detected[j], expect,
+            cand, kind, par, virtual, log_new, pruned_ids, counts)
         rec["observed"][j] = counts[:, kernel.COUNT_OBSERVED]
         rec["updates"][j] = counts[:, kernel.COUNT_UPDATES]
         rec["expected"][j] = counts[:, kernel.COUNT_EXPECTED] / N
@@ -349,7 +363,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         else:
             due = no_rows
         kernel.resample_and_count(ps.poses, ps.logw, w, ps.means, ps.covs, ps.exists, ps.seen, ps.missed,
-                                  ps.streak, due, uniforms, stratified, map_size, cdf, ancestors)
+                                  ps.streak, ps.logodds, due, uniforms, stratified, map_size, cdf, ancestors)
         rec["map_size"][j] = map_size
     return BatchResult(records=rec, pruned_ids=pruned_ids, final=ps, best=np.argmax(ps.logw, axis=1))
 
@@ -361,7 +375,7 @@ def warm_up():
     """
     import time
 
-    from .negative import Counter, Ellipse, Original
+    from .negative import Counter, Ellipse, Existence, Original
 
     tic = time.perf_counter()
     rng = np.random.default_rng(0)
@@ -371,6 +385,6 @@ def warm_up():
         obs_step=np.arange(1, J + 1) * 3, obs_lap=np.array([1, 2, 2]),
         z=np.tile([[[[2.0, 0.1]]]], (J, 1, M, 1)),
         detected=np.array([[[True, False]] * 3, [[False, True]] * 3, [[False, False]] * 3]),
-        policies=(Original(), Counter(), Ellipse(inflate=False)))
+        policies=(Original(), Existence(), Ellipse(inflate=False)))
     run_batch(inp, [rng], [np.random.default_rng(1) for _ in range(3)], params=FilterParams(n_particles=4))
     return time.perf_counter() - tic

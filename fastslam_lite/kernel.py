@@ -44,8 +44,9 @@ from numba import njit
 LOG_2PI = math.log(2.0 * math.pi)
 TWO_PI = 2.0 * math.pi
 
-#: Policy codes (``negative.Policy.code``).
-ORIGINAL, COUNTER, ELLIPSE = 0, 1, 2
+#: Policy codes (``negative.Policy.code``) and the length of a policy's parameter vector.
+ORIGINAL, COUNTER, ELLIPSE, EXISTENCE = 0, 1, 2, 3
+N_PARAMETERS = 5
 
 #: Columns of the per-row counts a step returns (``counts[b, COUNT_...]``).
 (COUNT_OBSERVED, COUNT_UPDATES, COUNT_EXPECTED, COUNT_CHECKS, COUNT_MISSED, COUNT_PRUNED,
@@ -404,13 +405,31 @@ def initialise_landmark(poses, means, covs, b, n, m, zr, zb, R):
 
 
 @njit(cache=True)
-def on_miss(kind, par, virtual, covs, seen, missed, streak, b, n, m):
+def on_observe(kind, par, logodds, b, n, m):
+    """Policy update of a landmark the particle holds and observed now (``seen`` is counted by the
+    filter for every policy).  ``existence``: ``l <- min(l + par[1], par[4])``, the log odds of
+    existence after a detection, clamped so that a long-seen landmark can still be deleted."""
+    if kind == EXISTENCE:
+        logodds[b, n, m] = min(logodds[b, n, m] + par[1], par[4])
+
+
+@njit(cache=True)
+def on_create(kind, par, logodds, b, n, m):
+    """Policy state of a landmark created now: ``existence`` starts at ``l = par[0]``."""
+    if kind == EXISTENCE:
+        logodds[b, n, m] = par[0]
+
+
+@njit(cache=True)
+def on_miss(kind, par, virtual, covs, seen, missed, streak, logodds, b, n, m):
     """Negative-information policy for the miss of landmark m of particle (b, n) (already counted in
     ``missed`` and ``streak``); returns whether to prune it (:mod:`fastslam_lite.negative`).
 
     ``counter``: prune when ``seen / missed < par[0]``.  ``ellipse``: multiply P by ``par[0]`` and
     prune when ``P00 P11 > par[1]``; with ``par[2] == 0`` (prune-only ablation) P is left alone and
     the bound applies to ``P00 P11 factor^(2 streak)``, ``virtual[k] = factor^(2k)`` from numpy.
+    ``existence``: ``l <- l + par[2]`` (the log-likelihood ratio of a miss), prune when
+    ``l < par[3]``.
     """
     if kind == COUNTER:
         return seen[b, n, m] / missed[b, n, m] < par[0]
@@ -424,18 +443,22 @@ def on_miss(kind, par, virtual, covs, seen, missed, streak, b, n, m):
             covs[b, n, m, 1, 0] *= f
             covs[b, n, m, 1, 1] *= f
         return covs[b, n, m, 0, 0] * covs[b, n, m, 1, 1] > par[1]
+    if kind == EXISTENCE:
+        logodds[b, n, m] += par[2]
+        return logodds[b, n, m] < par[3]
     return False
 
 
 @njit(cache=True)
-def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, anchor, spread, z, group,
+def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logodds, anchor, spread, z, group,
                     n_pairs, pair_row, pair_id, bearing, logdet_s, R, detected, expect, cand,
-                    kind, par, virtual, pruned_ids, counts):
+                    kind, par, virtual, log_new, pruned_ids, counts):
     """Phase 2 of an observation step: observed landmarks, then misses and the policies.
 
     For each observed pair (b, m), particle by particle: a landmark the map holds is weighted by its
-    innovation likelihood (``logw += log l``) and EKF-updated; one it does not hold is created with
-    no weight factor (``seen = 1``, ``missed = 0``).  Then the candidate bound of (b, m) is widened
+    innovation likelihood (``logw += log l``) and EKF-updated; one it does not hold is created
+    (``seen = 1``, ``missed = 0``) with the weight factor ``p0`` of a new landmark,
+    ``logw += log_new[b]`` (0 for the thesis's p0 = 1: no factor).  Then the candidate bound of (b, m) is widened
     to cover the new means (anchored at particle 0's mean the first time).  Then every expected but
     unobserved entry counts a miss (``missed``, ``streak`` + 1) and its row's policy may prune it.
 
@@ -446,8 +469,12 @@ def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, anch
     bearing, logdet_s : (B M, N) ndarrays
         ``arctan2(dy, dx)`` and ``log det S`` of each pair, from numpy.
     kind : (B,) int ndarray
-        Policy code of each row; ``par`` (B, 3) its parameters, ``virtual`` (B, L) its
+        Policy code of each row; ``par`` (B, N_PARAMETERS) its parameters, ``virtual`` (B, L) its
         ``factor^(2k)`` table (prune-only ellipse).
+    logodds : (B, N, M) ndarray
+        Existence log odds (read and written for ``existence`` rows only).
+    log_new : (B,) ndarray
+        ``log p0`` of each row.
     pruned_ids : (B, M) int ndarray
         Prune counts per landmark, accumulated.
     """
@@ -461,12 +488,16 @@ def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, anch
             if exists[b, n, m]:
                 logw[b, n] += ekf_update(poses, means, covs, b, n, m, zr, zb, bearing[k, n], logdet_s[k, n], R)
                 seen[b, n, m] += 1
+                on_observe(kind[b], par[b], logodds, b, n, m)
                 updates += 1
             else:
                 initialise_landmark(poses, means, covs, b, n, m, zr, zb, R)
+                if log_new[b] != 0.0:
+                    logw[b, n] += log_new[b]
                 seen[b, n, m] = 1
                 missed[b, n, m] = 0
                 exists[b, n, m] = True
+                on_create(kind[b], par[b], logodds, b, n, m)
             streak[b, n, m] = 0
         counts[b, COUNT_UPDATES] += updates
         if spread[b, m] == -np.inf:
@@ -491,7 +522,7 @@ def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, anch
                 missed[b, n, m] += 1
                 streak[b, n, m] += 1
                 n_missed += 1
-                if on_miss(kind[b], par[b], virtual[b], covs, seen, missed, streak, b, n, m):
+                if on_miss(kind[b], par[b], virtual[b], covs, seen, missed, streak, logodds, b, n, m):
                     exists[b, n, m] = False
                     n_pruned += 1
                     pruned_streak += streak[b, n, m]
@@ -613,7 +644,7 @@ def ancestors_from_weights(w, uniforms, stratified, cdf, out):
 
 
 @njit(cache=True)
-def copy_particle(poses, means, covs, exists, seen, missed, streak, b, dst, src):
+def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, b, dst, src):
     """Particle ``src`` of row b, map included, overwrites particle ``dst``.
 
     The arrays are C-contiguous, so each particle's map is one contiguous block per array: copied
@@ -633,10 +664,13 @@ def copy_particle(poses, means, covs, exists, seen, missed, streak, b, dst, src)
         seen[b, dst, m] = seen[b, src, m]
         missed[b, dst, m] = missed[b, src, m]
         streak[b, dst, m] = streak[b, src, m]
+    if logodds.shape[0] == exists.shape[0]:  # a (1, 1, 1) placeholder when no row tracks existence
+        for m in range(M):
+            logodds[b, dst, m] = logodds[b, src, m]
 
 
 @njit(cache=True)
-def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak, due, uniforms, stratified,
+def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak, logodds, due, uniforms, stratified,
                        map_size, cdf, ancestors):
     """Resample each row ``due[i]`` from its weights ``w`` with its ``uniforms[i]``; reset its weights
     to 1/N; then the mean map size of every row.
@@ -655,7 +689,7 @@ def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak
     for i in range(len(due)):
         b = due[i]
         ancestors_from_weights(w[b], uniforms[i], stratified, cdf, ancestors)
-        resample_row(poses, means, covs, exists, seen, missed, streak, b, ancestors)
+        resample_row(poses, means, covs, exists, seen, missed, streak, logodds, b, ancestors)
         for n in range(N):
             logw[b, n] = -math.log(N)
     for b in range(B):
@@ -667,7 +701,7 @@ def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak
 
 
 @njit(cache=True)
-def resample_row(poses, means, covs, exists, seen, missed, streak, b, a):
+def resample_row(poses, means, covs, exists, seen, missed, streak, logodds, b, a):
     """Particles of row b replaced in place by copies of their sorted ancestors ``a`` (N,)."""
     N = a.shape[0]
     for n in range(1, N):
@@ -675,7 +709,7 @@ def resample_row(poses, means, covs, exists, seen, missed, streak, b, a):
             raise ValueError("resample_row: ancestors must be sorted")
     for n in range(N):
         if a[n] > n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, b, n, a[n])
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, b, n, a[n])
     for n in range(N - 1, -1, -1):
         if a[n] < n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, b, n, a[n])
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, b, n, a[n])
