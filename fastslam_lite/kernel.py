@@ -664,7 +664,7 @@ def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, b, 
         seen[b, dst, m] = seen[b, src, m]
         missed[b, dst, m] = missed[b, src, m]
         streak[b, dst, m] = streak[b, src, m]
-    if logodds.shape[0] == exists.shape[0]:  # a (1, 1, 1) placeholder when no row tracks existence
+    if logodds.shape == exists.shape:  # a (1, 1, 1) placeholder when no row tracks existence
         for m in range(M):
             logodds[b, dst, m] = logodds[b, src, m]
 

@@ -135,8 +135,9 @@ def test_wrap_is_wrap_angle_on_edges_and_random_angles():
 def test_in_place_resampling_equals_a_gather(seed):
     rng = np.random.default_rng(seed)
     B, N, M = 3, 9, 4
-    ps = flt.ParticleSet.start(np.zeros(3), B, N, M)
+    ps = flt.ParticleSet.start(np.zeros(3), B, N, M, existence=seed % 2 == 1)
     ps.poses[:] = rng.standard_normal(ps.poses.shape)
+    ps.logodds[:] = rng.standard_normal(ps.logodds.shape)
     ps.means[:] = rng.standard_normal(ps.means.shape)
     ps.covs[:] = rng.standard_normal(ps.covs.shape)
     ps.exists[:] = rng.random(ps.exists.shape) < 0.5
@@ -144,7 +145,8 @@ def test_in_place_resampling_equals_a_gather(seed):
         getattr(ps, name)[:] = rng.integers(0, 9, ps.exists.shape)
     due = np.array([0, 2])
     ancestors = np.sort(rng.integers(0, N, (2, N)), axis=1)
-    expected = {name: getattr(ps, name).copy() for name in ("poses", "means", "covs", "exists", "seen", "missed", "streak")}
+    names = ("poses", "means", "covs", "exists", "seen", "missed", "streak") + (("logodds",) if seed % 2 else ())
+    expected = {name: getattr(ps, name).copy() for name in names}
     for name, arr in expected.items():
         arr[due] = arr[due[:, None], ancestors]
     for b, a in zip(due, ancestors):
