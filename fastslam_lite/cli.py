@@ -65,6 +65,10 @@ def _add_run(sub):
     p.add_argument("--ellipse-threshold", type=float, default=0.5, help="method 2: prune when P00*P11 > this")
     p.add_argument("--miss-model", default="per-pass", help=f"one of: {', '.join(MISS_MODELS)}")
     p.add_argument("--laps", type=int, default=3, help="laps to drive, >= 2")
+    p.add_argument("--detection-probability", type=float, default=1.0,
+                   help="sensor: Pd in (0, 1], each landmark in view detected with this probability")
+    p.add_argument("--clutter-rate", type=float, default=0.0,
+                   help="sensor: false detections per scan (Poisson mean, >= 0), uniform over the field of view")
     p.add_argument("--map", dest="map_path", default=None,
                    help="your own kind,x,y map CSV instead of --environment (default: none)")
     p.add_argument("--out", required=True, help="output file, ending in .parquet (required)")
@@ -86,7 +90,7 @@ def _cmd_run(args) -> int:
         seeds=tuple(range(args.seed, args.seed + args.seeds)), particles=args.particles,
         variants=args.variants, counter_threshold=args.counter_threshold, ellipse_factor=args.ellipse_factor,
         ellipse_threshold=args.ellipse_threshold, miss_model=args.miss_model, laps=args.laps,
-        map_path=args.map_path,
+        map_path=args.map_path, detection_probability=args.detection_probability, clutter_rate=args.clutter_rate,
     )
     if not Path(args.out).is_dir() and Path(args.out).suffix.lower() != ".parquet":
         raise ConfigError(f"out: --out {args.out!r} must end in .parquet; run writes only parquet files "

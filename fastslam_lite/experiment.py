@@ -2,15 +2,19 @@
 
 A configuration is (environment, landmark density, miss rate) plus the filter and policy parameters
 (:class:`ExperimentConfig`).  :func:`run_configuration` simulates the truth once, draws each seed's
-world randomness (odometry noise, sensor noise, miss draws), and runs every (seed, variant) pair as
-one row of a single batched filter.  Variants of one seed share everything random (common random
-numbers); that is what makes the paired comparisons of :mod:`fastslam_lite.stats` meaningful.
+world randomness (odometry noise, sensor noise, miss draws, the sensor's detections and clutter), and
+runs every (seed, variant) pair as one row of a single batched filter.  Variants of one seed share
+everything random (common random numbers); that is what makes the paired comparisons of
+:mod:`fastslam_lite.stats` meaningful.
 
 Random streams, per seed ``s``::
 
-    SeedSequence(s) -> world -> odometry, sensor, misses
+    SeedSequence(s) -> world -> odometry, sensor, misses, detection, clutter
                     -> filter -> motion (shared by the seed's variants), resampling (one per variant,
                                  all identically seeded)
+
+``detection`` and ``clutter`` are the world's children 4 and 5: ``SeedSequence.spawn`` numbers its
+children, so adding them left the first three, and every result made before them, unchanged.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.stats import poisson
 
 from . import __version__
 from .angles import wrap_angle
@@ -47,6 +52,9 @@ MISS_MODELS = ("per-pass", "per-observation")
 LANDMARK_DENSITIES = (25, 50, 75)
 #: Refuse a batch whose particle arrays would need more than this share of physical memory.
 MEMORY_SHARE = 0.8
+#: Candidate false detections drawn per scan, whatever the clutter rate, so that the positions do not
+#: depend on it; a scan's count exceeds it with probability below 1e-12 for rates up to 40 per scan.
+CLUTTER_POOL = 100
 
 
 class ConfigError(ValueError):
@@ -99,6 +107,13 @@ class ExperimentConfig:
     sensor_every : int
         Control steps per observation step (8; Bailey's code in effect uses 9).
     resampler : {'stratified', 'systematic'}
+    detection_probability : float
+        Pd in (0, 1]: the sensor detects each landmark in its field of view independently with this
+        probability at every observation step of every lap, for every variant (the study's injected
+        misses of laps 2+ come on top).  1 detects every landmark in view.
+    clutter_rate : float
+        lambda >= 0 (finite): false detections per scan, Poisson(lambda), uniform in area over the field
+        of view.  With known association each becomes a landmark id of its own.
     """
 
     environment: str = "5"
@@ -115,6 +130,8 @@ class ExperimentConfig:
     map_path: str | None = None
     sensor_every: int = 8
     resampler: str = "stratified"
+    detection_probability: float = 1.0
+    clutter_rate: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "environment", str(self.environment))
@@ -150,6 +167,8 @@ class ExperimentConfig:
         _check_number("sensor_every", self.sensor_every, low=1, integer=True)
         if self.resampler not in RESAMPLERS:
             raise ConfigError(f"resampler: unknown {self.resampler!r}; allowed: {', '.join(RESAMPLERS)}")
+        _check_number("detection_probability", self.detection_probability, low=0.0, low_open=True, high=1.0)
+        _check_number("clutter_rate", self.clutter_rate, low=0.0)
         if self.map_path is not None:
             object.__setattr__(self, "map_path", str(self.map_path))
             if not Path(self.map_path).is_file():
@@ -188,34 +207,46 @@ def policy_for(variant: str, config: ExperimentConfig):
     raise ConfigError(f"variants: unknown {variant!r}; allowed: {', '.join(ALL_VARIANTS)}")
 
 
-def estimate_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | None = None) -> int:
+def estimate_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | None = None,
+                    n_false: int = 0) -> int:
     """Bytes the batch's particle arrays need, with room for resampling's copies.
 
-    Per (row, particle, landmark): mean 16 B, covariance 32 B, existence 1 B, three counters 12 B.
+    Per (row, particle, landmark id): mean 16 B, covariance 32 B, existence 1 B, three counters 12 B.
+    The ids are the ``n_landmarks`` true landmarks and ``n_false`` false detections (known
+    association gives each false detection an id of its own, :func:`count_false_detections`).
     """
     rows = len(config.seeds) * (n_variants or len(config.variants))
-    return int(3 * rows * config.particles * max(n_landmarks, 1) * 61)
+    return int(3 * rows * config.particles * max(n_landmarks + n_false, 1) * 61)
 
 
-def check_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | None = None) -> None:
+def check_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | None = None,
+                 n_false: int = 0) -> None:
     """Refuse, before any work, a batch whose arrays would not fit in memory (message with the estimate)."""
     n_variants = n_variants or len(config.variants)
-    need = estimate_memory(config, n_landmarks, n_variants)
+    need = estimate_memory(config, n_landmarks, n_variants, n_false)
     total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     if need > MEMORY_SHARE * total:
+        ids = f"{n_landmarks} landmarks" + (f" + {n_false} false detections" if n_false else "")
+        advice = "use fewer particles or seeds" + (", or a lower clutter_rate" if n_false else "")
         raise ConfigError(
             f"particles: {config.particles} particles x {len(config.seeds)} seeds x {n_variants} "
-            f"variants x {n_landmarks} landmarks need about {need / 2**30:.1f} GiB, more than "
-            f"{MEMORY_SHARE:.0%} of this machine's {total / 2**30:.1f} GiB; use fewer particles or seeds"
+            f"variants x {ids} need about {need / 2**30:.1f} GiB, more than "
+            f"{MEMORY_SHARE:.0%} of this machine's {total / 2**30:.1f} GiB; {advice}"
         )
 
 
 def seed_streams(seed: int):
-    """The seed's independent streams: odometry, sensor, misses (world) and motion, resampling (filter)."""
+    """The seed's independent streams.
+
+    World: odometry, sensor (noise), misses, detection (Pd dropouts), clutter; filter: motion,
+    resampling.  ``detection`` and ``clutter`` are the world's children 4 and 5, so the first three
+    are those of the streams before them (``SeedSequence.spawn`` numbers its children).
+    """
     world, filt = np.random.SeedSequence(seed).spawn(2)
-    odo, sens, miss = world.spawn(3)
+    odo, sens, miss, detection, clutter = world.spawn(5)
     motion, resample = filt.spawn(2)
-    return {"odometry": odo, "sensor": sens, "misses": miss, "motion": motion, "resample": resample}
+    return {"odometry": odo, "sensor": sens, "misses": miss, "detection": detection, "clutter": clutter,
+            "motion": motion, "resample": resample}
 
 
 def draw_misses(rng: np.random.Generator, model: str, p: float, obs_lap, n_landmarks: int):
@@ -234,6 +265,85 @@ def draw_misses(rng: np.random.Generator, model: str, p: float, obs_lap, n_landm
     per_obs = rng.random((n_landmarks, len(obs_lap)))
     u = per_pass[:, obs_lap - 1] if model == "per-pass" else per_obs
     return (u.T < p) & (obs_lap[:, None] >= 2)
+
+
+def draw_detections(rng: np.random.Generator, detection_probability: float, n_steps: int, n_landmarks: int):
+    """Which landmarks the sensor would detect if in view, (J, M) bool: ``u[m, j] < Pd``.
+
+    One uniform per (landmark, observation step), drawn whatever Pd is and landmark-major (as the
+    sensor noise), so detections are nested across Pd (detected at Pd = 0.8 implies detected at 0.9)
+    and landmark m's draws do not change when landmarks are appended.  ``u < 1`` always holds, so
+    Pd = 1 detects everything.
+    """
+    return rng.random((n_landmarks, n_steps)).T < detection_probability
+
+
+@dataclass(frozen=True)
+class Clutter:
+    """One seed's false detections, in scan order (and pool order within a scan).
+
+    Attributes
+    ----------
+    counts : (J,) int ndarray
+        False detections per scan.
+    scan : (C,) int ndarray
+        Observation step index of each false detection, ``C = counts.sum()``, non-decreasing.
+    z : (C, 2) ndarray
+        Its noisy measurement ``[range, bearing]`` (bearing wrapped).
+    """
+
+    counts: np.ndarray
+    scan: np.ndarray
+    z: np.ndarray
+
+
+def draw_clutter(rng: np.random.Generator, rate: float, n_steps: int, sensor: SensorParams) -> Clutter:
+    """Poisson false detections per scan, uniform in area over the field of view, with sensor noise.
+
+    The stream is consumed in a fixed order whatever the rate: J count uniforms ``u_j``, then a pool
+    of ``CLUTTER_POOL`` candidates per scan (range uniforms, bearing uniforms, then the (J, K, 2)
+    standard normals of their noise).  Scan j's count is the inverse CDF
+    ``c_j = F^-1(u_j; lambda) = min{k : F(k; lambda) >= u_j}``, non-decreasing in lambda because the
+    Poisson CDF decreases in lambda, and its detections are the first ``c_j`` of its pool: so the
+    clutter at a lower rate is a subset of the clutter at a higher one.
+
+    A candidate is uniform over the sector of radius ``r_max`` and half-angle ``alpha``: its area
+    element is ``r dr db``, so ``P(range <= r) = (r / r_max)^2`` and ``r = r_max sqrt(u)``, with the
+    bearing ``b = alpha (2 u' - 1)`` uniform.  Noise as for a landmark: ``[r + sigma_r n, wrap(b +
+    sigma_b n')]``.
+
+    Raises
+    ------
+    ConfigError
+        If a scan's count exceeds the pool (the rate is far beyond any study's).
+    """
+    u_count = rng.random(n_steps)
+    u_range = rng.random((n_steps, CLUTTER_POOL))
+    u_bearing = rng.random((n_steps, CLUTTER_POOL))
+    noise = rng.standard_normal((n_steps, CLUTTER_POOL, 2))
+    # ppf(0) is -1 (one below the support); the smallest k with F(k) >= 0 is 0.
+    counts = np.maximum(poisson.ppf(u_count, rate), 0).astype(np.int64)
+    if counts.size and counts.max() > CLUTTER_POOL:
+        raise ConfigError(f"clutter_rate: {rate!r} gave {int(counts.max())} false detections in one scan, "
+                          f"more than the {CLUTTER_POOL} drawn per scan; use a clutter_rate of at most 40")
+    take = np.arange(CLUTTER_POOL)[None, :] < counts[:, None]
+    r = sensor.max_range * np.sqrt(u_range[take]) + sensor.sigma_range * noise[take][:, 0]
+    b = sensor.fov_half_angle * (2.0 * u_bearing[take] - 1.0) + sensor.sigma_bearing * noise[take][:, 1]
+    return Clutter(counts=counts, scan=np.nonzero(take)[0], z=np.stack([r, wrap_angle(b)], axis=-1))
+
+
+def count_false_detections(config: ExperimentConfig, world: World, vehicle: VehicleParams = VehicleParams()) -> int:
+    """C: the most false detections of any seed of the configuration, the batch's extra landmark ids.
+
+    Draws exactly the clutter :func:`run_configuration` will draw (so that memory can be checked
+    before a sweep starts); 0 without clutter.
+    """
+    if config.clutter_rate == 0:
+        return 0
+    sensor = SensorParams(every=config.sensor_every)
+    n_scans = len(_visibility(world, config.laps, vehicle, sensor)[1])
+    return max(len(draw_clutter(np.random.default_rng(seed_streams(s)["clutter"]), config.clutter_rate,
+                                n_scans, sensor).scan) for s in config.seeds)
 
 
 @lru_cache(maxsize=32)
@@ -268,6 +378,16 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
         One row per (variant, seed, observation step); columns in ``SCHEMA``.  ``df.attrs`` holds
         ``config`` (the configuration as a dict) and ``seconds`` (wall time of the filter).
     (DataFrame, BatchResult) if ``return_result``.
+
+    Notes
+    -----
+    The filter's landmark ids are the M true landmarks ``0 .. M-1`` and C false-detection ids
+    ``M .. M+C-1``, C the most false detections of any seed of the batch (known association: a
+    false detection is a landmark of its own).  A seed's k-th false detection is id ``M + k``,
+    detected only at its scan, by every variant row of the seed; the ids a seed does not use are
+    never detected.  So ``z`` is (J, G, M + C, 2) and ``detected`` (J, B, M + C), and a true
+    landmark in view is detected when the sensor detects it (Pd) and, for the variants with
+    injected misses, the miss model does not drop it.
     """
     if policies is None:
         policies = [(v, *policy_for(v, config)) for v in config.variants]
@@ -275,49 +395,60 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     if len(set(labels)) != len(labels):
         raise ConfigError(f"variants: labels must be distinct, got {labels}")
     world = load_world(config)
-    check_memory(config, world.n_landmarks, len(labels))
     sensor = SensorParams(every=config.sensor_every)
     fparams = FilterParams(n_particles=config.particles, resampler=config.resampler)
     truth, obs_step, visible, z_true = _visibility(world, config.laps, vehicle, sensor)
     obs_lap = truth.lap[obs_step]
-    M, S, V = world.n_landmarks, len(config.seeds), len(labels)
+    J, M, S, V = len(obs_step), world.n_landmarks, len(config.seeds), len(labels)
     sigma_z = np.array([sensor.sigma_range, sensor.sigma_bearing])
 
-    odo, z, dropped, motion_rngs, resample_rngs = [], [], [], [], []
+    odo, z, dropped, sensed, clutter, motion_rngs, resample_rngs = [], [], [], [], [], [], []
     for seed in config.seeds:
         st = seed_streams(seed)
         odo.append(odometry(truth.controls, vehicle, np.random.default_rng(st["odometry"])))
         # Landmark-major draws: a landmark's noise does not depend on how many others the world has.
-        noise = np.random.default_rng(st["sensor"]).standard_normal((M, len(obs_step), 2)).swapaxes(0, 1)
+        noise = np.random.default_rng(st["sensor"]).standard_normal((M, J, 2)).swapaxes(0, 1)
         zs = z_true + noise * sigma_z
         zs[..., 1] = wrap_angle(zs[..., 1])
         z.append(zs)
         dropped.append(draw_misses(np.random.default_rng(st["misses"]), config.miss_model,
                                    config.miss_rate, obs_lap, M))
+        sensed.append(draw_detections(np.random.default_rng(st["detection"]), config.detection_probability, J, M))
+        clutter.append(draw_clutter(np.random.default_rng(st["clutter"]), config.clutter_rate, J, sensor))
         motion_rngs.append(np.random.default_rng(st["motion"]))
         resample_rngs.extend(np.random.default_rng(st["resample"]) for _ in labels)
+    C = max(len(c.scan) for c in clutter)
+    check_memory(config, M, V, n_false=C)
 
     specs = [(policy, inject) for _, policy, inject in policies]
-    detected = np.empty((len(obs_step), S * V, M), dtype=bool)
+    z_ids = np.zeros((J, S, M + C, 2))
+    detected = np.zeros((J, S * V, M + C), dtype=bool)
     for s in range(S):
+        z_ids[:, s, :M] = z[s]
+        ids = M + np.arange(len(clutter[s].scan))
+        z_ids[clutter[s].scan, s, ids] = clutter[s].z
+        in_view_detected = visible & sensed[s]
         for v, (_, inject) in enumerate(specs):
-            detected[:, s * V + v] = visible & ~dropped[s] if inject else visible
+            detected[:, s * V + v, :M] = in_view_detected & ~dropped[s] if inject else in_view_detected
+            detected[clutter[s].scan, s * V + v, ids] = True
     inp = BatchInput(
         start_pose=truth.poses[0],
         odometry=np.stack(odo),
         group=np.repeat(np.arange(S), V),
         obs_step=obs_step,
         obs_lap=obs_lap,
-        z=np.stack(z, axis=1),
+        z=z_ids,
         detected=detected,
         policies=tuple(p for _ in range(S) for p, _ in specs),
+        n_true=M,
     )
     tic = time.perf_counter()
     result = run_batch(inp, motion_rngs, resample_rngs, vehicle, sensor, fparams,
                        truth_landmarks=world.landmarks)
     seconds = time.perf_counter() - tic
 
-    df = _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, vehicle)
+    clutter_counts = np.stack([c.counts for c in clutter], axis=1)
+    df = _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, clutter_counts, vehicle)
     df.attrs["config"] = config.to_dict()
     df.attrs["seconds"] = seconds
     return (df, result) if return_result else df
@@ -361,8 +492,9 @@ SCHEMA = {
     "map_rmse": "RMSE of the best particle's landmark means against the truth (m; NaN with an empty map)",
     "pruned": "prunes at this step, summed over particles",
     "pruned_streak": "consecutive misses of the landmarks pruned at this step, at their prune, summed",
-    "observed": "landmarks observed at this step",
-    "dropped": "landmarks in view that the miss model dropped",
+    "observed": "landmarks observed at this step (false detections included)",
+    "dropped": "true landmarks in view not detected: dropped by the miss model or by the sensor (Pd)",
+    "clutter": "false detections at this step (the row's seed; each a landmark id of its own)",
     "expected": "landmarks expected (in view of the map), mean per particle",
     "missed": "expected but not observed, mean per particle",
     "updates": "landmark EKF updates, summed over particles",
@@ -372,7 +504,9 @@ SCHEMA = {
 }
 
 
-def _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, vehicle):
+def _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, clutter_counts, vehicle):
+    """The per-step records as one table; ``visible`` (J, M) covers the true landmarks only,
+    ``detected`` (J, B, M + C) every id, ``clutter_counts`` (J, S) the false detections per seed."""
     rec = result.records
     J, B = rec["neff"].shape
     S, V = len(config.seeds), len(labels)
@@ -399,7 +533,9 @@ def _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, v
     cols["map_rmse"] = rec["map_rmse"].ravel()
     for name in ("pruned", "pruned_streak", "observed", "updates", "checks"):
         cols[name] = rec[name].ravel().astype(np.int64)
-    cols["dropped"] = (visible[:, None, :] & ~detected).sum(axis=2).ravel()
+    M = visible.shape[1]
+    cols["dropped"] = (visible[:, None, :] & ~detected[:, :, :M]).sum(axis=2).ravel()
+    cols["clutter"] = np.repeat(clutter_counts, V, axis=1).ravel()
     cols["expected"] = rec["expected"].ravel()
     cols["missed"] = rec["missed"].ravel()
     cols["neff"] = rec["neff"].ravel()

@@ -231,8 +231,9 @@ def map_figure(world, df, result, config, seed=None, variants=None, panel_size=5
     """True landmarks and paths beside each variant's final map, one panel per variant.
 
     Each panel shows the true path (grey), the estimated path of the run (the variant's colour),
-    the true landmarks (black +), the best particle's kept landmark means (dots) and the true
-    positions of landmarks pruned at least once in the run (red rings, larger for more prunes).
+    the true landmarks (black +), the best particle's kept landmark means (dots, false detections'
+    landmarks included) and the true positions of landmarks pruned at least once in the run (red
+    rings, larger for more prunes).
     """
     seed = config.seeds[0] if seed is None else seed
     variants = list(config.variants) if variants is None else list(variants)
@@ -248,7 +249,8 @@ def map_figure(world, df, result, config, seed=None, variants=None, panel_size=5
         ax.plot(world.landmarks[:, 0], world.landmarks[:, 1], "k+", ms=6, label="true landmarks")
         ax.plot(fm["x_est"], fm["y_est"], "o", color=_colour(variant), ms=3.5, ls="none",
                 label=f"kept by best particle ({int(fm['kept'].sum())})")
-        pr = fm[fm["pruned"] > 0]
+        # Rings at the true positions, so only true landmarks (ids above are false detections).
+        pr = fm[(fm["pruned"] > 0) & (fm["landmark"] < world.n_landmarks)]
         if len(pr):
             size = 20 + 80 * pr["pruned"] / pr["pruned"].max()
             ax.scatter(world.landmarks[pr["landmark"], 0], world.landmarks[pr["landmark"], 1], s=size,

@@ -201,7 +201,9 @@ def config_from_parameters(p: dict) -> ExperimentConfig:
 
     The notebook builds it explicitly, with the same mapping (``seeds`` is a count from
     ``first_seed``); the sweep calls this to validate values before any work, and to recognise a
-    finished configuration by the configuration stored in its parquet file.
+    finished configuration by the configuration stored in its parquet file.  The sensor's
+    ``detection_probability`` and ``clutter_rate`` take :class:`ExperimentConfig`'s defaults when
+    the cell lacks them, as a notebook copied before they existed builds its configuration.
     """
     for name in ("seeds", "first_seed"):
         v = p.get(name)
@@ -211,13 +213,14 @@ def config_from_parameters(p: dict) -> ExperimentConfig:
     variants = p.get("variants")
     if not isinstance(variants, (list, tuple)) or not all(isinstance(v, str) for v in variants):
         raise ConfigError(f"variants: must be a list of variant names, got {variants!r}")
+    sensor = {k: p[k] for k in ("detection_probability", "clutter_rate") if k in p}
     try:
         return ExperimentConfig(
             environment=p["environment"], landmarks=p["landmarks"], miss_rate=p["miss_rate"],
             seeds=tuple(range(p["first_seed"], p["first_seed"] + p["seeds"])), particles=p["particles"],
             variants=tuple(variants), counter_threshold=p["counter_threshold"],
             ellipse_factor=p["ellipse_factor"], ellipse_threshold=p["ellipse_threshold"],
-            miss_model=p["miss_model"], laps=p["laps"], map_path=p["map_path"],
+            miss_model=p["miss_model"], laps=p["laps"], map_path=p["map_path"], **sensor,
         )
     except KeyError as e:
         raise ConfigError(f"notebook: the parameters cell lacks {e.args[0]!r}") from None
@@ -238,13 +241,16 @@ def _thesis_prepare(settings: dict, grid: dict, defaults: dict) -> tuple[dict, d
 
 
 def _thesis_check(configs) -> None:
-    """Load every distinct world once (a broken map file is refused) and check the memory estimate."""
+    """Load every distinct world once (a broken map file is refused) and check the memory estimate,
+    with the ids of the configuration's false detections."""
     worlds = {}
     for config in configs:
         key = (config.environment, config.landmarks, config.map_path)
         if key not in worlds:
             worlds[key] = experiment.load_world(config)
-        experiment.check_memory(config, worlds[key].n_landmarks)
+        world = worlds[key]
+        experiment.check_memory(config, world.n_landmarks,
+                                n_false=experiment.count_false_detections(config, world))
 
 
 def _thesis_stem(parameters: dict) -> str:
