@@ -57,12 +57,16 @@ class FilterParams:
     resampler : {'stratified', 'systematic'}
     resample_from_lap : int
         First lap in which resampling may happen; 2 means never in lap 1 (thesis, 2.2.3).
+    gate_probability : float
+        Unknown association: a detection may go to a landmark when its squared Mahalanobis
+        distance is within the chi^2 (2 dof) quantile of this probability (0.99: d^2 <= 9.21).
     """
 
     n_particles: int = 100
     neff_fraction: float = 0.75
     resampler: str = "stratified"
     resample_from_lap: int = 2
+    gate_probability: float = 0.99
 
     def __post_init__(self):
         if isinstance(self.n_particles, bool) or not isinstance(self.n_particles, (int, np.integer)) or self.n_particles < 1:
@@ -73,6 +77,14 @@ class FilterParams:
             raise ValueError(f"resampler: unknown {self.resampler!r}; allowed: {', '.join(RESAMPLERS)}")
         if not (isinstance(self.resample_from_lap, int) and self.resample_from_lap >= 1):
             raise ValueError(f"resample_from_lap: must be an integer >= 1, got {self.resample_from_lap!r}")
+        g = self.gate_probability
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0.0 < g < 1.0:
+            raise ValueError(f"gate_probability: must be in (0, 1), got {g!r}")
+
+    @property
+    def gate(self) -> float:
+        """The chi^2 gate on ``d^2``: ``chi2.ppf(gate_probability, 2) = -2 log(1 - gate_probability)``."""
+        return -2.0 * math.log1p(-self.gate_probability)
 
 
 # --------------------------------------------------------------------------- the particle set
@@ -97,11 +109,14 @@ class ParticleSet:
     # Log odds that each landmark exists (the existence policy); a (1, 1, 1) placeholder when no
     # row of the batch uses that policy, so that the others pay nothing for it.
     logodds: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1)), repr=False)
+    # For evaluation only (unknown association): the true id of the detection that created each
+    # entry, -1 for a false detection; the filter never reads it.
+    origin: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1), dtype=np.int32), repr=False)
 
     @classmethod
-    def start(cls, start_pose, n_rows, n_particles, n_landmarks, existence=False):
-        """All particles at ``start_pose`` with weight 1/N and an empty map (``existence``: with
-        the log-odds array)."""
+    def start(cls, start_pose, n_rows, n_particles, n_landmarks, existence=False, origin=False):
+        """All particles at ``start_pose`` with weight 1/N and an empty map (``existence``,
+        ``origin``: with those arrays)."""
         B, N, M = n_rows, n_particles, n_landmarks
         poses = np.broadcast_to(np.asarray(start_pose, float), (B, N, 3)).copy()
         covs = np.zeros((B, N, M, 2, 2))
@@ -118,6 +133,7 @@ class ParticleSet:
             anchor=np.zeros((B, M, 2)),
             spread=np.full((B, M), -np.inf),
             logodds=np.zeros((B, N, M) if existence else (1, 1, 1)),
+            origin=np.full((B, N, M) if origin else (1, 1, 1), -1, dtype=np.int32),
         )
 
     @property
@@ -158,6 +174,9 @@ class BatchInput:
     new_landmark_likelihood : float or (B,) array
         p0, the weight factor of an observation that creates a landmark (a density in the
         observation space); 1 (no factor) in the thesis.
+    unknown_association : (B,) bool array, optional
+        Rows whose filter does not know which landmark an observation comes from and associates
+        it per particle (:func:`fastslam_lite.kernel.associate_row`); default none.
     """
 
     start_pose: np.ndarray
@@ -170,10 +189,13 @@ class BatchInput:
     policies: tuple
     n_true: int | None = None
     new_landmark_likelihood: float | np.ndarray = 1.0
+    unknown_association: np.ndarray | None = None
 
 
 RECORD_FIELDS = ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "map_size",
                  "map_rmse", "pruned", "pruned_streak", "observed", "missed", "expected", "updates", "checks", "neff", "resampled")
+#: Records of association, kept apart so that the numpy oracle's records stay what they were.
+ASSOCIATION_FIELDS = ("associations", "associations_correct", "map_overflow")
 
 
 @dataclass
@@ -269,7 +291,14 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     J, B, M = inp.detected.shape
     N = params.n_particles
     kind, par, virtual = policy_arrays(inp.policies, J)
-    ps = ParticleSet.start(inp.start_pose, B, N, M, existence=bool(np.any(kind == kernel.EXISTENCE)))
+    unknown = (np.zeros(B, dtype=bool) if inp.unknown_association is None
+               else np.ascontiguousarray(inp.unknown_association, dtype=bool))
+    # Known association keeps landmark id m in slot m; unknown association fills free slots and
+    # may hold duplicates (a loop closed outside the gate duplicates a lap's landmarks), so its
+    # maps get room for three times the ids; a fuller map drops new landmarks (``map_overflow``).
+    M_map = 3 * M if unknown.any() else M
+    ps = ParticleSet.start(inp.start_pose, B, N, M_map, existence=bool(np.any(kind == kernel.EXISTENCE)),
+                           origin=bool(unknown.any()))
     log_new = np.log(np.asarray(inp.new_landmark_likelihood, dtype=float) * np.ones(B))
     group = np.ascontiguousarray(inp.group, dtype=np.int64)
     odometry = np.ascontiguousarray(inp.odometry, dtype=float)
@@ -282,14 +311,14 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
 
     # Scratch of the kernels, allocated once for the largest step.
     P = max(int(detected.sum(axis=(1, 2)).max(initial=0)), 1)
-    expect = np.zeros((B, N, M), dtype=bool)
-    cand = np.zeros((B, M), dtype=bool)
+    expect = np.zeros((B, N, M_map), dtype=bool)
+    cand = np.zeros((B, M_map), dtype=bool)
     pair_row = np.zeros(P, dtype=np.int64)
     pair_id = np.zeros(P, dtype=np.int64)
     dx, dy, det, scale, bearing, logdet = (np.zeros((P, N)) for _ in range(6))
     log_scale = np.zeros((P, N))
     counts = np.zeros((B, kernel.N_COUNTS))
-    work = np.zeros(max(2 * int(intervals.max(initial=1)), N, M))
+    work = np.zeros(max(2 * int(intervals.max(initial=1)), N, M_map))
     shifted, w, w2 = np.zeros((B, N)), np.zeros((B, N)), np.zeros((B, N))
     sums, n_eff, rmse = np.zeros(B), np.zeros(B), np.zeros(B)
     best, best_pose, sin_cos = np.zeros(B, dtype=np.int64), np.zeros((B, 3)), np.zeros((B, 2))
@@ -305,7 +334,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     map_size = np.zeros(B)
     pruned_ids = np.zeros((B, M), dtype=np.int64)
 
-    rec = {k: np.zeros((J, B)) for k in RECORD_FIELDS}
+    rec = {k: np.zeros((J, B)) for k in RECORD_FIELDS + ASSOCIATION_FIELDS}
     rec["resampled"] = np.zeros((J, B), dtype=bool)
     sigma_v, sigma_g = float(vehicle.sigma_speed), float(vehicle.sigma_steer)
     noise_blocks = _noise_blocks(motion_rngs, N, intervals)
@@ -317,7 +346,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         n_pairs = kernel.predict_and_expect(
             ps.poses, odometry, group, done, K, noise, off, sigma_v, sigma_g, vehicle.dt, vehicle.wheelbase,
             ps.means, ps.covs, ps.exists, ps.anchor, ps.spread, detected[j], sensor.max_range, cos_fov,
-            half_disc, R, expect, cand, pair_row, pair_id, dx, dy, det, scale, counts, work, trig)
+            half_disc, R, expect, cand, pair_row, pair_id, dx, dy, det, scale, counts, work, trig, unknown)
         done += K
         if n_pairs:
             # The numpy functions whose SIMD results the kernel's libm calls would not reproduce.
@@ -327,8 +356,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             logdet[:n_pairs] += 2.0 * log_scale[:n_pairs]
         kernel.update_and_miss(
             ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
-            ps.anchor, ps.spread, z, group, n_pairs, pair_row, pair_id, bearing, logdet, R, detected[j], expect,
-            cand, kind, par, virtual, log_new, pruned_ids, counts)
+            ps.origin, ps.anchor, ps.spread, z, group, n_pairs, pair_row, pair_id, bearing, logdet, R,
+            detected[j], expect, cand, kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, params.gate)
         rec["observed"][j] = counts[:, kernel.COUNT_OBSERVED]
         rec["updates"][j] = counts[:, kernel.COUNT_UPDATES]
         rec["expected"][j] = counts[:, kernel.COUNT_EXPECTED] / N
@@ -336,6 +365,9 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         rec["missed"][j] = counts[:, kernel.COUNT_MISSED] / N
         rec["pruned"][j] = counts[:, kernel.COUNT_PRUNED]
         rec["pruned_streak"][j] = counts[:, kernel.COUNT_PRUNED_STREAK]
+        rec["associations"][j] = counts[:, kernel.COUNT_TRUE_DETECTIONS]
+        rec["associations_correct"][j] = counts[:, kernel.COUNT_CORRECT]
+        rec["map_overflow"][j] = counts[:, kernel.COUNT_OVERFLOW]
         # Log-sum-exp normalisation and Neff, the exponentials and logarithms taken by numpy.
         kernel.shift_weights(ps.logw, shifted)
         np.exp(shifted, out=w)
@@ -344,8 +376,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         kernel.normalise_weights(shifted, sums, ps.logw, w2)
         np.exp(w2, out=w2)
         np.exp(ps.logw, out=w)
-        kernel.estimate(ps.poses, ps.logw, w, w2, ps.means, ps.exists, truth, has_truth, n_eff, best, best_pose,
-                        sin_cos, rmse, work)
+        kernel.estimate(ps.poses, ps.logw, w, w2, ps.means, ps.exists, ps.origin, unknown, truth, has_truth, n_eff,
+                        best, best_pose, sin_cos, rmse, work)
         rec["neff"][j] = n_eff
         rec["x_est"][j], rec["y_est"][j], rec["heading_est"][j] = best_pose.T
         mean_xy = np.einsum("bn,bnk->bk", w, ps.poses[..., :2])
@@ -363,7 +395,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         else:
             due = no_rows
         kernel.resample_and_count(ps.poses, ps.logw, w, ps.means, ps.covs, ps.exists, ps.seen, ps.missed,
-                                  ps.streak, ps.logodds, due, uniforms, stratified, map_size, cdf, ancestors)
+                                  ps.streak, ps.logodds, ps.origin, due, uniforms, stratified, map_size, cdf,
+                                  ancestors)
         rec["map_size"][j] = map_size
     return BatchResult(records=rec, pruned_ids=pruned_ids, final=ps, best=np.argmax(ps.logw, axis=1))
 

@@ -50,8 +50,8 @@ N_PARAMETERS = 5
 
 #: Columns of the per-row counts a step returns (``counts[b, COUNT_...]``).
 (COUNT_OBSERVED, COUNT_UPDATES, COUNT_EXPECTED, COUNT_CHECKS, COUNT_MISSED, COUNT_PRUNED,
- COUNT_PRUNED_STREAK) = range(7)
-N_COUNTS = 7
+ COUNT_PRUNED_STREAK, COUNT_TRUE_DETECTIONS, COUNT_CORRECT, COUNT_OVERFLOW) = range(10)
+N_COUNTS = 10
 
 
 @njit(cache=True)
@@ -289,7 +289,7 @@ def prior_geometry(poses, means, covs, exists, b, m, R, k, dx, dy, det, scale):
 @njit(cache=True)
 def predict_and_expect(poses, odometry, group, start, K, noise, off, sigma_v, sigma_g, dt, wheelbase,
                        means, covs, exists, anchor, spread, detected, max_range, cos_fov, half_disc, R,
-                       expect, cand, pair_row, pair_id, dx, dy, det, scale, counts, work, trig):
+                       expect, cand, pair_row, pair_id, dx, dy, det, scale, counts, work, trig, unknown):
     """Phase 1 of an observation step for every row: prediction, expected set, prior geometry.
 
     Parameters
@@ -306,7 +306,11 @@ def predict_and_expect(poses, odometry, group, start, K, noise, off, sigma_v, si
         Landmarks each row observes now.
     expect, cand : (B, N, M), (B, M) bool ndarrays, written
     pair_row, pair_id : (B M,) int ndarrays, written
-        The observed (row, landmark) pairs, row-major (numpy's ``nonzero`` order).
+        The observed (row, landmark) pairs of the rows with known association, row-major (numpy's
+        ``nonzero`` order).
+    unknown : (B,) bool ndarray
+        Rows with unknown data association: their observations are associated per particle in
+        phase 2 (:func:`associate_row`), not paired by id here.
     dx, dy, det, scale : (B M, N) ndarrays, written
         :func:`prior_geometry` of each pair.
     counts : (B, N_COUNTS) ndarray, written
@@ -321,12 +325,13 @@ def predict_and_expect(poses, odometry, group, start, K, noise, off, sigma_v, si
     B, M = detected.shape
     counts[:] = 0.0
     n_pairs = 0
+    M = min(M, exists.shape[2])
     for b in range(B):
         predict_row(poses, b, odometry, group[b], start, K, noise, off, sigma_v, sigma_g, dt, wheelbase, work)
         expect_row(poses, means, exists, anchor, spread, b, max_range, cos_fov, half_disc, expect, cand, counts,
                    trig)
         for m in range(M):
-            if detected[b, m]:
+            if detected[b, m] and not unknown[b]:
                 pair_row[n_pairs], pair_id[n_pairs] = b, m
                 prior_geometry(poses, means, covs, exists, b, m, R, n_pairs, dx, dy, det, scale)
                 n_pairs += 1
@@ -450,9 +455,184 @@ def on_miss(kind, par, virtual, covs, seen, missed, streak, logodds, b, n, m):
 
 
 @njit(cache=True)
-def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logodds, anchor, spread, z, group,
-                    n_pairs, pair_row, pair_id, bearing, logdet_s, R, detected, expect, cand,
-                    kind, par, virtual, log_new, pruned_ids, counts):
+def innovation(poses, means, covs, b, n, m, zr, zb, R):
+    """Squared Mahalanobis distance and log likelihood of observation ``(zr, zb)`` for landmark m of
+    particle (b, n): ``d^2 = v^T S^-1 v``, ``log l = -d^2 / 2 - log det S / 2 - log 2 pi``, with
+    ``S = H P H^T + R`` (libm's atan2 and log: association is not part of the bit-identical path).
+    """
+    ddx = means[b, n, m, 0] - poses[b, n, 0]
+    ddy = means[b, n, m, 1] - poses[b, n, 1]
+    q = ddx * ddx + ddy * ddy
+    r = math.sqrt(q)
+    a, bb, c, d = ddx / r, ddy / r, -ddy / q, ddx / q
+    p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
+    hp00, hp01 = a * p + bb * s, a * s + bb * t
+    hp10, hp11 = c * p + d * s, c * s + d * t
+    s00 = hp00 * a + hp01 * bb + R[0, 0]
+    s01 = hp00 * c + hp01 * d
+    s11 = hp10 * c + hp11 * d + R[1, 1]
+    i00, i01, i11, det_n, sc = inverse_symmetric(s00, s01, s11)
+    v0 = zr - r
+    v1 = wrap(zb - (math.atan2(ddy, ddx) - poses[b, n, 2]))
+    d2 = v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)
+    logdet = math.log(det_n) + 2.0 * math.log(sc)
+    return d2, -0.5 * d2 - 0.5 * logdet - LOG_2PI, math.atan2(ddy, ddx), logdet
+
+
+@njit(cache=True)
+def widen_bound(means, anchor, spread, b, n, m):
+    """Widen the candidate bound of slot m of row b to cover particle n's mean."""
+    if spread[b, m] == -np.inf:
+        anchor[b, m, 0] = means[b, n, m, 0]
+        anchor[b, m, 1] = means[b, n, m, 1]
+    ex = means[b, n, m, 0] - anchor[b, m, 0]
+    ey = means[b, n, m, 1] - anchor[b, m, 1]
+    spread[b, m] = max(spread[b, m], math.sqrt(ex * ex + ey * ey))
+
+
+@njit(cache=True)
+def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread,
+                  z, b, detected, n_true, R, gate, log_new, kind, par, virtual, cand, expect, pruned_ids, counts):
+    """Unknown data association for row b: per particle maximum likelihood with a chi^2 gate.
+
+    For each particle (Montemerlo & Thrun 2003): every detection (the ids s with ``detected[s]``;
+    the filter uses only their measurements ``z[s]``) is compared with every landmark of the
+    particle's map that may be in view (the row's candidate bound); a pair counts when
+    ``d^2 <= gate``.  Pairs are taken greedily by likelihood, each landmark and each detection at
+    most once; an associated landmark is weighted by its likelihood and EKF-updated; a detection
+    left over starts a new landmark in the first free slot, with the weight factor
+    ``log_new = log p0``.  Landmarks expected before the update and left without a detection are
+    missed and go to the policy.
+
+    For evaluation only, each entry keeps the true id of the detection that created it
+    (``origin``, -1 for a false detection), and the counts record the detections of true landmarks
+    (``N`` per detection) and how many went to their own landmark: to the entry created by that
+    landmark, or to a new entry when no candidate entry of that landmark existed.  A full map
+    (no free slot) drops the new landmark and counts an overflow.
+    """
+    N, M = exists.shape[1], exists.shape[2]
+    n_obs = 0
+    for s in range(detected.shape[0]):
+        n_obs += detected[s]
+    obs = np.empty(n_obs, dtype=np.int64)
+    k = 0
+    for s in range(detected.shape[0]):
+        if detected[s]:
+            obs[k] = s
+            k += 1
+    slots = np.empty(M, dtype=np.int64)
+    n_cand = 0
+    for m in range(M):
+        if cand[b, m]:
+            slots[n_cand] = m
+            n_cand += 1
+    pair_d2 = np.empty((n_obs, max(n_cand, 1)))
+    pair_ll = np.empty((n_obs, max(n_cand, 1)))
+    taken_obs = np.empty(n_obs, dtype=np.int64)      # slot given to each detection, -1 none
+    slot_used = np.zeros(M, dtype=np.bool_)
+    n_true_obs = 0
+    for o in range(n_obs):
+        n_true_obs += obs[o] < n_true
+    counts[b, COUNT_OBSERVED] = n_obs
+    counts[b, COUNT_TRUE_DETECTIONS] = N * n_true_obs
+    correct = 0
+    updates = 0
+    overflow = 0
+    n_missed = 0
+    n_pruned = 0
+    pruned_streak = 0
+    for n in range(N):
+        for o in range(n_obs):
+            taken_obs[o] = -1
+            for c in range(n_cand):
+                m = slots[c]
+                pair_d2[o, c] = np.inf
+                if exists[b, n, m]:
+                    d2, ll, _, _ = innovation(poses, means, covs, b, n, m, z[obs[o], 0], z[obs[o], 1], R)
+                    if d2 <= gate:
+                        pair_d2[o, c] = d2
+                        pair_ll[o, c] = ll
+        for c in range(n_cand):
+            slot_used[slots[c]] = False
+        # Greedy by likelihood over the gated pairs.
+        while True:
+            best_o, best_c, best_ll = -1, -1, -np.inf
+            for o in range(n_obs):
+                if taken_obs[o] >= 0:
+                    continue
+                for c in range(n_cand):
+                    if pair_d2[o, c] <= gate and not slot_used[slots[c]] and pair_ll[o, c] > best_ll:
+                        best_o, best_c, best_ll = o, c, pair_ll[o, c]
+            if best_o < 0:
+                break
+            taken_obs[best_o] = slots[best_c]
+            slot_used[slots[best_c]] = True
+        for o in range(n_obs):
+            s = obs[o]
+            zr, zb = z[s, 0], z[s, 1]
+            m = taken_obs[o]
+            own = -1  # a candidate entry created by this detection's landmark, if any
+            if s < n_true:
+                for c in range(n_cand):
+                    if exists[b, n, slots[c]] and origin[b, n, slots[c]] == s:
+                        own = slots[c]
+                        break
+            if m >= 0:
+                _, _, bearing, logdet = innovation(poses, means, covs, b, n, m, zr, zb, R)
+                logw[b, n] += ekf_update(poses, means, covs, b, n, m, zr, zb, bearing, logdet, R)
+                seen[b, n, m] += 1
+                streak[b, n, m] = 0
+                on_observe(kind, par, logodds, b, n, m)
+                widen_bound(means, anchor, spread, b, n, m)
+                updates += 1
+                if s < n_true and origin[b, n, m] == s:
+                    correct += 1
+                continue
+            free = -1
+            for mm in range(M):
+                if not exists[b, n, mm]:
+                    free = mm
+                    break
+            if free < 0:
+                overflow += 1
+                continue
+            initialise_landmark(poses, means, covs, b, n, free, zr, zb, R)
+            logw[b, n] += log_new
+            seen[b, n, free] = 1
+            missed[b, n, free] = 0
+            streak[b, n, free] = 0
+            exists[b, n, free] = True
+            origin[b, n, free] = s if s < n_true else -1
+            on_create(kind, par, logodds, b, n, free)
+            widen_bound(means, anchor, spread, b, n, free)
+            if s < n_true and own < 0:
+                correct += 1
+        # Misses: expected before the update (and so not just created) and left without a detection.
+        for c in range(n_cand):
+            m = slots[c]
+            if slot_used[m] or not expect[b, n, m] or not exists[b, n, m]:
+                continue
+            missed[b, n, m] += 1
+            streak[b, n, m] += 1
+            n_missed += 1
+            if on_miss(kind, par, virtual, covs, seen, missed, streak, logodds, b, n, m):
+                exists[b, n, m] = False
+                n_pruned += 1
+                pruned_streak += streak[b, n, m]
+                if 0 <= origin[b, n, m] < pruned_ids.shape[1]:
+                    pruned_ids[b, origin[b, n, m]] += 1
+    counts[b, COUNT_UPDATES] = updates
+    counts[b, COUNT_CORRECT] = correct
+    counts[b, COUNT_OVERFLOW] = overflow
+    counts[b, COUNT_MISSED] = n_missed
+    counts[b, COUNT_PRUNED] = n_pruned
+    counts[b, COUNT_PRUNED_STREAK] = pruned_streak
+
+
+@njit(cache=True)
+def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread, z,
+                    group, n_pairs, pair_row, pair_id, bearing, logdet_s, R, detected, expect, cand,
+                    kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, gate):
     """Phase 2 of an observation step: observed landmarks, then misses and the policies.
 
     For each observed pair (b, m), particle by particle: a landmark the map holds is weighted by its
@@ -473,12 +653,24 @@ def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logo
         ``factor^(2k)`` table (prune-only ellipse).
     logodds : (B, N, M) ndarray
         Existence log odds (read and written for ``existence`` rows only).
+    origin : (B, N, M) int ndarray
+        For evaluation only: the true id of the detection that created each entry (-1: a false
+        detection); written for the rows with unknown association, never read by the filter.
     log_new : (B,) ndarray
         ``log p0`` of each row.
+    unknown, n_true, gate : (B,) bool ndarray, int, float
+        Rows with unknown association (:func:`associate_row`), the number of true landmark ids,
+        the chi^2 gate on the squared Mahalanobis distance.
     pruned_ids : (B, M) int ndarray
         Prune counts per landmark, accumulated.
     """
     B, N, M = exists.shape
+    n_ids = detected.shape[1]
+    for b in range(B):
+        if unknown[b]:
+            associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread,
+                          z[group[b]], b, detected[b], n_true, R, gate, log_new[b], kind[b], par[b], virtual[b],
+                          cand, expect, pruned_ids, counts)
     for k in range(n_pairs):
         b, m = pair_row[k], pair_id[k]
         g = group[b]
@@ -510,10 +702,14 @@ def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logo
             far = max(far, math.sqrt(ex * ex + ey * ey))
         spread[b, m] = max(spread[b, m], far)
     for b in range(B):
+        if unknown[b]:
+            continue
+        counts[b, COUNT_TRUE_DETECTIONS] = N * np.sum(detected[b, :n_true])
+        counts[b, COUNT_CORRECT] = counts[b, COUNT_TRUE_DETECTIONS]  # known association: by definition
         n_missed = 0
         n_pruned = 0
         pruned_streak = 0
-        for m in range(M):
+        for m in range(min(M, n_ids)):
             if not cand[b, m] or detected[b, m]:
                 continue
             for n in range(N):
@@ -570,7 +766,8 @@ def normalise_weights(shifted, log_sums, logw, twice):
 
 
 @njit(cache=True)
-def estimate(poses, logw, w, w2, means, exists, truth, has_truth, neff, best, best_pose, sin_cos, rmse, work):
+def estimate(poses, logw, w, w2, means, exists, origin, unknown, truth, has_truth, neff, best, best_pose, sin_cos,
+             rmse, work):
     """Per row: Neff, the highest-weight particle and its pose, the sums of the circular mean, and the
     best particle's map RMSE.
 
@@ -605,15 +802,26 @@ def estimate(poses, logw, w, w2, means, exists, truth, has_truth, neff, best, be
             rmse[b] = np.nan
             continue
         held = 0
-        for m in range(truth.shape[0]):  # the true landmarks' ids; false detections' come after
-            if exists[b, k, m]:
-                e0 = means[b, k, m, 0] - truth[m, 0]
-                e1 = means[b, k, m, 1] - truth[m, 1]
-                work[m] = e0 * e0 + e1 * e1
-                held += 1
-            else:
-                work[m] = 0.0
-        rmse[b] = math.sqrt(pairwise_sum(work, 0, truth.shape[0]) / max(held, 1)) if held else np.nan
+        if unknown[b]:  # entries against the landmark whose detection created them
+            terms = 0
+            for m in range(M):
+                if exists[b, k, m] and origin[b, k, m] >= 0:
+                    e0 = means[b, k, m, 0] - truth[origin[b, k, m], 0]
+                    e1 = means[b, k, m, 1] - truth[origin[b, k, m], 1]
+                    work[terms] = e0 * e0 + e1 * e1
+                    terms += 1
+            held = terms
+        else:
+            terms = truth.shape[0]
+            for m in range(terms):  # the true landmarks' ids; false detections' come after
+                if exists[b, k, m]:
+                    e0 = means[b, k, m, 0] - truth[m, 0]
+                    e1 = means[b, k, m, 1] - truth[m, 1]
+                    work[m] = e0 * e0 + e1 * e1
+                    held += 1
+                else:
+                    work[m] = 0.0
+        rmse[b] = math.sqrt(pairwise_sum(work, 0, terms) / max(held, 1)) if held else np.nan
 
 
 # --------------------------------------------------------------------------- phase 4: resampling
@@ -644,7 +852,7 @@ def ancestors_from_weights(w, uniforms, stratified, cdf, out):
 
 
 @njit(cache=True)
-def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, b, dst, src):
+def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, b, dst, src):
     """Particle ``src`` of row b, map included, overwrites particle ``dst``.
 
     The arrays are C-contiguous, so each particle's map is one contiguous block per array: copied
@@ -667,10 +875,14 @@ def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, b, 
     if logodds.shape == exists.shape:  # a (1, 1, 1) placeholder when no row tracks existence
         for m in range(M):
             logodds[b, dst, m] = logodds[b, src, m]
+    if origin.shape == exists.shape:  # likewise when no row has unknown association
+        for m in range(M):
+            origin[b, dst, m] = origin[b, src, m]
 
 
 @njit(cache=True)
-def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak, logodds, due, uniforms, stratified,
+def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak, logodds, origin, due, uniforms,
+                       stratified,
                        map_size, cdf, ancestors):
     """Resample each row ``due[i]`` from its weights ``w`` with its ``uniforms[i]``; reset its weights
     to 1/N; then the mean map size of every row.
@@ -689,7 +901,7 @@ def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak
     for i in range(len(due)):
         b = due[i]
         ancestors_from_weights(w[b], uniforms[i], stratified, cdf, ancestors)
-        resample_row(poses, means, covs, exists, seen, missed, streak, logodds, b, ancestors)
+        resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, b, ancestors)
         for n in range(N):
             logw[b, n] = -math.log(N)
     for b in range(B):
@@ -701,7 +913,7 @@ def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak
 
 
 @njit(cache=True)
-def resample_row(poses, means, covs, exists, seen, missed, streak, logodds, b, a):
+def resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, b, a):
     """Particles of row b replaced in place by copies of their sorted ancestors ``a`` (N,)."""
     N = a.shape[0]
     for n in range(1, N):
@@ -709,7 +921,7 @@ def resample_row(poses, means, covs, exists, seen, missed, streak, logodds, b, a
             raise ValueError("resample_row: ancestors must be sorted")
     for n in range(N):
         if a[n] > n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, b, n, a[n])
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, b, n, a[n])
     for n in range(N - 1, -1, -1):
         if a[n] < n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, b, n, a[n])
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, b, n, a[n])

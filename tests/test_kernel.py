@@ -30,8 +30,11 @@ STATE = ("poses", "logw", "means", "covs", "exists", "seen", "missed", "streak",
 
 def assert_identical(compiled, oracle):
     """Every record, the final particle sets and the prune counts equal as doubles (NaN = NaN)."""
-    assert compiled.records.keys() == oracle.records.keys()
-    for name in compiled.records:
+    # The compiled filter records association counts besides (known association: all correct).
+    assert set(oracle.records) <= set(compiled.records)
+    assert np.array_equal(compiled.records["associations"], compiled.records["associations_correct"])
+    assert not compiled.records["map_overflow"].any()
+    for name in oracle.records:
         a, b = compiled.records[name], oracle.records[name]
         assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), \
             f"record {name!r} differs at {np.argwhere(a != b)[:3].tolist()}"
@@ -150,12 +153,13 @@ def test_in_place_resampling_equals_a_gather(seed):
     for name, arr in expected.items():
         arr[due] = arr[due[:, None], ancestors]
     for b, a in zip(due, ancestors):
-        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds, b, a)
+        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds, ps.origin,
+                            b, a)
     for name, arr in expected.items():
         assert np.array_equal(getattr(ps, name), arr), name
     with pytest.raises(ValueError, match="sorted"):
-        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds, 0,
-                            ancestors[0, ::-1].copy())
+        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
+                            ps.origin, 0, ancestors[0, ::-1].copy())
 
 
 @pytest.mark.parametrize("stratified", [True, False])
