@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernel
+from .angles import wrap_angle
+from .metrics import gospa
 from .sensor import SensorParams
 from .vehicle import VehicleParams
 
@@ -177,6 +179,8 @@ class BatchInput:
     unknown_association : (B,) bool array, optional
         Rows whose filter does not know which landmark an observation comes from and associates
         it per particle (:func:`fastslam_lite.kernel.associate_row`); default none.
+    truth_poses : (J, 3) ndarray, optional
+        True pose at each observation step, only to score the particle cloud's consistency (NEES).
     """
 
     start_pose: np.ndarray
@@ -190,12 +194,16 @@ class BatchInput:
     n_true: int | None = None
     new_landmark_likelihood: float | np.ndarray = 1.0
     unknown_association: np.ndarray | None = None
+    truth_poses: np.ndarray | None = None
 
 
 RECORD_FIELDS = ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "map_size",
                  "map_rmse", "pruned", "pruned_streak", "observed", "missed", "expected", "updates", "checks", "neff", "resampled")
 #: Records of association, kept apart so that the numpy oracle's records stay what they were.
-ASSOCIATION_FIELDS = ("associations", "associations_correct", "map_overflow")
+ASSOCIATION_FIELDS = ("associations", "associations_correct", "map_overflow", "spurious", "missing", "gospa",
+                      "gospa_localisation", "gospa_false", "gospa_missed", "nees")
+#: GOSPA's cut-off c (m): an estimate farther than this from every true landmark is a false one.
+GOSPA_CUTOFF = 1.0
 
 
 @dataclass
@@ -265,6 +273,31 @@ def _noise_blocks(motion_rngs, n_particles, intervals):
         j = end
 
 
+def pose_nees(poses, w, mean_xy, mean_heading, truth_pose):
+    """NEES of the weighted particle cloud's pose, per row: ``e^T P^-1 e``.
+
+    With normalised weights w (B, N), the weighted mean pose (circular mean heading) and
+    ``d_n = (x_n - x_mean, y_n - y_mean, wrap(phi_n - phi_mean))``::
+
+        P = sum_n w_n d_n d_n^T,     e = (x_mean - x, y_mean - y, wrap(phi_mean - phi))
+
+    NaN for a row whose cloud has collapsed to a singular covariance (too few distinct particles).
+    (B, N, 3), (B, N), (B, 2), (B,), (3,) -> (B,).
+    """
+    mean = np.concatenate([mean_xy, mean_heading[:, None]], axis=1)
+    d = poses - mean[:, None, :]
+    d[..., 2] = wrap_angle(d[..., 2])
+    P = np.einsum("bn,bni,bnj->bij", w, d, d)
+    e = mean - truth_pose
+    e[:, 2] = wrap_angle(e[:, 2])
+    out = np.full(len(P), np.nan)
+    eig = np.linalg.eigvalsh(P)
+    ok = eig[:, 0] > 1e-12 * np.maximum(eig[:, -1], np.finfo(float).tiny)  # numerically rank 3
+    if ok.any():
+        out[ok] = np.einsum("bi,bi->b", e[ok], np.linalg.solve(P[ok], e[ok][..., None])[..., 0])
+    return out
+
+
 def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParams = VehicleParams(),
               sensor: SensorParams = SensorParams(), params: FilterParams = FilterParams(),
               truth_landmarks=None) -> BatchResult:
@@ -331,6 +364,9 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     truth = np.ascontiguousarray(truth_landmarks, dtype=float) if has_truth else np.zeros((n_true, 2))
     if truth.shape != (n_true, 2):
         raise ValueError(f"truth_landmarks: expected shape ({n_true}, 2), got {truth.shape}")
+    spurious, missing, conflict = np.zeros(B), np.zeros(B), np.zeros(B, dtype=bool)
+    gospa_parts, seen_ids = np.zeros((B, 3)), np.zeros(max(n_true, 1), dtype=np.int64)
+    truth_poses = None if inp.truth_poses is None else np.asarray(inp.truth_poses, dtype=float)
     map_size = np.zeros(B)
     pruned_ids = np.zeros((B, M), dtype=np.int64)
 
@@ -384,6 +420,19 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         rec["x_mean"][j], rec["y_mean"][j] = mean_xy.T
         rec["heading_mean"][j] = np.arctan2(sin_cos[:, 0], sin_cos[:, 1])
         rec["map_rmse"][j] = rmse
+        kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, truth, has_truth, GOSPA_CUTOFF, spurious,
+                           missing, gospa_parts, conflict, seen_ids)
+        for b in np.flatnonzero(conflict):  # an entry near two true landmarks: solve exactly with scipy
+            k = best[b]
+            exact = gospa(ps.means[b, k][ps.exists[b, k]], truth, GOSPA_CUTOFF)
+            gospa_parts[b] = exact["localisation"], exact["false"], exact["missed"]
+        rec["spurious"][j], rec["missing"][j] = spurious, missing
+        rec["gospa_localisation"][j], rec["gospa_false"][j], rec["gospa_missed"][j] = gospa_parts.T
+        rec["gospa"][j] = np.sqrt(gospa_parts[:, 0] + GOSPA_CUTOFF ** 2 / 2.0 * (gospa_parts[:, 1] + gospa_parts[:, 2]))
+        if truth_poses is not None:
+            rec["nees"][j] = pose_nees(ps.poses, w, mean_xy, rec["heading_mean"][j], truth_poses[j])
+        else:
+            rec["nees"][j] = np.nan
         if inp.obs_lap[j] >= params.resample_from_lap:
             due = np.flatnonzero(n_eff < params.neff_fraction * N)
             for i, b in enumerate(due):

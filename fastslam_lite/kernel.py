@@ -824,6 +824,68 @@ def estimate(poses, logw, w, w2, means, exists, origin, unknown, truth, has_trut
         rmse[b] = math.sqrt(pairwise_sum(work, 0, terms) / max(held, 1)) if held else np.nan
 
 
+@njit(cache=True)
+def map_quality(means, exists, origin, unknown, best, truth, has_truth, cutoff, spurious, missing, gospa_parts,
+                conflict, seen_ids):
+    """Map quality of each row's best particle, for evaluation only.
+
+    ``spurious``: entries created by a false detection plus duplicates (an entry of a landmark that
+    the map holds already); ``missing``: true landmarks without an entry.  An entry's landmark is
+    its id under known association and its ``origin`` under unknown association.
+
+    GOSPA (cut-off c, order 2, alpha = 2; :func:`fastslam_lite.metrics.gospa`): when no entry lies
+    within c of two true landmarks, the optimal assignment is, per true landmark, its nearest entry
+    among those within c, and ``gospa_parts[b] = (sum of d^2 over the pairs, false, missed)``;
+    otherwise ``conflict[b]`` is set and the caller solves that row with scipy.
+    ``seen_ids`` is (n_true,) int scratch.
+    """
+    B, N, M = exists.shape
+    n_true = truth.shape[0]
+    for b in range(B):
+        k = best[b]
+        seen_ids[:] = 0
+        spur = 0
+        n_entries = 0
+        for m in range(M):
+            if not exists[b, k, m]:
+                continue
+            n_entries += 1
+            o = origin[b, k, m] if unknown[b] else (m if m < n_true else -1)
+            if o < 0 or seen_ids[o]:
+                spur += 1
+            else:
+                seen_ids[o] = 1
+        spurious[b] = spur
+        missing[b] = n_true - np.sum(seen_ids)
+        conflict[b] = False
+        if not has_truth:
+            gospa_parts[b, 0], gospa_parts[b, 1], gospa_parts[b, 2] = np.nan, np.nan, np.nan
+            continue
+        nearest_d = np.full(n_true, np.inf)
+        for m in range(M):
+            if not exists[b, k, m]:
+                continue
+            near, near_d = -1, np.inf
+            for j in range(n_true):
+                ex = means[b, k, m, 0] - truth[j, 0]
+                ey = means[b, k, m, 1] - truth[j, 1]
+                d = math.sqrt(ex * ex + ey * ey)
+                if d < cutoff:
+                    if near >= 0:
+                        conflict[b] = True
+                    near, near_d = j, d
+            if near >= 0 and near_d < nearest_d[near]:
+                nearest_d[near] = near_d
+        if conflict[b]:
+            continue
+        loc, pairs = 0.0, 0
+        for j in range(n_true):
+            if nearest_d[j] < cutoff:
+                loc += nearest_d[j] * nearest_d[j]
+                pairs += 1
+        gospa_parts[b, 0], gospa_parts[b, 1], gospa_parts[b, 2] = loc, n_entries - pairs, n_true - pairs
+
+
 # --------------------------------------------------------------------------- phase 4: resampling
 
 

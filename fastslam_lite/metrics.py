@@ -124,3 +124,40 @@ def variant_summary(head: pd.DataFrame, by=("variant",)) -> pd.DataFrame:
     out = out.rename(columns={c: f"{c}_deg" for c in cols if "heading" in c})
     out.insert(0, "runs", head.groupby(list(by), sort=False).size())
     return out.reset_index()
+
+
+def gospa(estimates, truths, cutoff: float = 1.0, order: int = 2):
+    """GOSPA distance between an estimated and a true landmark set (alpha = 2).
+
+    Rahmathullah, Garcia-Fernandez & Svensson (2017)::
+
+        GOSPA = ( min_gamma  sum_{(i, j) in gamma} d_ij^p  +  c^p / 2 (|X| + |Y| - 2 |gamma|) )^(1/p)
+
+    over partial assignments gamma of pairs closer than c.  Solved with scipy's
+    ``linear_sum_assignment`` on the cost ``min(d, c)^p``: a pair at distance >= c costs c^p, the
+    same as leaving both unassigned, so it is counted as one false and one missed landmark.
+
+    Parameters
+    ----------
+    estimates : (K, 2) array
+    truths : (M, 2) array
+
+    Returns
+    -------
+    dict
+        ``gospa``, its parts ``localisation`` (sum of ``d^p`` over the assigned pairs), ``false``
+        and ``missed`` (counts of unassigned estimates and truths).
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    X = np.asarray(estimates, dtype=float).reshape(-1, 2)
+    Y = np.asarray(truths, dtype=float).reshape(-1, 2)
+    pairs = []
+    if len(X) and len(Y):
+        d = np.sqrt(((X[:, None, :] - Y[None, :, :]) ** 2).sum(axis=-1))
+        rows, cols = linear_sum_assignment(np.minimum(d, cutoff) ** order)
+        pairs = [d[i, j] for i, j in zip(rows, cols) if d[i, j] < cutoff]
+    loc = float(sum(x ** order for x in pairs))
+    false, missed = len(X) - len(pairs), len(Y) - len(pairs)
+    total = (loc + cutoff ** order / 2.0 * (false + missed)) ** (1.0 / order)
+    return {"gospa": total, "localisation": loc, "false": false, "missed": missed}
