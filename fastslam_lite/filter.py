@@ -37,7 +37,6 @@ import numpy as np
 
 from . import kernel
 from .angles import wrap_angle
-from .metrics import gospa
 from .sensor import SensorParams
 from .vehicle import VehicleParams
 
@@ -364,7 +363,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     truth = np.ascontiguousarray(truth_landmarks, dtype=float) if has_truth else np.zeros((n_true, 2))
     if truth.shape != (n_true, 2):
         raise ValueError(f"truth_landmarks: expected shape ({n_true}, 2), got {truth.shape}")
-    spurious, missing, conflict = np.zeros(B), np.zeros(B), np.zeros(B, dtype=bool)
+    spurious, missing = np.zeros(B), np.zeros(B)
+    truth_order = np.argsort(truth[:, 0], kind="stable").astype(np.int64)
     gospa_parts, seen_ids = np.zeros((B, 3)), np.zeros(max(n_true, 1), dtype=np.int64)
     truth_poses = None if inp.truth_poses is None else np.asarray(inp.truth_poses, dtype=float)
     map_size = np.zeros(B)
@@ -420,12 +420,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         rec["x_mean"][j], rec["y_mean"][j] = mean_xy.T
         rec["heading_mean"][j] = np.arctan2(sin_cos[:, 0], sin_cos[:, 1])
         rec["map_rmse"][j] = rmse
-        kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, truth, has_truth, GOSPA_CUTOFF, spurious,
-                           missing, gospa_parts, conflict, seen_ids)
-        for b in np.flatnonzero(conflict):  # an entry near two true landmarks: solve exactly with scipy
-            k = best[b]
-            exact = gospa(ps.means[b, k][ps.exists[b, k]], truth, GOSPA_CUTOFF)
-            gospa_parts[b] = exact["localisation"], exact["false"], exact["missed"]
+        kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, truth, truth_order, has_truth, GOSPA_CUTOFF,
+                           spurious, missing, gospa_parts, seen_ids)
         rec["spurious"][j], rec["missing"][j] = spurious, missing
         rec["gospa_localisation"][j], rec["gospa_false"][j], rec["gospa_missed"][j] = gospa_parts.T
         rec["gospa"][j] = np.sqrt(gospa_parts[:, 0] + GOSPA_CUTOFF ** 2 / 2.0 * (gospa_parts[:, 1] + gospa_parts[:, 2]))

@@ -65,19 +65,33 @@ def test_kernel_map_quality_equals_scipy_gospa(seed):
             ps.means[b, 1, m] = truth[dup] + rng.normal(0, 0.3, 2) if rng.random() < 0.5 else rng.uniform(0, 40, 2)
             ps.origin[b, 1, m] = dup if unknown[b] and rng.random() < 0.5 else -1
     best = np.ones(B, dtype=np.int64)
-    spurious, missing, parts, conflict = np.zeros(B), np.zeros(B), np.zeros((B, 3)), np.zeros(B, dtype=bool)
-    kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, truth, True, 1.0, spurious, missing, parts,
-                       conflict, np.zeros(n_true, dtype=np.int64))
+    spurious, missing, parts = np.zeros(B), np.zeros(B), np.zeros((B, 3))
+    kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, truth, np.argsort(truth[:, 0]), True, 1.0,
+                       spurious, missing, parts, np.zeros(n_true, dtype=np.int64))
     for b in range(B):
         held = ps.exists[b, 1]
         origins = np.where(np.arange(M) < n_true, np.arange(M), -1) if not unknown[b] else ps.origin[b, 1]
         o = origins[held]
         assert spurious[b] == np.sum(o < 0) + sum(np.sum(o == j) - 1 for j in range(n_true) if np.sum(o == j) > 1)
         assert missing[b] == n_true - len(set(o[o >= 0]))
-        if not conflict[b]:
-            exact = gospa(ps.means[b, 1][held], truth)
-            assert parts[b, 0] == pytest.approx(exact["localisation"], rel=1e-12, abs=1e-15)
-            assert (parts[b, 1], parts[b, 2]) == (exact["false"], exact["missed"])
+        exact = gospa(ps.means[b, 1][held], truth)
+        assert parts[b, 0] == pytest.approx(exact["localisation"], rel=1e-9, abs=1e-12)
+        assert (parts[b, 1], parts[b, 2]) == (exact["false"], exact["missed"])
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_kernel_gospa_with_crowded_components_equals_scipy(seed):
+    # Landmarks closer than twice the cut-off and estimates between them: components of several
+    # entries and landmarks, which need the assignment, not the nearest pair.
+    rng = np.random.default_rng(seed)
+    truth = rng.uniform(0, 3, (rng.integers(1, 8), 2))
+    points = np.vstack([truth + rng.normal(0, 0.5, truth.shape), rng.uniform(0, 3, (rng.integers(0, 5), 2))])
+    exact = gospa(points, truth)
+    loc, false, missed = kernel.gospa_parts(points, truth, np.argsort(truth[:, 0]), 1.0)
+    assert loc == pytest.approx(exact["localisation"], rel=1e-9, abs=1e-12)
+    assert (false, missed) == (exact["false"], exact["missed"])
+    if len(points) <= 7 and len(truth) <= 5:  # where enumeration stays affordable
+        assert math.sqrt(loc + 0.5 * (false + missed)) == pytest.approx(brute_gospa(points, truth), rel=1e-9)
 
 
 def test_nees_against_a_direct_computation():
