@@ -297,6 +297,16 @@ class Clutter:
     z: np.ndarray
 
 
+def _clutter_counts(u, rate: float):
+    """Poisson(rate) counts by the inverse CDF of the uniforms ``u``; refuses a count above the pool."""
+    # ppf(0) is -1 (one below the support); the smallest k with F(k) >= 0 is 0.
+    counts = np.maximum(poisson.ppf(u, rate), 0).astype(np.int64)
+    if counts.size and counts.max() > CLUTTER_POOL:
+        raise ConfigError(f"clutter_rate: {rate!r} gave {int(counts.max())} false detections in one scan, "
+                          f"more than the {CLUTTER_POOL} drawn per scan; use a clutter_rate of at most 40")
+    return counts
+
+
 def draw_clutter(rng: np.random.Generator, rate: float, n_steps: int, sensor: SensorParams) -> Clutter:
     """Poisson false detections per scan, uniform in area over the field of view, with sensor noise.
 
@@ -317,15 +327,10 @@ def draw_clutter(rng: np.random.Generator, rate: float, n_steps: int, sensor: Se
     ConfigError
         If a scan's count exceeds the pool (the rate is far beyond any study's).
     """
-    u_count = rng.random(n_steps)
+    counts = _clutter_counts(rng.random(n_steps), rate)
     u_range = rng.random((n_steps, CLUTTER_POOL))
     u_bearing = rng.random((n_steps, CLUTTER_POOL))
     noise = rng.standard_normal((n_steps, CLUTTER_POOL, 2))
-    # ppf(0) is -1 (one below the support); the smallest k with F(k) >= 0 is 0.
-    counts = np.maximum(poisson.ppf(u_count, rate), 0).astype(np.int64)
-    if counts.size and counts.max() > CLUTTER_POOL:
-        raise ConfigError(f"clutter_rate: {rate!r} gave {int(counts.max())} false detections in one scan, "
-                          f"more than the {CLUTTER_POOL} drawn per scan; use a clutter_rate of at most 40")
     take = np.arange(CLUTTER_POOL)[None, :] < counts[:, None]
     r = sensor.max_range * np.sqrt(u_range[take]) + sensor.sigma_range * noise[take][:, 0]
     b = sensor.fov_half_angle * (2.0 * u_bearing[take] - 1.0) + sensor.sigma_bearing * noise[take][:, 1]
@@ -335,15 +340,16 @@ def draw_clutter(rng: np.random.Generator, rate: float, n_steps: int, sensor: Se
 def count_false_detections(config: ExperimentConfig, world: World, vehicle: VehicleParams = VehicleParams()) -> int:
     """C: the most false detections of any seed of the configuration, the batch's extra landmark ids.
 
-    Draws exactly the clutter :func:`run_configuration` will draw (so that memory can be checked
-    before a sweep starts); 0 without clutter.
+    The counts :func:`run_configuration` will draw (so that memory can be checked before a sweep
+    starts): :func:`draw_clutter` takes them from the first J uniforms of the seed's clutter stream,
+    so only those are drawn here.  0 without clutter.
     """
     if config.clutter_rate == 0:
         return 0
     sensor = SensorParams(every=config.sensor_every)
     n_scans = len(_visibility(world, config.laps, vehicle, sensor)[1])
-    return max(len(draw_clutter(np.random.default_rng(seed_streams(s)["clutter"]), config.clutter_rate,
-                                n_scans, sensor).scan) for s in config.seeds)
+    return max(int(_clutter_counts(np.random.default_rng(seed_streams(s)["clutter"]).random(n_scans),
+                                   config.clutter_rate).sum()) for s in config.seeds)
 
 
 @lru_cache(maxsize=32)
