@@ -49,12 +49,14 @@ ENGINES = {
 
 #: Phase key -> (column header, functions of ``fastslam_lite.kernel`` it times).  These are the
 #: kernels ``run_batch`` calls as ``kernel.NAME``; the kernels they call in turn are bound when numba
-#: compiles them, so their time is inside these.
+#: compiles them, so their time is inside these.  ``map_quality`` (the best particle's map scores, an
+#: evaluation like the map RMSE in ``estimate``) is new in the filter and timed when it exists; a
+#: kernel ``run_batch`` calls that no phase names is reported by :func:`untimed_kernels`.
 PHASES = {
     "predict": ("predict + expected set", ("predict_and_expect",)),
     "update": ("update + misses/policies", ("update_and_miss",)),
     "resample": ("resample + map size", ("resample_and_count",)),
-    "weights": ("weights + estimate", ("shift_weights", "row_sums", "normalise_weights", "estimate")),
+    "weights": ("weights + estimate", ("shift_weights", "row_sums", "normalise_weights", "estimate", "map_quality")),
 }
 #: ``run_batch``'s generator of prediction-noise blocks (``fastslam_lite.filter._noise_blocks``):
 #: its draws are part of "other".
@@ -88,7 +90,8 @@ otherwise.  The split of the compiled filter comes from timing wrappers around t
 `run_batch` calls: `kernel.predict_and_expect` (predict + expected set), `kernel.update_and_miss`
 (update + misses/policies: EKF updates, new landmarks, miss counts and the negative-information
 policies), `kernel.resample_and_count` (resample + map size) and `kernel.shift_weights`,
-`row_sums`, `normalise_weights`, `estimate` (weights + estimate); "other" is the rest of `run_batch`:
+`row_sums`, `normalise_weights`, `estimate` and, where the filter has it, `map_quality` (weights +
+estimate); "other" is the rest of `run_batch`:
 the prediction-noise draws (`filter._noise_blocks`, timed as well) and, the remainder, numpy's
 `arctan2`/`log`/`exp` between the kernels, the per-step records and the Python loop.  The wrappers
 cost a fraction of a µs per call, 8 calls per observation step (7 kernels and a noise block;
@@ -322,7 +325,9 @@ class PhaseTimer:
 
         for name in self.names:
             module = flt if name == NOISE else kernel
-            func = getattr(module, name)
+            func = getattr(module, name, None)
+            if func is None:  # a kernel this version of the filter does not have (its time stays 0)
+                continue
             self._saved.append((module, name, func))
             setattr(module, name, self._wrap_generator(name, func) if name == NOISE else self._wrap(name, func))
         return self
@@ -350,6 +355,26 @@ def wrapper_cost_us(calls: int = 200_000) -> float:
             func(*args)
         costs.append(time.perf_counter() - t0)
     return (min(costs[1::2]) - min(costs[0::2])) / calls * 1e6
+
+
+def untimed_kernels() -> list[str]:
+    """Kernels that ``filter.run_batch`` calls as ``kernel.NAME`` but no phase of :data:`PHASES`
+    times (their time is in "other"): the filter is still being tuned, and a new kernel must not
+    vanish silently into the remainder."""
+    import inspect
+
+    from fastslam_lite import filter as flt
+
+    called = set(re.findall(r"\bkernel\.(\w+)\(", inspect.getsource(flt.run_batch)))
+    timed = {f for _, funcs in PHASES.values() for f in funcs}
+    return sorted(called - timed)
+
+
+def split_note() -> str:
+    """A sentence for the split's description: which kernels, if any, are not timed by a phase."""
+    missing = untimed_kernels()
+    return (f"  **Not timed by any phase** (their time is in *other*): {', '.join(f'`kernel.{n}`' for n in missing)}."
+            if missing else "")
 
 
 def split(total: float, timer: PhaseTimer) -> dict:

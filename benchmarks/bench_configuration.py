@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     ]))
     out.append(
         "\nSplit of the compiled filter (seconds; from an extra run with the timing wrappers in the same process, "
-        "whose total is *timed run s*; phases as in the preamble):\n\n")
+        "whose total is *timed run s*; phases as in the preamble):" + C.split_note() + "\n\n")
     out.append(C.md_table(rows, [("seeds", "seeds"), ("split_total_s", "timed run s")]
                           + [(f"{k}_s", h) for k, h in C.PHASE_COLUMNS]))
 

@@ -97,7 +97,7 @@ def main(argv=None) -> int:
         "with the timing wrappers in the same process, whose total is *timed run s*; at N = 10,000 from the "
         "measured run itself).  *other* = the rest of `run_batch`; *noise draws* = the prediction-noise draws "
         "(`filter._noise_blocks`); *numpy between kernels, Python* = numpy's `arctan2`/`log`/`exp` between the "
-        "kernels, the per-step records, the loop and the wrappers' own cost.\n\n")
+        "kernels, the per-step records, the loop and the wrappers' own cost." + C.split_note() + "\n\n")
     out.append(C.md_table(rows, [("particles", "N"), ("landmarks", "landmarks"), ("split_total_s", "timed run s")]
                           + [(f"{k}_us", h) for k, h in C.PHASE_COLUMNS]
                           + [("resamplings", "resamplings"), ("updates", "landmark updates")]))

@@ -217,7 +217,7 @@ def main(argv=None) -> int:
         ("np_filter_s", "numpy s"), ("speedup", "speed-up"), ("identical", "identical"),
         ("peak_rss_mib", "peak RSS MiB"), ("estimate_mib", "estimate MiB"),
     ]))
-    out.append("\nThe same cases in seconds per run (compiled, timed run):\n\n")
+    out.append("\nThe same cases in seconds per run (compiled, timed run)." + C.split_note() + "\n\n")
     out.append(C.md_table(m_rows, [("layout", "layout"), ("landmarks", "M"), ("split_total_s", "total s")]
                           + [(f"{k}_s", h) for k, h in C.PHASE_COLUMNS]))
     lo, hi = of("far")[25], of("far")[MAP_SIZES[-1]]
