@@ -69,6 +69,17 @@ def _add_run(sub):
                    help="sensor: Pd in (0, 1], each landmark in view detected with this probability")
     p.add_argument("--clutter-rate", type=float, default=0.0,
                    help="sensor: false detections per scan (Poisson mean, >= 0), uniform over the field of view")
+    p.add_argument("--association", default="known", help="data association: known (ids) or unknown "
+                   "(per-particle maximum likelihood in a chi^2 gate)")
+    p.add_argument("--gate-probability", type=float, default=0.99,
+                   help="unknown association: chi^2 gate probability in (0, 1) (0.99: d^2 <= 9.21)")
+    p.add_argument("--new-landmark-likelihood", type=float, default=None,
+                   help="p0 > 0, the weight factor of a new landmark (default: 1 known, the gate's edge unknown)")
+    for name, what in (("initial", "log odds of a new landmark"), ("hit", "log-odds step of a detection"),
+                       ("miss", "log-odds step of a miss"), ("prune", "prune below these log odds")):
+        p.add_argument(f"--existence-{name}", type=float, default=None,
+                       help=f"method 3: {what} (default: from the sensor model)")
+    p.add_argument("--existence-clamp", type=float, default=None, help="method 3: upper bound of the log odds (none by default)")
     p.add_argument("--map", dest="map_path", default=None,
                    help="your own kind,x,y map CSV instead of --environment (default: none)")
     p.add_argument("--out", required=True, help="output file, ending in .parquet (required)")
@@ -91,6 +102,10 @@ def _cmd_run(args) -> int:
         variants=args.variants, counter_threshold=args.counter_threshold, ellipse_factor=args.ellipse_factor,
         ellipse_threshold=args.ellipse_threshold, miss_model=args.miss_model, laps=args.laps,
         map_path=args.map_path, detection_probability=args.detection_probability, clutter_rate=args.clutter_rate,
+        association=args.association, gate_probability=args.gate_probability,
+        new_landmark_likelihood=args.new_landmark_likelihood, existence_initial=args.existence_initial,
+        existence_hit=args.existence_hit, existence_miss=args.existence_miss, existence_prune=args.existence_prune,
+        existence_clamp=args.existence_clamp,
     )
     if not Path(args.out).is_dir() and Path(args.out).suffix.lower() != ".parquet":
         raise ConfigError(f"out: --out {args.out!r} must end in .parquet; run writes only parquet files "
@@ -104,6 +119,11 @@ def _cmd_run(args) -> int:
     print(f"last-lap mean position error (m): environment {config.label}, {int(df['landmarks'].iloc[0])} landmarks, "
           f"p = {config.miss_rate}, N = {config.particles}; filter {df.attrs['seconds']:.2f} s")
     print(table.to_string(float_format=lambda v: f"{v:.3f}"))
+    per_variant = headline(df).groupby("variant", sort=False)[
+        ["last_lap_error", "association_accuracy", "spurious", "missing", "last_lap_gospa", "pruned"]].mean()
+    print(f"per variant, mean over seeds ({config.association} association; spurious, missing: final best map; "
+          "GOSPA: last lap, m):")
+    print(per_variant.loc[list(config.variants)].to_string(float_format=lambda v: f"{v:.3f}"))
     print(f"wrote {out} ({len(df)} rows)")
     return 0
 

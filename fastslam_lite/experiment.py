@@ -39,7 +39,7 @@ from .angles import wrap_angle
 from .environments import ENVIRONMENTS, make_world
 from .files import atomic_target
 from .filter import BatchInput, FilterParams, RESAMPLERS, run_batch
-from .negative import Counter, Ellipse, Original
+from .negative import Counter, Ellipse, Existence, Original, false_alarm_probability
 from .sensor import SensorParams, in_view, observe
 from .vehicle import VehicleParams, odometry, simulate_truth
 from .world import World
@@ -47,7 +47,10 @@ from .world import World
 VARIANTS = ("original-nomiss", "original", "counter", "ellipse")
 #: Ablations of method 2: its two effects separately.
 ABLATIONS = ("ellipse-inflate-only", "ellipse-prune-only")
-ALL_VARIANTS = VARIANTS + ABLATIONS
+#: Methods beyond the thesis: method 3, the log-odds existence filter.
+EXTRA_METHODS = ("existence",)
+ALL_VARIANTS = VARIANTS + ABLATIONS + EXTRA_METHODS
+ASSOCIATIONS = ("known", "unknown")
 MISS_MODELS = ("per-pass", "per-observation")
 LANDMARK_DENSITIES = (25, 50, 75)
 #: Refuse a batch whose particle arrays would need more than this share of physical memory.
@@ -114,6 +117,22 @@ class ExperimentConfig:
     clutter_rate : float
         lambda >= 0 (finite): false detections per scan, Poisson(lambda), uniform in area over the field
         of view.  With known association each becomes a landmark id of its own.
+    association : {'known', 'unknown'}
+        ``known``: observations carry their landmark's id (the thesis).  ``unknown``: each particle
+        associates them by maximum likelihood within a chi^2 gate (:mod:`fastslam_lite.kernel`).
+    gate_probability : float
+        Unknown association's gate, in (0, 1): 0.99 accepts ``d^2 <= 9.21``.
+    new_landmark_likelihood : float or None
+        p0 > 0, the weight factor of an observation that starts a landmark.  None: 1 with known
+        association (the thesis), and with unknown association the likelihood of a re-observation
+        at the edge of the gate (:func:`gate_likelihood`), so that a particle gains nothing by
+        starting a landmark rather than taking an association the gate still allows.
+    existence_initial, existence_hit, existence_miss, existence_prune : float or None
+        Method 3's log odds (:class:`~fastslam_lite.negative.Existence`); None derives them from
+        the sensor model (``detection_probability``, the false-alarm probability of
+        ``clutter_rate`` in the gate; :meth:`Existence.from_sensor`).
+    existence_clamp : float or None
+        Method 3's upper bound on the log odds (None: no bound).
     """
 
     environment: str = "5"
@@ -132,6 +151,14 @@ class ExperimentConfig:
     resampler: str = "stratified"
     detection_probability: float = 1.0
     clutter_rate: float = 0.0
+    association: str = "known"
+    gate_probability: float = 0.99
+    new_landmark_likelihood: float | None = None
+    existence_initial: float | None = None
+    existence_hit: float | None = None
+    existence_miss: float | None = None
+    existence_prune: float | None = None
+    existence_clamp: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "environment", str(self.environment))
@@ -169,6 +196,23 @@ class ExperimentConfig:
             raise ConfigError(f"resampler: unknown {self.resampler!r}; allowed: {', '.join(RESAMPLERS)}")
         _check_number("detection_probability", self.detection_probability, low=0.0, low_open=True, high=1.0)
         _check_number("clutter_rate", self.clutter_rate, low=0.0)
+        if self.association not in ASSOCIATIONS:
+            raise ConfigError(f"association: unknown {self.association!r}; allowed: {', '.join(ASSOCIATIONS)}")
+        _check_number("gate_probability", self.gate_probability, low=0.0, low_open=True, high=1.0)
+        if self.gate_probability == 1.0:
+            raise ConfigError("gate_probability: must be below 1 (a gate of probability 1 accepts everything)")
+        if self.new_landmark_likelihood is not None:
+            _check_number("new_landmark_likelihood", self.new_landmark_likelihood, low=0.0, low_open=True)
+        for name in ("existence_initial", "existence_hit", "existence_miss", "existence_prune"):
+            if getattr(self, name) is not None:
+                _check_number(name, getattr(self, name))
+        if self.existence_clamp is not None:
+            _check_number("existence_clamp", self.existence_clamp)
+        if "existence" in self.variants:
+            try:
+                self.existence_policy()
+            except ValueError as e:
+                raise ConfigError(f"{e} (derived from detection_probability and clutter_rate unless set)") from None
         if self.map_path is not None:
             object.__setattr__(self, "map_path", str(self.map_path))
             if not Path(self.map_path).is_file():
@@ -181,6 +225,30 @@ class ExperimentConfig:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    def existence_policy(self) -> Existence:
+        """Method 3 with this configuration's parameters, each None derived from the sensor model."""
+        derived = Existence.from_sensor(self.detection_probability,
+                                        false_alarm_probability(self.clutter_rate, SensorParams(),
+                                                                self.gate_probability),
+                                        clamp=math.inf if self.existence_clamp is None else self.existence_clamp)
+        given = {k: getattr(self, f"existence_{k}") for k in ("initial", "hit", "miss", "prune")}
+        return dataclasses.replace(derived, **{k: v for k, v in given.items() if v is not None})
+
+    @property
+    def p0(self) -> float:
+        """The new-landmark weight factor in effect (``new_landmark_likelihood`` or its default)."""
+        if self.new_landmark_likelihood is not None:
+            return float(self.new_landmark_likelihood)
+        return 1.0 if self.association == "known" else gate_likelihood(SensorParams(), self.gate_probability)
+
+
+def gate_likelihood(sensor: SensorParams, gate_probability: float) -> float:
+    """The likelihood of a re-observation at the edge of the gate, for a landmark known as well as
+    one observation can make it (``S = 2 R``):  ``exp(-g / 2) / (2 pi sqrt(det 2R))`` with
+    ``g = chi2.ppf(gate_probability, 2) = -2 log(1 - gate_probability)``, i.e.
+    ``(1 - gate_probability) / (4 pi sigma_r sigma_b)`` (about 0.46 in m, rad for the defaults)."""
+    return (1.0 - gate_probability) / (4.0 * math.pi * sensor.sigma_range * sensor.sigma_bearing)
 
 
 def load_world(config: ExperimentConfig) -> World:
@@ -204,6 +272,8 @@ def policy_for(variant: str, config: ExperimentConfig):
         return Ellipse(config.ellipse_factor, math.inf), True
     if variant == "ellipse-prune-only":
         return Ellipse(config.ellipse_factor, config.ellipse_threshold, inflate=False), True
+    if variant == "existence":
+        return config.existence_policy(), True
     raise ConfigError(f"variants: unknown {variant!r}; allowed: {', '.join(ALL_VARIANTS)}")
 
 
@@ -402,7 +472,8 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
         raise ConfigError(f"variants: labels must be distinct, got {labels}")
     world = load_world(config)
     sensor = SensorParams(every=config.sensor_every)
-    fparams = FilterParams(n_particles=config.particles, resampler=config.resampler)
+    fparams = FilterParams(n_particles=config.particles, resampler=config.resampler,
+                           gate_probability=config.gate_probability)
     truth, obs_step, visible, z_true = _visibility(world, config.laps, vehicle, sensor)
     obs_lap = truth.lap[obs_step]
     J, M, S, V = len(obs_step), world.n_landmarks, len(config.seeds), len(labels)
@@ -447,6 +518,9 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
         detected=detected,
         policies=tuple(p for _ in range(S) for p, _ in specs),
         n_true=M,
+        new_landmark_likelihood=config.p0,
+        unknown_association=np.full(S * V, config.association == "unknown"),
+        truth_poses=truth.poses[obs_step],
     )
     tic = time.perf_counter()
     result = run_batch(inp, motion_rngs, resample_rngs, vehicle, sensor, fparams,
@@ -507,6 +581,17 @@ SCHEMA = {
     "checks": "map entries tested exactly for the expected set, summed over particles (others ruled out by a bound)",
     "neff": "effective sample size before the resampling test",
     "resampled": "whether the particles were resampled at this step",
+    "associations": "detections of true landmarks, times the particles (the association accuracy's denominator)",
+    "associations_correct": "of them, those that went to their own landmark's entry (or started it when the "
+                            "particle had none near); equal to associations with known association",
+    "map_overflow": "new landmarks dropped because a particle's map was full (unknown association), summed",
+    "spurious": "entries of the best particle's map created by false detections, plus duplicates",
+    "missing": "true landmarks without an entry in the best particle's map",
+    "gospa": "GOSPA distance of the best particle's map to the true map (c = 1 m, order 2, alpha = 2; m)",
+    "gospa_localisation": "GOSPA's localisation part: sum of squared distances of the assigned pairs (m^2)",
+    "gospa_false": "GOSPA's false part: best-map entries not assigned to a true landmark",
+    "gospa_missed": "GOSPA's missed part: true landmarks not assigned to an entry",
+    "nees": "NEES of the weighted particle cloud's pose against the truth (3 dof; NaN if its covariance is singular)",
 }
 
 
@@ -546,6 +631,11 @@ def _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, c
     cols["missed"] = rec["missed"].ravel()
     cols["neff"] = rec["neff"].ravel()
     cols["resampled"] = rec["resampled"].ravel()
+    for name in ("associations", "associations_correct", "map_overflow", "spurious", "missing", "gospa_false",
+                 "gospa_missed"):
+        cols[name] = rec[name].ravel().astype(np.int64)
+    for name in ("gospa", "gospa_localisation", "nees"):
+        cols[name] = rec[name].ravel()
     df = pd.DataFrame(cols)
     # (variant, seed, step) order reads best.
     df["variant"] = pd.Categorical(df["variant"], categories=labels)

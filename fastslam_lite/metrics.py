@@ -24,7 +24,9 @@ def headline(df: pd.DataFrame) -> pd.DataFrame:
     was pruned; NaN without prunes), ``steps_in_view_per_pass`` (observations per landmark in lap 1,
     the length of one pass in observation steps), ``first_prune_time`` and
     ``identical_before_prune`` (:func:`prune_onset`), and the computation counts ``updates`` and ``checks``
-    (landmark EKF updates and exact expected-set tests, summed over particles and steps).
+    (landmark EKF updates and exact expected-set tests, summed over particles and steps).  With
+    the association records: ``association_accuracy`` over the run, ``last_lap_gospa`` (mean),
+    the final ``spurious`` and ``missing`` entries of the best map, ``last_lap_nees`` (median).
     """
     # A run file's frame carries its configuration in ``attrs``, which pandas deep-copies into
     # every intermediate frame; the metrics need none of it.
@@ -49,15 +51,30 @@ def headline(df: pd.DataFrame) -> pd.DataFrame:
         "map_rmse": g_all["map_rmse"].last(),
         "pruned": g_all["pruned"].sum(),
         "misses_at_prune": g_all["pruned_streak"].sum() / g_all["pruned"].sum().replace(0, np.nan),
-        "steps_in_view_per_pass": df[df["lap"] == 1].groupby(RUN_KEYS, sort=False)["observed"].sum()
-        / g_all["landmarks"].first(),
+        "steps_in_view_per_pass": _in_view_lap1(df) / g_all["landmarks"].first(),
         "updates": g_all["updates"].sum(),
         "checks": g_all["checks"].sum(),
     })
+    if "associations" in df.columns:  # run files from before the association records lack them
+        out["association_accuracy"] = g_all["associations_correct"].sum() / g_all["associations"].sum().replace(0, np.nan)
+        out["last_lap_gospa"] = g_last["gospa"].mean()
+        out["spurious"] = g_all["spurious"].last()
+        out["missing"] = g_all["missing"].last()
+        out["last_lap_nees"] = g_last["nees"].median()
     per_lap = df.pivot_table(index=RUN_KEYS, columns="lap", values="pruned", aggfunc="sum", observed=True)
     per_lap.columns = [f"pruned_lap{int(c)}" for c in per_lap.columns]
     out = out.join(per_lap).join(prune_onset(df))
     return out.reset_index()
+
+
+def _in_view_lap1(df: pd.DataFrame) -> pd.Series:
+    """Landmark-steps in view in lap 1 per run: observed true landmarks plus the sensor's dropouts
+    (lap 1 has no injected misses)."""
+    lap1 = df[df["lap"] == 1]
+    if "clutter" not in df.columns:  # run files from before the sensor model
+        return lap1.groupby(RUN_KEYS, sort=False)["observed"].sum()
+    in_view = lap1["observed"] - lap1["clutter"] + lap1["dropped"]
+    return in_view.groupby([lap1[k] for k in RUN_KEYS], sort=False).sum()
 
 
 def _run_rows(df: pd.DataFrame) -> dict:

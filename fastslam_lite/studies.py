@@ -196,14 +196,21 @@ THESIS_AXES = (
 )
 
 
+#: Configuration-notebook parameters added after the thesis study: a notebook copied before they
+#: existed builds its configuration with :class:`ExperimentConfig`'s defaults for them.
+OPTIONAL_PARAMETERS = ("detection_probability", "clutter_rate", "association", "gate_probability",
+                       "new_landmark_likelihood", "existence_initial", "existence_hit", "existence_miss",
+                       "existence_prune", "existence_clamp")
+
+
 def config_from_parameters(p: dict) -> ExperimentConfig:
     """The :class:`ExperimentConfig` that ``10_configuration.ipynb`` builds from its parameters.
 
     The notebook builds it explicitly, with the same mapping (``seeds`` is a count from
     ``first_seed``); the sweep calls this to validate values before any work, and to recognise a
-    finished configuration by the configuration stored in its parquet file.  The sensor's
-    ``detection_probability`` and ``clutter_rate`` take :class:`ExperimentConfig`'s defaults when
-    the cell lacks them, as a notebook copied before they existed builds its configuration.
+    finished configuration by the configuration stored in its parquet file.  The
+    :data:`OPTIONAL_PARAMETERS` take :class:`ExperimentConfig`'s defaults when the cell lacks them,
+    as a notebook copied before they existed builds its configuration.
     """
     for name in ("seeds", "first_seed"):
         v = p.get(name)
@@ -213,7 +220,7 @@ def config_from_parameters(p: dict) -> ExperimentConfig:
     variants = p.get("variants")
     if not isinstance(variants, (list, tuple)) or not all(isinstance(v, str) for v in variants):
         raise ConfigError(f"variants: must be a list of variant names, got {variants!r}")
-    sensor = {k: p[k] for k in ("detection_probability", "clutter_rate") if k in p}
+    sensor = {k: p[k] for k in OPTIONAL_PARAMETERS if k in p}
     try:
         return ExperimentConfig(
             environment=p["environment"], landmarks=p["landmarks"], miss_rate=p["miss_rate"],

@@ -72,10 +72,12 @@ def test_fastslam_beats_dead_reckoning_clearly():
 def test_no_nan_in_a_ten_lap_run():
     df = run_configuration(ExperimentConfig(seeds=(3,), particles=50, laps=10, miss_rate=0.5))
     numeric = df.select_dtypes("number")
-    assert not numeric.drop(columns="map_rmse").isna().any().any()
+    assert not numeric.drop(columns=["map_rmse", "nees"]).isna().any().any()
     # map_rmse is undefined (NaN) exactly while the best particle's map is empty.
     assert not df.loc[df["step"] > 400, "map_rmse"].isna().any()
-    assert np.isfinite(numeric.drop(columns="map_rmse").to_numpy()).all()
+    # NEES is undefined only where the weights sit on one particle (a singular cloud covariance).
+    assert (df.loc[df["nees"].isna(), "neff"] < 1.1).all()
+    assert np.isfinite(numeric.drop(columns=["map_rmse", "nees"]).to_numpy()).all()
     assert df["heading_est"].between(-math.pi, math.pi).all()
 
 
