@@ -297,6 +297,23 @@ def pose_nees(poses, w, mean_xy, mean_heading, truth_pose):
     return out
 
 
+def evaluate_step(ps: ParticleSet, best, w, mean_xy, mean_heading, unknown, truth, truth_order, has_truth,
+                  truth_pose):
+    """The evaluation-only records of one step, which the filter never reads: the best particle's
+    ``spurious`` and ``missing`` entries and its map's GOSPA with its parts
+    (:func:`fastslam_lite.kernel.map_quality`), and the cloud's ``nees`` (:func:`pose_nees`; NaN
+    without ``truth_pose``).  Shapes: ``best`` (B,), ``w`` (B, N), ``mean_xy`` (B, 2),
+    ``mean_heading`` (B,), ``truth`` (n_true, 2) sorted by x through ``truth_order``."""
+    B = len(best)
+    spurious, missing, parts = np.zeros(B), np.zeros(B), np.zeros((B, 3))
+    kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, truth, truth_order, has_truth, GOSPA_CUTOFF,
+                       spurious, missing, parts, np.zeros(max(len(truth), 1), dtype=np.int64))
+    nees = np.full(B, np.nan) if truth_pose is None else pose_nees(ps.poses, w, mean_xy, mean_heading, truth_pose)
+    return {"spurious": spurious, "missing": missing, "gospa_localisation": parts[:, 0], "gospa_false": parts[:, 1],
+            "gospa_missed": parts[:, 2], "gospa": np.sqrt(parts[:, 0] + GOSPA_CUTOFF ** 2 / 2.0 * (parts[:, 1] + parts[:, 2])),
+            "nees": nees}
+
+
 def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParams = VehicleParams(),
               sensor: SensorParams = SensorParams(), params: FilterParams = FilterParams(),
               truth_landmarks=None) -> BatchResult:
@@ -363,9 +380,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     truth = np.ascontiguousarray(truth_landmarks, dtype=float) if has_truth else np.zeros((n_true, 2))
     if truth.shape != (n_true, 2):
         raise ValueError(f"truth_landmarks: expected shape ({n_true}, 2), got {truth.shape}")
-    spurious, missing = np.zeros(B), np.zeros(B)
     truth_order = np.argsort(truth[:, 0], kind="stable").astype(np.int64)
-    gospa_parts, seen_ids = np.zeros((B, 3)), np.zeros(max(n_true, 1), dtype=np.int64)
     truth_poses = None if inp.truth_poses is None else np.asarray(inp.truth_poses, dtype=float)
     map_size = np.zeros(B)
     pruned_ids = np.zeros((B, M), dtype=np.int64)
@@ -420,15 +435,9 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         rec["x_mean"][j], rec["y_mean"][j] = mean_xy.T
         rec["heading_mean"][j] = np.arctan2(sin_cos[:, 0], sin_cos[:, 1])
         rec["map_rmse"][j] = rmse
-        kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, truth, truth_order, has_truth, GOSPA_CUTOFF,
-                           spurious, missing, gospa_parts, seen_ids)
-        rec["spurious"][j], rec["missing"][j] = spurious, missing
-        rec["gospa_localisation"][j], rec["gospa_false"][j], rec["gospa_missed"][j] = gospa_parts.T
-        rec["gospa"][j] = np.sqrt(gospa_parts[:, 0] + GOSPA_CUTOFF ** 2 / 2.0 * (gospa_parts[:, 1] + gospa_parts[:, 2]))
-        if truth_poses is not None:
-            rec["nees"][j] = pose_nees(ps.poses, w, mean_xy, rec["heading_mean"][j], truth_poses[j])
-        else:
-            rec["nees"][j] = np.nan
+        for name, value in evaluate_step(ps, best, w, mean_xy, rec["heading_mean"][j], unknown, truth, truth_order,
+                                         has_truth, None if truth_poses is None else truth_poses[j]).items():
+            rec[name][j] = value
         if inp.obs_lap[j] >= params.resample_from_lap:
             due = np.flatnonzero(n_eff < params.neff_fraction * N)
             for i, b in enumerate(due):

@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from .angles import circular_mean, wrap_angle
-from .filter import BatchInput, BatchResult, FilterParams, ParticleSet, RECORD_FIELDS
+from .filter import ASSOCIATION_FIELDS, BatchInput, BatchResult, FilterParams, ParticleSet, RECORD_FIELDS, evaluate_step
 from .negative import Counter, Ellipse, Original
 from .sensor import SensorParams, in_view_offsets
 from .vehicle import VehicleParams, propagate
@@ -471,6 +471,12 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     group = np.asarray(inp.group)
     sigma = np.array([vehicle.sigma_speed, vehicle.sigma_steer])
     rec = {k: np.zeros((J, B)) for k in RECORD_FIELDS}
+    # The evaluation-only records, for the tidy table (known association: every detection right).
+    extra = {k: np.zeros((J, B)) for k in ASSOCIATION_FIELDS}
+    has_truth = truth_landmarks is not None
+    truth = np.asarray(truth_landmarks, dtype=float) if has_truth else np.zeros((M, 2))
+    truth_order = np.argsort(truth[:, 0], kind="stable").astype(np.int64)
+    known = np.zeros(B, dtype=bool)
     rec["resampled"] = np.zeros((J, B), dtype=bool)
     pruned_ids = np.zeros((B, M), dtype=np.int64)
     done = 0
@@ -491,7 +497,12 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             rec[f"{name}_est"][j] = best_pose[:, col]
             rec[f"{name}_mean"][j] = mean_pose[:, col]
         rec["map_rmse"][j] = map_rmse(ps, best, truth_landmarks)
+        extra["associations"][j] = extra["associations_correct"][j] = N * inp.detected[j].sum(axis=1)
+        for name, value in evaluate_step(ps, best, np.exp(ps.logw), mean_pose[:, :2], mean_pose[:, 2], known, truth,
+                                         truth_order, has_truth,
+                                         None if inp.truth_poses is None else inp.truth_poses[j]).items():
+            extra[name][j] = value
         if inp.obs_lap[j] >= params.resample_from_lap:
             rec["resampled"][j] = resample_due(ps, n_eff, params, resample_rngs)
         rec["map_size"][j] = ps.map_size.mean(axis=1)
-    return BatchResult(records=rec, pruned_ids=pruned_ids, final=ps, best=np.argmax(ps.logw, axis=1))
+    return BatchResult(records={**rec, **extra}, pruned_ids=pruned_ids, final=ps, best=np.argmax(ps.logw, axis=1))

@@ -20,18 +20,21 @@ from hypothesis import strategies as st
 
 from fastslam_lite import experiment, filter as flt, kernel, reference
 from fastslam_lite.angles import wrap_angle
-from fastslam_lite.experiment import ALL_VARIANTS, ExperimentConfig, run_configuration
+from fastslam_lite.experiment import ABLATIONS, VARIANTS, ExperimentConfig, run_configuration
 from fastslam_lite.filter import BatchInput, FilterParams, run_batch
 from fastslam_lite.negative import Counter, Ellipse, Original
 from fastslam_lite.sensor import SensorParams
 
+#: The variants the numpy oracle knows (the thesis study and the ablations of method 2).
+ORACLE_VARIANTS = VARIANTS + ABLATIONS
 STATE = ("poses", "logw", "means", "covs", "exists", "seen", "missed", "streak", "anchor", "spread")
 
 
 def assert_identical(compiled, oracle):
     """Every record, the final particle sets and the prune counts equal as doubles (NaN = NaN)."""
-    # The compiled filter records association counts besides (known association: all correct).
-    assert set(oracle.records) <= set(compiled.records)
+    # Both record association counts (known association: all correct) and the evaluation-only map
+    # records, which both compute with the same functions.
+    assert set(oracle.records) == set(compiled.records)
     assert np.array_equal(compiled.records["associations"], compiled.records["associations_correct"])
     assert not compiled.records["map_overflow"].any()
     for name in oracle.records:
@@ -53,11 +56,11 @@ def both_configuration(config):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("environment, landmarks, miss_rate, miss_model, particles, resampler, variants, seeds", [
-    ("5", 50, 0.25, "per-pass", 100, "stratified", ALL_VARIANTS, (0, 1)),
-    ("2", 75, 0.50, "per-observation", 100, "stratified", ALL_VARIANTS, (3,)),
+    ("5", 50, 0.25, "per-pass", 100, "stratified", ORACLE_VARIANTS, (0, 1)),
+    ("2", 75, 0.50, "per-observation", 100, "stratified", ORACLE_VARIANTS, (3,)),
     ("3", 25, 0.10, "per-pass", 1000, "stratified", ("original", "counter", "ellipse"), (2,)),
     ("6", 50, 0.50, "per-observation", 1000, "systematic", ("counter", "ellipse-prune-only"), (4,)),
-    ("4", 50, 0.50, "per-pass", 100, "systematic", ALL_VARIANTS, (1,)),
+    ("4", 50, 0.50, "per-pass", 100, "systematic", ORACLE_VARIANTS, (1,)),
 ])
 def test_compiled_filter_equals_numpy_filter_on_study_runs(environment, landmarks, miss_rate, miss_model,
                                                            particles, resampler, variants, seeds):
