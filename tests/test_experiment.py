@@ -75,8 +75,9 @@ def test_no_nan_in_a_ten_lap_run():
     assert not numeric.drop(columns=["map_rmse", "nees"]).isna().any().any()
     # map_rmse is undefined (NaN) exactly while the best particle's map is empty.
     assert not df.loc[df["step"] > 400, "map_rmse"].isna().any()
-    # NEES is undefined only where the weights sit on one particle (a singular cloud covariance).
-    assert (df.loc[df["nees"].isna(), "neff"] < 1.1).all()
+    # NEES is undefined only where the weights sit on too few particles (a singular cloud
+    # covariance needs fewer than 4 particles of non-zero weight, so Neff < 4).
+    assert (df.loc[df["nees"].isna(), "neff"] < 4).all()
     assert np.isfinite(numeric.drop(columns=["map_rmse", "nees"]).to_numpy()).all()
     assert df["heading_est"].between(-math.pi, math.pi).all()
 

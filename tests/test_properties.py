@@ -30,7 +30,7 @@ VEHICLE = VehicleParams()
 SIGMA = np.array([VEHICLE.sigma_speed, VEHICLE.sigma_steer])
 HALF_PI = math.pi / 2
 #: Variants that can remove landmarks from a map (the others never prune).
-PRUNING_VARIANTS = {"counter", "ellipse", "ellipse-prune-only"}
+PRUNING_VARIANTS = {"counter", "ellipse", "ellipse-prune-only", "existence"}
 
 
 # --------------------------------------------------------------------------- helpers
@@ -290,10 +290,13 @@ def test_update_after_extreme_rescaling_stays_finite(scale, misses):
 
 
 def assert_run_table_is_finite(df: pd.DataFrame, particles: int, n_landmarks: int):
-    """No NaN or inf in any numeric column; map_rmse NaN only where the best particle's map may be empty."""
-    numeric = df.select_dtypes(include=["number", "bool"]).drop(columns=["map_rmse"])
+    """No NaN or inf in any numeric column; map_rmse NaN only where the best particle's map may be
+    empty, NEES only where the weights sit on too few particles (a singular cloud covariance)."""
+    numeric = df.select_dtypes(include=["number", "bool"]).drop(columns=["map_rmse", "nees"])
     bad = [c for c in numeric if not np.all(np.isfinite(numeric[c].to_numpy(dtype=float)))]
     assert not bad, f"non-finite values in {bad}"
+    # (a 3-D covariance needs at least 4 particles of non-zero weight, so then Neff < 4)
+    assert (df.loc[~np.isfinite(df["nees"]), "neff"] < 4).all()
     assert np.all((df["neff"] >= 1 - 1e-9) & (df["neff"] <= particles * (1 + 1e-12)))
     assert np.all((df["heading_est"] >= -math.pi) & (df["heading_est"] < math.pi))
     assert np.all((df["map_size"] >= 0) & (df["map_size"] <= n_landmarks))
