@@ -986,11 +986,10 @@ def table1(df, value="last_lap_error", n_resamples=9999, rng=0, alpha=0.05, **kw
     One row per (pairing, method), beside the thesis's p-value: the two pairings of
     :func:`paired_table` (:data:`PAIRINGS`; ``kwargs`` are passed on to it) and the cluster-aware
     one of :func:`cluster_table` (:data:`CLUSTER_PAIRING`: one pair per layout, intervals from the
-    two-stage cluster bootstrap), in the columns they share. ``rng`` seeds one Generator that the
-    three pairings consume in turn.
+    two-stage cluster bootstrap), in the columns they share. ``rng`` seeds each pairing's bootstrap
+    afresh, so that adding a pairing leaves the intervals of the others as they were.
     """
-    gen = np.random.default_rng(rng)
-    common = dict(methods=tuple(THESIS_P), reference="original", value=value, n_resamples=n_resamples, rng=gen,
+    common = dict(methods=tuple(THESIS_P), reference="original", value=value, n_resamples=n_resamples, rng=rng,
                   alpha=alpha)
     parts = []
     for unit, label in PAIRINGS.items():
@@ -1033,8 +1032,8 @@ def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0, first=No
         Columns ``claim``, ``thesis``, ``reproduction`` (``'confirmed'``, ``'not confirmed'`` or
         ``'partly'``) and ``evidence``.
     """
-    gen = np.random.default_rng(rng)
-    kw = dict(methods=("counter", "ellipse"), n_resamples=n_resamples, rng=gen, alpha=alpha)
+    # Each pairing's bootstrap seeded afresh (as table 1's), so the claims quote table 1's intervals.
+    kw = dict(methods=("counter", "ellipse"), n_resamples=n_resamples, rng=rng, alpha=alpha)
     per_seed = paired_table(df, unit="seed", **kw).set_index("method")
     primary = paired_table(df, unit="configuration", **kw).set_index("method")
     layouts = cluster_table(df, **kw).set_index("method")
