@@ -39,7 +39,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import _common as C  # noqa: E402
 
-TARGET_S = 180.0
+#: Issue 11's targets: the sweep of the canonical study, and everything make reproduce runs.
+TARGET_SWEEP_S = 90.0
+TARGET_S = 150.0
 CANONICAL_CONFIGURATIONS = 54
 SUMMARY_RE = re.compile(r"sweep (?P<name>\S+): (?P<total>\d+) configurations: (?P<done>\d+) done, "
                         r"(?P<skipped>\d+) skipped, (?P<failed>\d+) failed in (?P<seconds>\S+)(?: \((?P<phases>.*)\))?\s*$")
@@ -205,7 +207,12 @@ def main(argv=None) -> int:
     else:
         out.append(f"- wall time: **{wall:.1f} s total** (the sweep printed no phase split).\n")
     verdict = "met" if tot <= TARGET_S and proc.returncode == 0 else "not met"
-    out.append(f"- target 3 minutes (180 s) for the canonical study: **{verdict}** ({tot:.1f} s).\n")
+    out.append(f"- target 2.5 minutes ({TARGET_S:.0f} s) for the canonical study with its reports: **{verdict}** "
+               f"({tot:.1f} s).\n")
+    if summary and "sweep" in summary["phases"]:
+        sweep_s = summary["phases"]["sweep"]
+        out.append(f"- target {TARGET_SWEEP_S:.0f} s for its sweep: **{'met' if sweep_s <= TARGET_SWEEP_S else 'not met'}** "
+                   f"({sweep_s:.1f} s).\n")
     if rows and table[0]["n"]:
         filt, nb = stats(rows, "filter_s"), stats(rows, "notebook_s")
         sweep_s = (summary or {}).get("phases", {}).get("sweep", wall)
