@@ -350,10 +350,12 @@ def figure4(normalised, variants=FIGURE4_VARIANTS, value="normalised", panel_siz
                 if beyond.size:
                     extreme = beyond.max() if edge == high else beyond.min()
                     ax.plot(i, edge, marker=marker, color=_colour(v), ms=7, clip_on=False, ls="none")
-                    ax.annotate(f"{beyond.size} beyond, up to {extreme:.2f}" if edge == high
-                                else f"{beyond.size} beyond, down to {extreme:.2f}",
-                                (i, edge), xytext=(6, -2 if va == "top" else 2), textcoords="offset points",
-                                ha="left", va=va, fontsize=7, color="0.2")
+                    # Centred under (over) the marker in two short lines, so that neighbouring boxes'
+                    # labels never run into each other.
+                    ax.annotate(f"{beyond.size} beyond\nup to {extreme:.2f}" if edge == high
+                                else f"{beyond.size} beyond\ndown to {extreme:.2f}",
+                                (i, edge), xytext=(0, -8 if va == "top" else 8), textcoords="offset points",
+                                ha="center", va=va, fontsize=7, color="0.2")
         ax.axhline(1.0, color="0.3", ls="--", lw=0.8)
         n = int(data[(data["miss_rate"] == p)].groupby("variant")[value].size().max())
         ax.set_xticks(range(len(order)), order)

@@ -35,7 +35,7 @@ def test_figure4_zooms_to_the_boxes_and_marks_the_blowups():
     # The whiskers of ratios within a few % of 1 need far less than the blow-ups' range.
     assert 1.0 < high < 1.5 and 0.7 < low < 1.0
     texts = _texts(fig)
-    assert "2 beyond, up to 3.50" in texts and "1 beyond, down to 0.30" in texts
+    assert "2 beyond\nup to 3.50" in texts and "1 beyond\ndown to 0.30" in texts
     # The box medians are the medians of the data (independent: numpy on the raw ratios; an odd count,
     # so the median of the logs is the log of the median).
     part = df[df.miss_rate == 0.5]
