@@ -37,7 +37,7 @@ import numpy as np
 
 from . import kernel
 from .angles import wrap_angle
-from .sensor import SensorParams
+from .sensor import SensorParams, chi2_gate
 from .vehicle import VehicleParams
 
 RESAMPLERS = ("stratified", "systematic")
@@ -84,8 +84,8 @@ class FilterParams:
 
     @property
     def gate(self) -> float:
-        """The chi^2 gate on ``d^2``: ``chi2.ppf(gate_probability, 2) = -2 log(1 - gate_probability)``."""
-        return -2.0 * math.log1p(-self.gate_probability)
+        """The chi^2 gate on ``d^2`` (:func:`fastslam_lite.sensor.chi2_gate`)."""
+        return chi2_gate(self.gate_probability)
 
 
 # --------------------------------------------------------------------------- the particle set

@@ -260,28 +260,40 @@ def expect_row(poses, means, exists, anchor, spread, b, max_range, cos_fov, half
 
 
 @njit(cache=True)
+def landmark_geometry(poses, means, covs, b, n, m, R):
+    """The observation geometry of landmark m for particle (b, n), shared by the update and the
+    association: the offset ``(dx, dy)``, the range ``r``, the Jacobian ``H = [[a, b], [c, d]]``
+    (``sensor.jacobian_landmark``), ``H P`` and ``S = H P H^T + R`` (its three entries), each in
+    the numpy filter's order of operations.
+
+    Returns ``dx, dy, r, a, b, c, d, hp00, hp01, hp10, hp11, s00, s01, s11``.
+    """
+    ddx = means[b, n, m, 0] - poses[b, n, 0]
+    ddy = means[b, n, m, 1] - poses[b, n, 1]
+    q = ddx * ddx + ddy * ddy
+    r = math.sqrt(q)
+    a, bb, c, d = ddx / r, ddy / r, -ddy / q, ddx / q
+    p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
+    hp00, hp01 = a * p + bb * s, a * s + bb * t
+    hp10, hp11 = c * p + d * s, c * s + d * t
+    s00 = hp00 * a + hp01 * bb + R[0, 0]
+    s01 = hp00 * c + hp01 * d
+    s11 = hp10 * c + hp11 * d + R[1, 1]
+    return ddx, ddy, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11
+
+
+@njit(cache=True)
 def prior_geometry(poses, means, covs, exists, b, m, R, k, dx, dy, det, scale):
     """Prior offset ``(dx, dy)`` and innovation covariance ``S = H P H^T + R`` (as its scaled
     determinant and scale) of landmark m for every particle of row b that holds it: the inputs of
     the numpy ``arctan2`` and ``log`` that the update needs.  Entries of particles that do not hold
     the landmark are set to harmless values."""
     N = poses.shape[1]
-    r0, r1 = R[0, 0], R[1, 1]
     for n in range(N):
         if not exists[b, n, m]:
             dx[k, n], dy[k, n], det[k, n], scale[k, n] = 1.0, 0.0, 1.0, 1.0
             continue
-        ddx = means[b, n, m, 0] - poses[b, n, 0]
-        ddy = means[b, n, m, 1] - poses[b, n, 1]
-        q = ddx * ddx + ddy * ddy
-        r = math.sqrt(q)
-        a, bb, c, d = ddx / r, ddy / r, -ddy / q, ddx / q
-        p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
-        hp00, hp01 = a * p + bb * s, a * s + bb * t
-        hp10, hp11 = c * p + d * s, c * s + d * t
-        s00 = hp00 * a + hp01 * bb + r0
-        s01 = hp00 * c + hp01 * d
-        s11 = hp10 * c + hp11 * d + r1
+        ddx, ddy, _, _, _, _, _, _, _, _, _, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
         _, _, _, det_n, sc = inverse_symmetric(s00, s01, s11)
         dx[k, n], dy[k, n], det[k, n], scale[k, n] = ddx, ddy, det_n, sc
 
@@ -358,17 +370,8 @@ def ekf_update(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R):
     above R (the ellipse policy).  ``bearing = arctan2(dy, dx)`` and ``log det S`` come from numpy.
     """
     r0, r1 = R[0, 0], R[1, 1]
-    ddx = means[b, n, m, 0] - poses[b, n, 0]
-    ddy = means[b, n, m, 1] - poses[b, n, 1]
-    q = ddx * ddx + ddy * ddy
-    r = math.sqrt(q)
-    a, bb, c, d = ddx / r, ddy / r, -ddy / q, ddx / q
+    _, _, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
     p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
-    hp00, hp01 = a * p + bb * s, a * s + bb * t
-    hp10, hp11 = c * p + d * s, c * s + d * t
-    s00 = hp00 * a + hp01 * bb + r0
-    s01 = hp00 * c + hp01 * d
-    s11 = hp10 * c + hp11 * d + r1
     i00, i01, i11, _, _ = inverse_symmetric(s00, s01, s11)
     v0 = zr - r
     v1 = wrap(zb - (bearing - poses[b, n, 2]))
@@ -460,23 +463,14 @@ def innovation(poses, means, covs, b, n, m, zr, zb, R):
     particle (b, n): ``d^2 = v^T S^-1 v``, ``log l = -d^2 / 2 - log det S / 2 - log 2 pi``, with
     ``S = H P H^T + R`` (libm's atan2 and log: association is not part of the bit-identical path).
     """
-    ddx = means[b, n, m, 0] - poses[b, n, 0]
-    ddy = means[b, n, m, 1] - poses[b, n, 1]
-    q = ddx * ddx + ddy * ddy
-    r = math.sqrt(q)
-    a, bb, c, d = ddx / r, ddy / r, -ddy / q, ddx / q
-    p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
-    hp00, hp01 = a * p + bb * s, a * s + bb * t
-    hp10, hp11 = c * p + d * s, c * s + d * t
-    s00 = hp00 * a + hp01 * bb + R[0, 0]
-    s01 = hp00 * c + hp01 * d
-    s11 = hp10 * c + hp11 * d + R[1, 1]
+    ddx, ddy, r, _, _, _, _, _, _, _, _, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
     i00, i01, i11, det_n, sc = inverse_symmetric(s00, s01, s11)
+    bearing = math.atan2(ddy, ddx)
     v0 = zr - r
-    v1 = wrap(zb - (math.atan2(ddy, ddx) - poses[b, n, 2]))
+    v1 = wrap(zb - (bearing - poses[b, n, 2]))
     d2 = v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)
     logdet = math.log(det_n) + 2.0 * math.log(sc)
-    return d2, -0.5 * d2 - 0.5 * logdet - LOG_2PI, math.atan2(ddy, ddx), logdet
+    return d2, -0.5 * d2 - 0.5 * logdet - LOG_2PI, bearing, logdet
 
 
 @njit(cache=True)
@@ -528,6 +522,9 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
             n_cand += 1
     pair_d2 = np.empty((n_obs, max(n_cand, 1)))
     pair_ll = np.empty((n_obs, max(n_cand, 1)))
+    pair_bearing = np.empty((n_obs, max(n_cand, 1)))   # for the update of the pair chosen
+    pair_logdet = np.empty((n_obs, max(n_cand, 1)))
+    taken_cand = np.empty(n_obs, dtype=np.int64)
     taken_obs = np.empty(n_obs, dtype=np.int64)      # slot given to each detection, -1 none
     slot_used = np.zeros(M, dtype=np.bool_)
     n_true_obs = 0
@@ -548,10 +545,12 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
                 m = slots[c]
                 pair_d2[o, c] = np.inf
                 if exists[b, n, m]:
-                    d2, ll, _, _ = innovation(poses, means, covs, b, n, m, z[obs[o], 0], z[obs[o], 1], R)
+                    d2, ll, bearing, logdet = innovation(poses, means, covs, b, n, m, z[obs[o], 0], z[obs[o], 1], R)
                     if d2 <= gate:
                         pair_d2[o, c] = d2
                         pair_ll[o, c] = ll
+                        pair_bearing[o, c] = bearing
+                        pair_logdet[o, c] = logdet
         for c in range(n_cand):
             slot_used[slots[c]] = False
         # Greedy by likelihood over the gated pairs.
@@ -566,6 +565,7 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
             if best_o < 0:
                 break
             taken_obs[best_o] = slots[best_c]
+            taken_cand[best_o] = best_c
             slot_used[slots[best_c]] = True
         for o in range(n_obs):
             s = obs[o]
@@ -578,8 +578,8 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
                         own = slots[c]
                         break
             if m >= 0:
-                _, _, bearing, logdet = innovation(poses, means, covs, b, n, m, zr, zb, R)
-                logw[b, n] += ekf_update(poses, means, covs, b, n, m, zr, zb, bearing, logdet, R)
+                c = taken_cand[o]
+                logw[b, n] += ekf_update(poses, means, covs, b, n, m, zr, zb, pair_bearing[o, c], pair_logdet[o, c], R)
                 seen[b, n, m] += 1
                 streak[b, n, m] = 0
                 on_observe(kind, par, logodds, b, n, m)

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernel
-from .sensor import SensorParams, in_view
+from .sensor import SensorParams, chi2_gate, in_view
 
 
 def _positive_finite(name, value):
@@ -129,9 +129,7 @@ def false_alarm_probability(clutter_rate: float, sensor: SensorParams = SensorPa
 
         Pfa = lambda * pi g sigma_r sigma_b (2 r_max / 3) / (alpha r_max^2)      (capped below 1)
     """
-    from scipy.stats import chi2
-
-    gate = chi2.ppf(gate_probability, 2)
+    gate = chi2_gate(gate_probability)
     area_gate = math.pi * gate * sensor.sigma_range * sensor.sigma_bearing * (2.0 * sensor.max_range / 3.0)
     area_fov = sensor.fov_half_angle * sensor.max_range ** 2
     return min(clutter_rate * area_gate / area_fov, 0.99)

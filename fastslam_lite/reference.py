@@ -446,24 +446,8 @@ def resample_due(ps: ParticleSet, n_eff, params: FilterParams, resample_rngs):
 def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParams = VehicleParams(),
               sensor: SensorParams = SensorParams(), params: FilterParams = FilterParams(),
               truth_landmarks=None) -> BatchResult:
-    """Run FastSLAM 1.0 for every row of a batch.
-
-    Parameters
-    ----------
-    inp : BatchInput
-    motion_rngs : sequence of G numpy.random.Generator
-        Prediction noise of each group: per observation interval of K control steps one
-        ``(2, N, K)`` standard-normal block, shared by the rows of the group (the same draws an
-        identically seeded stream per row would give).
-    resample_rngs : sequence of B numpy.random.Generator
-        Resampling draws of each row: N uniforms (stratified) or 1 (systematic) per resampling.
-    truth_landmarks : (M, 2) ndarray, optional
-        Only to score the best particle's map (``map_rmse``); it never enters the estimate.
-
-    Neither stream's use depends on the size or content of any map.  The estimate of a step is taken
-    from the weighted particles just before the resampling test: after a resampling every weight is
-    1/N and "the highest-weight particle" would be an arbitrary one.
-    """
+    """:func:`fastslam_lite.filter.run_batch` (same arguments, the same records bit for bit) in
+    whole-array numpy, for the thesis's policies and known association only."""
     G, T, _ = inp.odometry.shape
     J, B, M = inp.detected.shape
     N = params.n_particles

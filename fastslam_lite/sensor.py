@@ -60,6 +60,13 @@ class SensorParams:
         return np.diag([self.sigma_range ** 2, self.sigma_bearing ** 2])
 
 
+def chi2_gate(probability: float) -> float:
+    """The chi^2 gate on a range-bearing innovation's squared Mahalanobis distance ``d^2``: the
+    ``probability`` quantile of chi^2 with 2 degrees of freedom, ``-2 log(1 - probability)`` in
+    closed form (9.21 for 0.99)."""
+    return -2.0 * math.log1p(-probability)
+
+
 def observe(poses, landmarks):
     """Observation model h(x, m): range and wrapped relative bearing.
 
