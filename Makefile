@@ -7,7 +7,7 @@ NAME   ?= thesis
 SEEDS  ?= 10
 WORKERS ?= 2
 
-.PHONY: test reproduce lab lock bench bench-study clean-venv
+.PHONY: test reproduce reproduce-dynamic reproduce-all lab lock bench bench-study clean-venv
 
 # The venv is rebuilt whenever environment.lock or pyproject.toml is newer than it.
 $(STAMP): environment.lock pyproject.toml
@@ -25,6 +25,12 @@ test: $(STAMP)
 
 reproduce: $(STAMP)
 	$(BIN)/fastslam-lite sweep --name $(NAME) --seeds $(SEEDS) --workers $(WORKERS) --sensitivity
+
+# The second study (when does negative information help?): data/runs/dynamic, reports/dynamic.
+reproduce-dynamic: $(STAMP)
+	$(BIN)/fastslam-lite sweep --study dynamic --seeds $(SEEDS) --workers $(WORKERS)
+
+reproduce-all: reproduce reproduce-dynamic
 
 # JupyterLab refuses to start as root (a container's usual user) unless told --allow-root.
 lab: $(STAMP)

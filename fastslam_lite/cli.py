@@ -69,8 +69,8 @@ def _add_run(sub):
                    help="sensor: Pd in (0, 1], each landmark in view detected with this probability")
     p.add_argument("--clutter-rate", type=float, default=0.0,
                    help="sensor: false detections per scan (Poisson mean, >= 0), uniform over the field of view")
-    p.add_argument("--association", default="known", help="data association: known (ids) or unknown "
-                   "(per-particle maximum likelihood in a chi^2 gate)")
+    p.add_argument("--association", default="known", help="data association: known (ids), unknown "
+                   "(per-particle maximum likelihood in a chi^2 gate) or both (every variant with each)")
     p.add_argument("--gate-probability", type=float, default=0.99,
                    help="unknown association: chi^2 gate probability in (0, 1) (0.99: d^2 <= 9.21)")
     p.add_argument("--new-landmark-likelihood", type=float, default=None,
@@ -80,6 +80,12 @@ def _add_run(sub):
         p.add_argument(f"--existence-{name}", type=float, default=None,
                        help=f"method 3: {what} (default: from the sensor model)")
     p.add_argument("--existence-clamp", type=float, default=None, help="method 3: upper bound of the log odds (none by default)")
+    p.add_argument("--scenario", default="static", help="the world: static, vanish, relocate (after lap 1), "
+                   "clutter or dropout (all laps)")
+    p.add_argument("--severity", type=float, default=None, help="the scenario's q, clutter rate or Pd "
+                   "(default 0.3, 0.3, 0.5, 0.8)")
+    p.add_argument("--references", type=_csv_list, default="", help="comma-separated runs for context: "
+                   "unchanged, true-map, dead-reckoning (default: none)")
     p.add_argument("--map", dest="map_path", default=None,
                    help="your own kind,x,y map CSV instead of --environment (default: none)")
     p.add_argument("--out", required=True, help="output file, ending in .parquet (required)")
@@ -105,7 +111,8 @@ def _cmd_run(args) -> int:
         association=args.association, gate_probability=args.gate_probability,
         new_landmark_likelihood=args.new_landmark_likelihood, existence_initial=args.existence_initial,
         existence_hit=args.existence_hit, existence_miss=args.existence_miss, existence_prune=args.existence_prune,
-        existence_clamp=args.existence_clamp,
+        existence_clamp=args.existence_clamp, scenario=args.scenario, severity=args.severity,
+        references=args.references,
     )
     if not Path(args.out).is_dir() and Path(args.out).suffix.lower() != ".parquet":
         raise ConfigError(f"out: --out {args.out!r} must end in .parquet; run writes only parquet files "
@@ -115,15 +122,15 @@ def _cmd_run(args) -> int:
     df = run_configuration(config)
     write_parquet(df, out)
     table = headline(df).pivot_table(index="seed", columns="variant", values="last_lap_error")
-    table = table[[v for v in config.variants]]
+    table = table[list(config.labels)]
     print(f"last-lap mean position error (m): environment {config.label}, {int(df['landmarks'].iloc[0])} landmarks, "
-          f"p = {config.miss_rate}, N = {config.particles}; filter {df.attrs['seconds']:.2f} s")
+          f"p = {config.miss_rate}, scenario {config.scenario}, N = {config.particles}; filter {df.attrs['seconds']:.2f} s")
     print(table.to_string(float_format=lambda v: f"{v:.3f}"))
     per_variant = headline(df).groupby("variant", sort=False)[
         ["last_lap_error", "association_accuracy", "spurious", "missing", "last_lap_gospa", "pruned"]].mean()
     print(f"per variant, mean over seeds ({config.association} association; spurious, missing: final best map; "
           "GOSPA: last lap, m):")
-    print(per_variant.loc[list(config.variants)].to_string(float_format=lambda v: f"{v:.3f}"))
+    print(per_variant.loc[list(config.labels)].to_string(float_format=lambda v: f"{v:.3f}"))
     print(f"wrote {out} ({len(df)} rows)")
     return 0
 

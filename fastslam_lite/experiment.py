@@ -40,6 +40,8 @@ from .environments import ENVIRONMENTS, make_world
 from .files import atomic_target
 from .filter import BatchInput, FilterParams, RESAMPLERS, run_batch
 from .negative import Counter, Ellipse, Existence, Original, false_alarm_probability
+from .references import dead_reckoning, localise
+from .scenarios import DEFAULT_SEVERITY, SCENARIOS, WORLD_CHANGES, WorldChange, draw_world_change
 from .sensor import SensorParams, in_view, observe
 from .vehicle import VehicleParams, odometry, simulate_truth
 from .world import World
@@ -51,6 +53,13 @@ ABLATIONS = ("ellipse-inflate-only", "ellipse-prune-only")
 EXTRA_METHODS = ("existence",)
 ALL_VARIANTS = VARIANTS + ABLATIONS + EXTRA_METHODS
 ASSOCIATIONS = ("known", "unknown")
+#: ``association="both"`` runs every variant with each mode, labelled ``variant/known`` and
+#: ``variant/unknown``, on the same data.
+ASSOCIATION_MODES = ASSOCIATIONS + ("both",)
+#: Runs for context on the same data (:mod:`fastslam_lite.references`): ``original`` with known
+#: association in the world without the scenario, localisation with the true current map, and dead
+#: reckoning.
+REFERENCES = ("unchanged", "true-map", "dead-reckoning")
 MISS_MODELS = ("per-pass", "per-observation")
 LANDMARK_DENSITIES = (25, 50, 75)
 #: Refuse a batch whose particle arrays would need more than this share of physical memory.
@@ -133,6 +142,16 @@ class ExperimentConfig:
         ``clutter_rate`` in the gate; :meth:`Existence.from_sensor`).
     existence_clamp : float or None
         Method 3's upper bound on the log odds (None: no bound).
+    scenario : str
+        One of ``SCENARIOS`` (:mod:`fastslam_lite.scenarios`): ``static`` (the thesis), ``vanish``
+        or ``relocate`` (a fraction of the landmarks vanishes or moves after lap 1), ``clutter``
+        (false detections at the rate ``severity``) or ``dropout`` (detection probability
+        ``severity``).
+    severity : float or None
+        The scenario's q (vanish, relocate; in [0, 1]), lambda (clutter; >= 0) or Pd (dropout; in
+        (0, 1]); None takes ``DEFAULT_SEVERITY``.  Static has none.
+    references : tuple of str
+        Any of ``REFERENCES``, run on the same data for context (rows labelled by the reference).
     """
 
     environment: str = "5"
@@ -159,11 +178,17 @@ class ExperimentConfig:
     existence_miss: float | None = None
     existence_prune: float | None = None
     existence_clamp: float | None = None
+    scenario: str = "static"
+    severity: float | None = None
+    references: tuple = ()
 
     def __post_init__(self):
         object.__setattr__(self, "environment", str(self.environment))
         object.__setattr__(self, "seeds", tuple(self.seeds) if not isinstance(self.seeds, (int, np.integer)) else (self.seeds,))
         object.__setattr__(self, "variants", tuple(self.variants))
+        if isinstance(self.references, str):
+            raise ConfigError(f"references: must be a list of reference names, got {self.references!r}")
+        object.__setattr__(self, "references", tuple(self.references))
         if self.map_path is None:
             if self.environment not in ENVIRONMENTS:
                 raise ConfigError(f"environment: unknown {self.environment!r}; allowed: {', '.join(ENVIRONMENTS)}")
@@ -196,8 +221,14 @@ class ExperimentConfig:
             raise ConfigError(f"resampler: unknown {self.resampler!r}; allowed: {', '.join(RESAMPLERS)}")
         _check_number("detection_probability", self.detection_probability, low=0.0, low_open=True, high=1.0)
         _check_number("clutter_rate", self.clutter_rate, low=0.0)
-        if self.association not in ASSOCIATIONS:
-            raise ConfigError(f"association: unknown {self.association!r}; allowed: {', '.join(ASSOCIATIONS)}")
+        if self.association not in ASSOCIATION_MODES:
+            raise ConfigError(f"association: unknown {self.association!r}; allowed: {', '.join(ASSOCIATION_MODES)}")
+        self._check_scenario()
+        for r in self.references:
+            if r not in REFERENCES:
+                raise ConfigError(f"references: unknown {r!r}; allowed: {', '.join(REFERENCES)}")
+        if len(set(self.references)) != len(self.references):
+            raise ConfigError(f"references: must be distinct, got {self.references!r}")
         _check_number("gate_probability", self.gate_probability, low=0.0, low_open=True, high=1.0)
         if self.gate_probability == 1.0:
             raise ConfigError("gate_probability: must be below 1 (a gate of probability 1 accepts everything)")
@@ -219,6 +250,53 @@ class ExperimentConfig:
                 raise ConfigError(f"map_path: no such file {self.map_path!r}")
 
     @property
+    def row_labels(self) -> tuple:
+        """The filter rows' labels of each seed, in batch order: the variants, or with ``association
+        = 'both'`` each variant with ``/known``, then each with ``/unknown``."""
+        if self.association != "both":
+            return self.variants
+        return tuple(f"{v}/{mode}" for mode in ASSOCIATIONS for v in self.variants)
+
+    @property
+    def labels(self) -> tuple:
+        """Every label of the configuration's run table: :attr:`row_labels`, then the references."""
+        return self.row_labels + self.references
+
+    def _check_scenario(self):
+        if self.scenario not in SCENARIOS:
+            raise ConfigError(f"scenario: unknown {self.scenario!r}; allowed: {', '.join(SCENARIOS)}")
+        if self.severity is None:
+            return
+        if self.scenario == "static":
+            raise ConfigError("severity: the static scenario has none; leave it None")
+        if self.scenario in WORLD_CHANGES:
+            _check_number("severity", self.severity, low=0.0, high=1.0)
+        elif self.scenario == "clutter":
+            _check_number("severity", self.severity, low=0.0)
+        else:
+            _check_number("severity", self.severity, low=0.0, low_open=True, high=1.0)
+        if self.scenario == "clutter" and self.clutter_rate != 0:
+            raise ConfigError("clutter_rate: the clutter scenario sets the rate through severity; leave clutter_rate 0")
+        if self.scenario == "dropout" and self.detection_probability != 1:
+            raise ConfigError("detection_probability: the dropout scenario sets it through severity; "
+                              "leave detection_probability 1")
+
+    @property
+    def level(self) -> float | None:
+        """The scenario's severity in effect (``severity`` or ``DEFAULT_SEVERITY``)."""
+        return DEFAULT_SEVERITY[self.scenario] if self.severity is None else float(self.severity)
+
+    @property
+    def sensor_clutter_rate(self) -> float:
+        """lambda in effect: ``clutter_rate``, or the clutter scenario's severity."""
+        return self.level if self.scenario == "clutter" else float(self.clutter_rate)
+
+    @property
+    def sensor_detection_probability(self) -> float:
+        """Pd in effect: ``detection_probability``, or the dropout scenario's severity."""
+        return self.level if self.scenario == "dropout" else float(self.detection_probability)
+
+    @property
     def label(self) -> str:
         """Environment label written into the records: the environment, or the map file's stem."""
         return Path(self.map_path).stem if self.map_path else self.environment
@@ -228,8 +306,8 @@ class ExperimentConfig:
 
     def existence_policy(self) -> Existence:
         """Method 3 with this configuration's parameters, each None derived from the sensor model."""
-        derived = Existence.from_sensor(self.detection_probability,
-                                        false_alarm_probability(self.clutter_rate, SensorParams(),
+        derived = Existence.from_sensor(self.sensor_detection_probability,
+                                        false_alarm_probability(self.sensor_clutter_rate, SensorParams(),
                                                                 self.gate_probability),
                                         clamp=math.inf if self.existence_clamp is None else self.existence_clamp)
         given = {k: getattr(self, f"existence_{k}") for k in ("initial", "hit", "miss", "prune")}
@@ -240,7 +318,13 @@ class ExperimentConfig:
         """The new-landmark weight factor in effect (``new_landmark_likelihood`` or its default)."""
         if self.new_landmark_likelihood is not None:
             return float(self.new_landmark_likelihood)
-        return 1.0 if self.association == "known" else gate_likelihood(SensorParams(), self.gate_probability)
+        return self.p0_for(self.association)
+
+    def p0_for(self, association: str) -> float:
+        """The new-landmark weight factor of one association mode."""
+        if self.new_landmark_likelihood is not None:
+            return float(self.new_landmark_likelihood)
+        return 1.0 if association == "known" else gate_likelihood(SensorParams(), self.gate_probability)
 
 
 def gate_likelihood(sensor: SensorParams, gate_probability: float) -> float:
@@ -308,15 +392,16 @@ def check_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | N
 def seed_streams(seed: int):
     """The seed's independent streams.
 
-    World: odometry, sensor (noise), misses, detection (Pd dropouts), clutter; filter: motion,
-    resampling.  ``detection`` and ``clutter`` are the world's children 4 and 5, so the first three
-    are those of the streams before them (``SeedSequence.spawn`` numbers its children).
+    World: odometry, sensor (noise), misses, detection (Pd dropouts), clutter, change (the
+    scenario's world change); filter: motion, resampling, reference (the true-map localisation of
+    :mod:`fastslam_lite.references`).  Later children leave the earlier ones unchanged
+    (``SeedSequence.spawn`` numbers its children), so each addition kept every result before it.
     """
     world, filt = np.random.SeedSequence(seed).spawn(2)
-    odo, sens, miss, detection, clutter = world.spawn(5)
-    motion, resample = filt.spawn(2)
+    odo, sens, miss, detection, clutter, change = world.spawn(6)
+    motion, resample, reference = filt.spawn(3)
     return {"odometry": odo, "sensor": sens, "misses": miss, "detection": detection, "clutter": clutter,
-            "motion": motion, "resample": resample}
+            "change": change, "motion": motion, "resample": resample, "reference": reference}
 
 
 def draw_misses(rng: np.random.Generator, model: str, p: float, obs_lap, n_landmarks: int):
@@ -467,7 +552,11 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     """
     if policies is None:
         policies = [(v, *policy_for(v, config)) for v in config.variants]
-    labels = [label for label, _, _ in policies]
+    modes = ASSOCIATIONS if config.association == "both" else (config.association,)
+    # One row per (variant, association mode); with both modes the label names the mode.
+    rows = [(f"{label}/{mode}" if len(modes) > 1 else label, policy, inject, mode)
+            for mode in modes for label, policy, inject in policies]
+    labels = [label for label, _, _, _ in rows]
     if len(set(labels)) != len(labels):
         raise ConfigError(f"variants: labels must be distinct, got {labels}")
     world = load_world(config)
@@ -476,62 +565,215 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
                            gate_probability=config.gate_probability)
     truth, obs_step, visible, z_true = _visibility(world, config.laps, vehicle, sensor)
     obs_lap = truth.lap[obs_step]
-    J, M, S, V = len(obs_step), world.n_landmarks, len(config.seeds), len(labels)
+    J, M, S, V = len(obs_step), world.n_landmarks, len(config.seeds), len(rows)
     sigma_z = np.array([sensor.sigma_range, sensor.sigma_bearing])
 
-    odo, z, dropped, sensed, clutter, motion_rngs, resample_rngs = [], [], [], [], [], [], []
-    for seed in config.seeds:
-        st = seed_streams(seed)
-        odo.append(odometry(truth.controls, vehicle, np.random.default_rng(st["odometry"])))
-        # Landmark-major draws: a landmark's noise does not depend on how many others the world has.
-        noise = np.random.default_rng(st["sensor"]).standard_normal((M, J, 2)).swapaxes(0, 1)
-        zs = z_true + noise * sigma_z
-        zs[..., 1] = wrap_angle(zs[..., 1])
-        z.append(zs)
-        dropped.append(draw_misses(np.random.default_rng(st["misses"]), config.miss_model,
-                                   config.miss_rate, obs_lap, M))
-        sensed.append(draw_detections(np.random.default_rng(st["detection"]), config.detection_probability, J, M))
-        clutter.append(draw_clutter(np.random.default_rng(st["clutter"]), config.clutter_rate, J, sensor))
-        motion_rngs.append(np.random.default_rng(st["motion"]))
-        resample_rngs.extend(np.random.default_rng(st["resample"]) for _ in labels)
-    C = max(len(c.scan) for c in clutter)
+    data = [seed_data(config, seed, world, truth, obs_step, visible, z_true, vehicle, sensor) for seed in config.seeds]
+    C = max(len(d.clutter.scan) for d in data)
     check_memory(config, M, V, n_false=C)
 
-    specs = [(policy, inject) for _, policy, inject in policies]
-    z_ids = np.zeros((J, S, M + C, 2))
-    detected = np.zeros((J, S * V, M + C), dtype=bool)
-    for s in range(S):
-        z_ids[:, s, :M] = z[s]
-        ids = M + np.arange(len(clutter[s].scan))
-        z_ids[clutter[s].scan, s, ids] = clutter[s].z
-        in_view_detected = visible & sensed[s]
-        for v, (_, inject) in enumerate(specs):
-            detected[:, s * V + v, :M] = in_view_detected & ~dropped[s] if inject else in_view_detected
-            detected[clutter[s].scan, s * V + v, ids] = True
-    inp = BatchInput(
-        start_pose=truth.poses[0],
-        odometry=np.stack(odo),
-        group=np.repeat(np.arange(S), V),
-        obs_step=obs_step,
-        obs_lap=obs_lap,
-        z=z_ids,
-        detected=detected,
-        policies=tuple(p for _ in range(S) for p, _ in specs),
-        n_true=M,
-        new_landmark_likelihood=config.p0,
-        unknown_association=np.full(S * V, config.association == "unknown"),
-        truth_poses=truth.poses[obs_step],
-    )
-    tic = time.perf_counter()
-    result = run_batch(inp, motion_rngs, resample_rngs, vehicle, sensor, fparams,
-                       truth_landmarks=world.landmarks)
-    seconds = time.perf_counter() - tic
+    # A changing world has a truth per seed, so each seed is a batch of its own; the rows of a
+    # batch are independent given their group's streams, so the numbers do not depend on it.
+    chunks = [data] if config.scenario not in WORLD_CHANGES else [[d] for d in data]
+    results, seconds = [], 0.0
+    for chunk in chunks:
+        inp, motion_rngs, resample_rngs = _batch_input(chunk, rows, truth, obs_step, obs_lap, M, C, config)
+        tic = time.perf_counter()
+        results.append(run_batch(inp, motion_rngs, resample_rngs, vehicle, sensor, fparams,
+                                 truth_landmarks=chunk[0].change.positions(obs_lap),
+                                 truth_present=chunk[0].change.exists(obs_lap)))
+        seconds += time.perf_counter() - tic
+    result = results[0] if len(results) == 1 else _concat_results(results)
 
-    clutter_counts = np.stack([c.counts for c in clutter], axis=1)
-    df = _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, clutter_counts, vehicle)
+    detected = np.concatenate([_detected(d, rows, M, C) for d in data], axis=1)
+    clutter_counts = np.stack([d.clutter.counts for d in data], axis=1)
+    visible_rows = np.stack([d.visible for d in data], axis=1)
+    df = _tidy(config, labels, truth, obs_step, obs_lap, result, visible_rows, detected, clutter_counts, vehicle)
+    if config.references:
+        df = pd.concat([df, *_reference_runs(config, data, truth, obs_step, obs_lap, vehicle, sensor)],
+                       ignore_index=True)
     df.attrs["config"] = config.to_dict()
     df.attrs["seconds"] = seconds
     return (df, result) if return_result else df
+
+
+def _reference_runs(config, data, truth, obs_step, obs_lap, vehicle, sensor):
+    """The tidy tables of the configuration's ``references`` (the rows after the variants').
+
+    ``unchanged``: ``original`` with known association in the world without the scenario (the
+    same seeds, so the same odometry, noise and filter draws).  ``true-map``:
+    :func:`~fastslam_lite.references.localise` with the current true map and the detections of
+    the ``original`` variant.  ``dead-reckoning``: :func:`~fastslam_lite.references.dead_reckoning`.
+    The references have no map: their map and association columns are NaN (counts 0).
+    """
+    frames = []
+    M = data[0].visible.shape[1]
+    for ref in config.references:
+        if ref == "unchanged":
+            static = dataclasses.replace(config, scenario="static", severity=None, association="known",
+                                         variants=("original",), references=())
+            df = run_configuration(static, vehicle)
+            df["variant"] = "unchanged"
+            df["scenario"] = config.scenario
+            frames.append(df)
+            continue
+        odo = np.stack([d.odometry for d in data])
+        if ref == "dead-reckoning":
+            poses = dead_reckoning(truth.poses[0], odo, obs_step, vehicle)
+            est = {"x_est": poses[..., 0], "y_est": poses[..., 1], "heading_est": poses[..., 2]}
+            est.update({"x_mean": poses[..., 0], "y_mean": poses[..., 1], "heading_mean": poses[..., 2]})
+            detected = np.zeros((len(obs_step), len(data), M), dtype=bool)
+        else:
+            detected = np.stack([d.visible & d.sensed & ~d.dropped for d in data], axis=1)
+            landmarks = np.stack([d.change.positions(obs_lap) for d in data], axis=1)
+            rngs = [np.random.default_rng(seed_streams(d.seed)["reference"]) for d in data]
+            est = localise(truth.poses[0], odo, obs_step, np.stack([d.z for d in data], axis=1), detected,
+                           landmarks, truth.poses[obs_step], rngs, config.particles, vehicle, sensor)
+        frames.append(_pose_table(config, ref, data, truth, obs_step, obs_lap, est, detected, vehicle))
+    return frames
+
+
+def _pose_table(config, label, data, truth, obs_step, obs_lap, est, detected, vehicle):
+    """A reference's tidy table: the pose columns from ``est`` ((J, S) arrays), no map."""
+    J, S = len(obs_step), len(data)
+    true = truth.poses[obs_step]
+    n = J * S
+    cols = {
+        "environment": np.full(n, config.label, dtype=object),
+        "landmarks": np.full(n, data[0].visible.shape[1]),
+        "miss_rate": np.full(n, float(config.miss_rate)),
+        "seed": np.repeat([d.seed for d in data], J),
+        "variant": np.full(n, label, dtype=object),
+        "step": np.tile(obs_step, S),
+        "time": np.tile(obs_step * vehicle.dt, S),
+        "lap": np.tile(obs_lap, S),
+        "x_true": np.tile(true[:, 0], S), "y_true": np.tile(true[:, 1], S), "heading_true": np.tile(true[:, 2], S),
+    }
+    for name in ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean"):
+        cols[name] = est[name].T.ravel()
+    cols["position_error"] = np.hypot(cols["x_est"] - cols["x_true"], cols["y_est"] - cols["y_true"])
+    cols["heading_error"] = wrap_angle(cols["heading_est"] - cols["heading_true"])
+    cols["position_error_mean"] = np.hypot(cols["x_mean"] - cols["x_true"], cols["y_mean"] - cols["y_true"])
+    nan = np.full(n, np.nan)
+    zero = np.zeros(n, dtype=np.int64)
+    visible = np.stack([d.visible for d in data], axis=1)
+    detected_true = detected.sum(axis=2).T.ravel()
+    for name in ("map_size", "map_rmse", "expected", "missed", "associations", "associations_correct", "map_overflow",
+                 "spurious", "missing", "gospa", "gospa_localisation", "gospa_false", "gospa_missed"):
+        cols[name] = nan
+    for name in ("pruned", "pruned_streak", "updates", "checks"):
+        cols[name] = zero
+    cols["observed"] = detected_true
+    cols["dropped"] = (visible & ~detected).sum(axis=2).T.ravel() if label != "dead-reckoning" else zero
+    cols["clutter"] = zero
+    cols["neff"] = est["neff"].T.ravel() if "neff" in est else nan
+    cols["resampled"] = est["resampled"].T.ravel() if "resampled" in est else np.zeros(n, dtype=bool)
+    cols["nees"] = est["nees"].T.ravel() if "nees" in est else nan
+    cols["scenario"] = np.full(n, config.scenario, dtype=object)
+    return pd.DataFrame(cols)[list(SCHEMA)]
+
+
+@dataclass(frozen=True)
+class SeedData:
+    """Everything one seed's world draws for a configuration (the same for all its variants).
+
+    ``visible`` (J, M) and ``z_true`` (J, M, 2) are the true landmarks' visibility and noise-free
+    measurements in the seed's world (after its change, if any); ``z`` the noisy ones; ``dropped``
+    the injected misses, ``sensed`` the sensor's detections (Pd), ``clutter`` its false detections.
+    """
+
+    seed: int
+    odometry: np.ndarray
+    change: WorldChange
+    visible: np.ndarray
+    z: np.ndarray
+    dropped: np.ndarray
+    sensed: np.ndarray
+    clutter: "Clutter"
+
+
+def seed_data(config: ExperimentConfig, seed: int, world: World, truth, obs_step, visible, z_true,
+              vehicle: VehicleParams, sensor: SensorParams) -> SeedData:
+    """Draw one seed's world: odometry, the scenario's change, sensor noise, misses, detections, clutter."""
+    st = seed_streams(seed)
+    J, M = visible.shape
+    obs_lap = truth.lap[obs_step]
+    change = draw_world_change(np.random.default_rng(st["change"]), config.scenario, config.level or 0.0,
+                               world.landmarks, truth, truth.poses[obs_step], obs_lap, sensor)
+    if len(change.changed):
+        positions = change.positions(obs_lap)
+        poses = truth.poses[obs_step][:, None, :]
+        visible = in_view(poses, positions, sensor) & change.exists(obs_lap)
+        z_true = observe(poses, positions)
+    # Landmark-major draws: a landmark's noise does not depend on how many others the world has.
+    noise = np.random.default_rng(st["sensor"]).standard_normal((M, J, 2)).swapaxes(0, 1)
+    z = z_true + noise * np.array([sensor.sigma_range, sensor.sigma_bearing])
+    z[..., 1] = wrap_angle(z[..., 1])
+    return SeedData(
+        seed=seed,
+        odometry=odometry(truth.controls, vehicle, np.random.default_rng(st["odometry"])),
+        change=change,
+        visible=visible,
+        z=z,
+        dropped=draw_misses(np.random.default_rng(st["misses"]), config.miss_model, config.miss_rate, obs_lap, M),
+        sensed=draw_detections(np.random.default_rng(st["detection"]), config.sensor_detection_probability, J, M),
+        clutter=draw_clutter(np.random.default_rng(st["clutter"]), config.sensor_clutter_rate, J, sensor),
+    )
+
+
+def _detected(d: SeedData, rows, M: int, C: int) -> np.ndarray:
+    """(J, V, M + C) detections of one seed's rows: true landmarks in view that the sensor detects
+    (and, for rows with injected misses, the miss model does not drop), then its false detections."""
+    J = d.visible.shape[0]
+    out = np.zeros((J, len(rows), M + C), dtype=bool)
+    in_view_detected = d.visible & d.sensed
+    ids = M + np.arange(len(d.clutter.scan))
+    for v, (_, _, inject, _) in enumerate(rows):
+        out[:, v, :M] = in_view_detected & ~d.dropped if inject else in_view_detected
+        out[d.clutter.scan, v, ids] = True
+    return out
+
+
+def _batch_input(chunk, rows, truth, obs_step, obs_lap, M, C, config):
+    """The filter's input for the seeds of ``chunk`` (one group each) and their streams."""
+    J, S = len(obs_step), len(chunk)
+    z_ids = np.zeros((J, S, M + C, 2))
+    for s, d in enumerate(chunk):
+        z_ids[:, s, :M] = d.z
+        z_ids[d.clutter.scan, s, M + np.arange(len(d.clutter.scan))] = d.clutter.z
+    streams = [seed_streams(d.seed) for d in chunk]
+    inp = BatchInput(
+        start_pose=truth.poses[0],
+        odometry=np.stack([d.odometry for d in chunk]),
+        group=np.repeat(np.arange(S), len(rows)),
+        obs_step=obs_step,
+        obs_lap=obs_lap,
+        z=z_ids,
+        detected=np.concatenate([_detected(d, rows, M, C) for d in chunk], axis=1),
+        policies=tuple(policy for _ in chunk for _, policy, _, _ in rows),
+        n_true=M,
+        new_landmark_likelihood=np.array([config.p0_for(mode) for _ in chunk for _, _, _, mode in rows]),
+        unknown_association=np.array([mode == "unknown" for _ in chunk for _, _, _, mode in rows]),
+        truth_poses=truth.poses[obs_step],
+    )
+    motion = [np.random.default_rng(st["motion"]) for st in streams]
+    resample = [np.random.default_rng(st["resample"]) for st in streams for _ in rows]
+    return inp, motion, resample
+
+
+def _concat_results(results):
+    """One :class:`BatchResult` of batches run one after the other (rows in batch order)."""
+    from .filter import BatchResult, ParticleSet
+
+    B = [r.records["neff"].shape[1] for r in results]
+    final = {}
+    for f in dataclasses.fields(ParticleSet):
+        parts = [getattr(r.final, f.name) for r in results]
+        final[f.name] = (np.concatenate(parts) if all(np.ndim(p) and len(p) == b for p, b in zip(parts, B))
+                         else parts[0])
+    return BatchResult(records={k: np.concatenate([r.records[k] for r in results], axis=1) for k in results[0].records},
+                       pruned_ids=np.concatenate([r.pruned_ids for r in results]),
+                       final=ParticleSet(**final), best=np.concatenate([r.best for r in results]))
 
 
 def time_variants(config: ExperimentConfig, repeats: int = 3) -> pd.DataFrame:
@@ -556,7 +798,8 @@ SCHEMA = {
     "landmarks": "landmark density (number of landmarks in the world)",
     "miss_rate": "miss probability p in laps 2+",
     "seed": "seed of the run",
-    "variant": "original-nomiss, original, counter, ellipse (or an ablation)",
+    "variant": "original-nomiss, original, counter, ellipse (or an ablation, existence); with association "
+               "'both' suffixed /known or /unknown; a reference: unchanged, true-map, dead-reckoning",
     "step": "control step after which the observation step happened",
     "time": "seconds since the start",
     "lap": "1-based lap of the true vehicle",
@@ -592,19 +835,21 @@ SCHEMA = {
     "gospa_false": "GOSPA's false part: best-map entries not assigned to a true landmark",
     "gospa_missed": "GOSPA's missed part: true landmarks not assigned to an entry",
     "nees": "NEES of the weighted particle cloud's pose against the truth (3 dof; NaN if its covariance is singular)",
+    "scenario": "the world's scenario: static, vanish, relocate, clutter or dropout (fastslam_lite.scenarios)",
 }
 
 
 def _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, clutter_counts, vehicle):
-    """The per-step records as one table; ``visible`` (J, M) covers the true landmarks only,
-    ``detected`` (J, B, M + C) every id, ``clutter_counts`` (J, S) the false detections per seed."""
+    """The per-step records as one table; ``visible`` (J, S, M) covers the true landmarks only (per
+    seed, whose world may change), ``detected`` (J, B, M + C) every id, ``clutter_counts`` (J, S)
+    the false detections per seed."""
     rec = result.records
     J, B = rec["neff"].shape
     S, V = len(config.seeds), len(labels)
     true = truth.poses[obs_step]
     cols = {
         "environment": np.full(J * B, config.label, dtype=object),
-        "landmarks": np.full(J * B, visible.shape[1]),
+        "landmarks": np.full(J * B, visible.shape[2]),
         "miss_rate": np.full(J * B, float(config.miss_rate)),
         "seed": np.tile(np.repeat(np.asarray(config.seeds), V), J),
         "variant": np.tile(np.tile(np.asarray(labels, dtype=object), S), J),
@@ -624,8 +869,8 @@ def _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, c
     cols["map_rmse"] = rec["map_rmse"].ravel()
     for name in ("pruned", "pruned_streak", "observed", "updates", "checks"):
         cols[name] = rec[name].ravel().astype(np.int64)
-    M = visible.shape[1]
-    cols["dropped"] = (visible[:, None, :] & ~detected[:, :, :M]).sum(axis=2).ravel()
+    M = visible.shape[2]
+    cols["dropped"] = (np.repeat(visible, V, axis=1) & ~detected[:, :, :M]).sum(axis=2).ravel()
     cols["clutter"] = np.repeat(clutter_counts, V, axis=1).ravel()
     cols["expected"] = rec["expected"].ravel()
     cols["missed"] = rec["missed"].ravel()
@@ -636,6 +881,7 @@ def _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, c
         cols[name] = rec[name].ravel().astype(np.int64)
     for name in ("gospa", "gospa_localisation", "nees"):
         cols[name] = rec[name].ravel()
+    cols["scenario"] = np.full(J * B, config.scenario, dtype=object)
     df = pd.DataFrame(cols)
     # (variant, seed, step) order reads best.
     df["variant"] = pd.Categorical(df["variant"], categories=labels)

@@ -297,17 +297,20 @@ def pose_nees(poses, w, mean_xy, mean_heading, truth_pose):
     return out
 
 
-def evaluate_step(ps: ParticleSet, best, w, mean_xy, mean_heading, unknown, truth, truth_order, has_truth,
+def evaluate_step(ps: ParticleSet, best, w, mean_xy, mean_heading, unknown, alive, truth, truth_order, has_truth,
                   truth_pose):
     """The evaluation-only records of one step, which the filter never reads: the best particle's
     ``spurious`` and ``missing`` entries and its map's GOSPA with its parts
     (:func:`fastslam_lite.kernel.map_quality`), and the cloud's ``nees`` (:func:`pose_nees`; NaN
     without ``truth_pose``).  Shapes: ``best`` (B,), ``w`` (B, N), ``mean_xy`` (B, 2),
-    ``mean_heading`` (B,), ``truth`` (n_true, 2) sorted by x through ``truth_order``."""
+    ``mean_heading`` (B,), ``alive`` (n_true,) the landmarks that exist now, ``truth`` (n_true, 2)
+    their positions, sorted by x through ``truth_order``."""
     B = len(best)
     spurious, missing, parts = np.zeros(B), np.zeros(B), np.zeros((B, 3))
-    kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, truth, truth_order, has_truth, GOSPA_CUTOFF,
-                       spurious, missing, parts, np.zeros(max(len(truth), 1), dtype=np.int64))
+    present = truth[alive] if has_truth else truth
+    order = np.argsort(present[:, 0], kind="stable").astype(np.int64) if truth_order is None else truth_order
+    kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, alive, present, order, has_truth, GOSPA_CUTOFF,
+                       spurious, missing, parts, np.zeros(max(len(alive), 1), dtype=np.int64))
     nees = np.full(B, np.nan) if truth_pose is None else pose_nees(ps.poses, w, mean_xy, mean_heading, truth_pose)
     return {"spurious": spurious, "missing": missing, "gospa_localisation": parts[:, 0], "gospa_false": parts[:, 1],
             "gospa_missed": parts[:, 2], "gospa": np.sqrt(parts[:, 0] + GOSPA_CUTOFF ** 2 / 2.0 * (parts[:, 1] + parts[:, 2])),
@@ -316,7 +319,7 @@ def evaluate_step(ps: ParticleSet, best, w, mean_xy, mean_heading, unknown, trut
 
 def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParams = VehicleParams(),
               sensor: SensorParams = SensorParams(), params: FilterParams = FilterParams(),
-              truth_landmarks=None) -> BatchResult:
+              truth_landmarks=None, truth_present=None) -> BatchResult:
     """Run FastSLAM 1.0 for every row of a batch.
 
     Parameters
@@ -328,9 +331,12 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         identically seeded stream per row would give).
     resample_rngs : sequence of B numpy.random.Generator
         Resampling draws of each row: N uniforms (stratified) or 1 (systematic) per resampling.
-    truth_landmarks : (n_true, 2) ndarray, optional
-        Only to score the best particle's map (``map_rmse``, over the true landmarks); it never
-        enters the estimate.
+    truth_landmarks : (n_true, 2) or (J, n_true, 2) ndarray, optional
+        Only to score the best particle's map (``map_rmse``, spurious and missing entries, GOSPA);
+        it never enters the estimate.  Per observation step when the world changes.
+    truth_present : (J, n_true) bool ndarray, optional
+        Which true landmarks exist at each step (default: all); an entry of a vanished landmark
+        counts as spurious, and GOSPA scores the map against the existing ones.
 
     Neither stream's use depends on the size or content of any map.  The estimate of a step is taken
     from the weighted particles just before the resampling test: after a resampling every weight is
@@ -374,13 +380,20 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     uniforms, cdf, ancestors = np.zeros((B, N)), np.zeros(N), np.zeros(N, dtype=np.int64)
     no_rows = np.zeros(0, dtype=np.int64)
     trig = np.zeros((N, 2))
+    pose_cov = np.zeros((B, 3, 3))
     stratified = params.resampler == "stratified"
     has_truth = truth_landmarks is not None
     n_true = M if inp.n_true is None else int(inp.n_true)
-    truth = np.ascontiguousarray(truth_landmarks, dtype=float) if has_truth else np.zeros((n_true, 2))
-    if truth.shape != (n_true, 2):
-        raise ValueError(f"truth_landmarks: expected shape ({n_true}, 2), got {truth.shape}")
-    truth_order = np.argsort(truth[:, 0], kind="stable").astype(np.int64)
+    truth_steps = np.asarray(truth_landmarks, dtype=float) if has_truth else np.zeros((n_true, 2))
+    if truth_steps.ndim == 2:
+        truth_steps = np.broadcast_to(truth_steps, (J, *truth_steps.shape))
+    if truth_steps.shape != (J, n_true, 2):
+        raise ValueError(f"truth_landmarks: expected shape ({n_true}, 2) or ({J}, {n_true}, 2), got "
+                         f"{truth_steps.shape}")
+    present = np.ones((J, n_true), dtype=bool) if truth_present is None else np.asarray(truth_present, dtype=bool)
+    # The truth changes rarely (at a lap); its sorted order is recomputed only then.
+    changes = np.ones(J, dtype=bool)
+    changes[1:] = np.any(truth_steps[1:] != truth_steps[:-1], axis=(1, 2)) | np.any(present[1:] != present[:-1], axis=1)
     truth_poses = None if inp.truth_poses is None else np.asarray(inp.truth_poses, dtype=float)
     map_size = np.zeros(B)
     pruned_ids = np.zeros((B, M), dtype=np.int64)
@@ -391,6 +404,10 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     noise_blocks = _noise_blocks(motion_rngs, N, intervals)
     done = 0
     for j in range(J):
+        if changes[j]:
+            truth = np.ascontiguousarray(truth_steps[j])
+            alive = np.ascontiguousarray(present[j])
+            truth_order = np.argsort(truth[alive][:, 0], kind="stable").astype(np.int64)
         noise, off = next(noise_blocks)
         K = int(intervals[j])
         z = np.ascontiguousarray(inp.z[j])
@@ -405,10 +422,13 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             np.log(det[:n_pairs], out=logdet[:n_pairs])
             np.log(scale[:n_pairs], out=log_scale[:n_pairs])
             logdet[:n_pairs] += 2.0 * log_scale[:n_pairs]
+        if unknown.any():
+            kernel.pose_covariance(ps.poses, np.full((B, N), 1.0 / N), unknown, pose_cov)
         kernel.update_and_miss(
             ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
             ps.origin, ps.anchor, ps.spread, z, group, n_pairs, pair_row, pair_id, bearing, logdet, R,
-            detected[j], expect, cand, kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, params.gate)
+            detected[j], expect, cand, kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, params.gate,
+            pose_cov)
         rec["observed"][j] = counts[:, kernel.COUNT_OBSERVED]
         rec["updates"][j] = counts[:, kernel.COUNT_UPDATES]
         rec["expected"][j] = counts[:, kernel.COUNT_EXPECTED] / N
@@ -435,7 +455,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         rec["x_mean"][j], rec["y_mean"][j] = mean_xy.T
         rec["heading_mean"][j] = np.arctan2(sin_cos[:, 0], sin_cos[:, 1])
         rec["map_rmse"][j] = rmse
-        for name, value in evaluate_step(ps, best, w, mean_xy, rec["heading_mean"][j], unknown, truth, truth_order,
+        for name, value in evaluate_step(ps, best, w, mean_xy, rec["heading_mean"][j], unknown, alive, truth, truth_order,
                                          has_truth, None if truth_poses is None else truth_poses[j]).items():
             rec[name][j] = value
         if inp.obs_lap[j] >= params.resample_from_lap:

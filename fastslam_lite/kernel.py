@@ -474,6 +474,59 @@ def innovation(poses, means, covs, b, n, m, zr, zb, R):
 
 
 @njit(cache=True)
+def gate_distance(poses, means, covs, b, n, m, zr, zb, R, pose_cov):
+    """Squared Mahalanobis distance of ``(zr, zb)`` to landmark m of particle (b, n) with the pose
+    uncertainty of the row's particle cloud added: ``v^T (S + H_x Sigma H_x^T)^-1 v``.
+
+    ``H_x = [[-a, -b, 0], [-c, -d, -1]]`` is the observation's Jacobian in the pose (minus the
+    landmark Jacobian ``[[a, b], [c, d]]`` in x, y; the bearing falls one for one with the heading)
+    and ``Sigma`` (3, 3) the cloud's weighted pose covariance.  FastSLAM 1.0 weights a particle as
+    if its pose were exact, so ``S`` alone gates only the particles whose drift since the landmark
+    was mapped is below the sensor noise: when a loop closes after a lap of dead-reckoning drift
+    (about 1 m) none is, and every landmark of the lap would be started again.  The wider gate
+    lets the association find the landmark a pose in the cloud could see there; the weight still
+    uses the particle's own ``S``, so a particle that is far off loses its weight instead of its map.
+    """
+    ddx, ddy, r, a, bb, c, d, _, _, _, _, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
+    h0 = (-a, -bb, 0.0)
+    h1 = (-c, -d, -1.0)
+    g00, g01, g11 = 0.0, 0.0, 0.0
+    for i in range(3):
+        for k in range(3):
+            g00 += h0[i] * pose_cov[i, k] * h0[k]
+            g01 += h0[i] * pose_cov[i, k] * h1[k]
+            g11 += h1[i] * pose_cov[i, k] * h1[k]
+    i00, i01, i11, _, _ = inverse_symmetric(s00 + g00, s01 + g01, s11 + g11)
+    v0 = zr - r
+    v1 = wrap(zb - (math.atan2(ddy, ddx) - poses[b, n, 2]))
+    return v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)
+
+
+@njit(cache=True)
+def pose_covariance(poses, w, unknown, out):
+    """Weighted covariance of each unknown-association row's particle poses, (B, N, 3), (B, N) ->
+    (B, 3, 3), about the weighted mean with the heading's deviations wrapped around the circular
+    mean (the rows with known association are left alone)."""
+    B, N, _ = poses.shape
+    for b in range(B):
+        if not unknown[b]:
+            continue
+        mx, my, sn, cs = 0.0, 0.0, 0.0, 0.0
+        for n in range(N):
+            mx += w[b, n] * poses[b, n, 0]
+            my += w[b, n] * poses[b, n, 1]
+            sn += w[b, n] * math.sin(poses[b, n, 2])
+            cs += w[b, n] * math.cos(poses[b, n, 2])
+        mh = math.atan2(sn, cs)
+        out[b, :, :] = 0.0
+        for n in range(N):
+            e = (poses[b, n, 0] - mx, poses[b, n, 1] - my, wrap(poses[b, n, 2] - mh))
+            for i in range(3):
+                for k in range(3):
+                    out[b, i, k] += w[b, n] * e[i] * e[k]
+
+
+@njit(cache=True)
 def widen_bound(means, anchor, spread, b, n, m):
     """Widen the candidate bound of slot m of row b to cover particle n's mean."""
     if spread[b, m] == -np.inf:
@@ -486,13 +539,14 @@ def widen_bound(means, anchor, spread, b, n, m):
 
 @njit(cache=True)
 def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread,
-                  z, b, detected, n_true, R, gate, log_new, kind, par, virtual, cand, expect, pruned_ids, counts):
+                  z, b, detected, n_true, R, gate, log_new, kind, par, virtual, cand, expect, pruned_ids, counts,
+                  pose_cov):
     """Unknown data association for row b: per particle maximum likelihood with a chi^2 gate.
 
     For each particle (Montemerlo & Thrun 2003): every detection (the ids s with ``detected[s]``;
     the filter uses only their measurements ``z[s]``) is compared with every landmark of the
-    particle's map that may be in view (the row's candidate bound); a pair counts when
-    ``d^2 <= gate``.  Pairs are taken greedily by likelihood, each landmark and each detection at
+    particle's map that may be in view (the row's candidate bound); a pair counts when its distance
+    with the cloud's pose uncertainty (:func:`gate_distance`, ``pose_cov`` (3, 3)) is within the gate.  Pairs are taken greedily by likelihood, each landmark and each detection at
     most once; an associated landmark is weighted by its likelihood and EKF-updated; a detection
     left over starts a new landmark in the first free slot, with the weight factor
     ``log_new = log p0``.  Landmarks expected before the update and left without a detection are
@@ -545,9 +599,11 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
                 m = slots[c]
                 pair_d2[o, c] = np.inf
                 if exists[b, n, m]:
-                    d2, ll, bearing, logdet = innovation(poses, means, covs, b, n, m, z[obs[o], 0], z[obs[o], 1], R)
-                    if d2 <= gate:
-                        pair_d2[o, c] = d2
+                    zr, zb = z[obs[o], 0], z[obs[o], 1]
+                    d2_gate = gate_distance(poses, means, covs, b, n, m, zr, zb, R, pose_cov)
+                    if d2_gate <= gate:
+                        _, ll, bearing, logdet = innovation(poses, means, covs, b, n, m, zr, zb, R)
+                        pair_d2[o, c] = d2_gate
                         pair_ll[o, c] = ll
                         pair_bearing[o, c] = bearing
                         pair_logdet[o, c] = logdet
@@ -632,7 +688,7 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
 @njit(cache=True)
 def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread, z,
                     group, n_pairs, pair_row, pair_id, bearing, logdet_s, R, detected, expect, cand,
-                    kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, gate):
+                    kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, gate, pose_cov):
     """Phase 2 of an observation step: observed landmarks, then misses and the policies.
 
     For each observed pair (b, m), particle by particle: a landmark the map holds is weighted by its
@@ -670,7 +726,7 @@ def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logo
         if unknown[b]:
             associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread,
                           z[group[b]], b, detected[b], n_true, R, gate, log_new[b], kind[b], par[b], virtual[b],
-                          cand, expect, pruned_ids, counts)
+                          cand, expect, pruned_ids, counts, pose_cov[b])
     for k in range(n_pairs):
         b, m = pair_row[k], pair_id[k]
         g = group[b]
@@ -963,18 +1019,20 @@ def _grow(a, size):
 
 
 @njit(cache=True)
-def map_quality(means, exists, origin, unknown, best, truth, truth_order, has_truth, cutoff, spurious, missing, parts,
-                seen_ids):
+def map_quality(means, exists, origin, unknown, best, alive, truth, truth_order, has_truth, cutoff, spurious, missing,
+                parts, seen_ids):
     """Map quality of each row's best particle, for evaluation only.
 
-    ``spurious``: entries created by a false detection plus duplicates (an entry of a landmark that
-    the map holds already); ``missing``: true landmarks without an entry.  An entry's landmark is
-    its id under known association and its ``origin`` under unknown association.  ``parts[b]``:
-    :func:`gospa_parts` of the map against the true landmarks (NaN without them; ``truth_order``
-    sorts them by x).  ``seen_ids`` is (n_true,) int scratch.
+    ``spurious``: entries created by a false detection, entries of a landmark that no longer
+    exists (``alive`` (n_true,) bool: False once it vanished), plus duplicates (an entry of a
+    landmark that the map holds already); ``missing``: existing landmarks without an entry.  An
+    entry's landmark is its id under known association and its ``origin`` under unknown
+    association.  ``parts[b]``: :func:`gospa_parts` of the map against ``truth``, the existing
+    landmarks (NaN without them; ``truth_order`` sorts them by x).  ``seen_ids`` is (n_true,) int
+    scratch.
     """
     B, N, M = exists.shape
-    n_true = truth.shape[0]
+    n_true = alive.shape[0]
     points = np.empty((M, 2))
     for b in range(B):
         k = best[b]
@@ -987,12 +1045,12 @@ def map_quality(means, exists, origin, unknown, best, truth, truth_order, has_tr
             points[n_entries, 0], points[n_entries, 1] = means[b, k, m, 0], means[b, k, m, 1]
             n_entries += 1
             o = origin[b, k, m] if unknown[b] else (m if m < n_true else -1)
-            if o < 0 or seen_ids[o]:
+            if o < 0 or seen_ids[o] or not alive[o]:
                 spur += 1
             else:
                 seen_ids[o] = 1
         spurious[b] = spur
-        missing[b] = n_true - np.sum(seen_ids[:n_true])
+        missing[b] = np.sum(alive) - np.sum(seen_ids[:len(alive)])
         if has_truth:
             parts[b, 0], parts[b, 1], parts[b, 2] = gospa_parts(points[:n_entries], truth, truth_order, cutoff)
         else:

@@ -14,6 +14,8 @@ functions take plain data (a :class:`~fastslam_lite.world.World`, the tidy per-s
 :func:`forest_plot`          ratio to ``original`` with its interval per method and miss rate
 :func:`sensitivity_figure`   normalised error and map size against each method parameter
 :func:`miss_model_figure`    normalised error per miss model and miss rate
+:func:`scenario_boxes`       the dynamic study: a method's value against ``original`` per scenario
+                             and association mode
 :func:`save_figure`          PNG and SVG, each written atomically
 ==========================  ==================================================================
 
@@ -50,13 +52,15 @@ VARIANT_COLOURS = {
     "ellipse": "#2ca02c",
     "ellipse-inflate-only": "#98df8a",
     "ellipse-prune-only": "#17becf",
+    "existence": "#ff7f0e",
 }
 #: The variants of the thesis's figure 4, in its order.
 FIGURE4_VARIANTS = ("original-nomiss", "counter", "ellipse")
 
 
 def _colour(variant):
-    return VARIANT_COLOURS.get(variant, "#9467bd")
+    # "counter/unknown" takes its method's colour.
+    return VARIANT_COLOURS.get(variant, VARIANT_COLOURS.get(variant.split("/")[0], "#9467bd"))
 
 
 def start_pose(world):
@@ -197,7 +201,7 @@ def final_map(result, config, seed, variant):
     ----------
     result : fastslam_lite.filter.BatchResult
         From ``run_configuration(config, return_result=True)``; its rows are seed-major,
-        ``b = seed_index * len(config.variants) + variant_index``.
+        ``b = seed_index * len(config.row_labels) + label_index`` (the references have no map).
     config : ExperimentConfig
     seed : int
     variant : str
@@ -209,7 +213,7 @@ def final_map(result, config, seed, variant):
         (its mean there, NaN when not kept) and ``pruned`` (prunes of that landmark in the run,
         summed over particles).
     """
-    seeds, variants = list(config.seeds), list(config.variants)
+    seeds, variants = list(config.seeds), list(config.row_labels)
     if seed not in seeds:
         raise ValueError(f"seed: {seed!r} is not in the configuration's seeds {seeds}")
     if variant not in variants:
@@ -218,12 +222,16 @@ def final_map(result, config, seed, variant):
     best = int(result.best[b])
     kept = np.asarray(result.final.exists[b, best], dtype=bool)
     means = np.where(kept[:, None], result.final.means[b, best], np.nan)
+    pruned = np.asarray(result.pruned_ids[b], dtype=np.int64)
+    # Unknown association's maps have more slots than landmark ids; a slot's row then counts the
+    # prunes of the landmark with that id (the entries were pruned by their origin's id).
+    pruned = np.concatenate([pruned, np.zeros(max(len(kept) - len(pruned), 0), dtype=np.int64)])[:len(kept)]
     return pd.DataFrame({
         "landmark": np.arange(len(kept)),
         "kept": kept,
         "x_est": means[:, 0],
         "y_est": means[:, 1],
-        "pruned": np.asarray(result.pruned_ids[b], dtype=np.int64),
+        "pruned": pruned,
     })
 
 
@@ -236,7 +244,7 @@ def map_figure(world, df, result, config, seed=None, variants=None, panel_size=5
     rings, larger for more prunes).
     """
     seed = config.seeds[0] if seed is None else seed
-    variants = list(config.variants) if variants is None else list(variants)
+    variants = list(config.row_labels) if variants is None else list(variants)
     ncols = min(len(variants), 2)
     nrows = math.ceil(len(variants) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size * ncols, panel_size * nrows), squeeze=False,
@@ -492,6 +500,31 @@ def miss_model_figure(models, variants=FIGURE4_VARIANTS, panel_size=4.0):
         ax.set_title(f"misses {kind}")
         ax.set_xlabel("miss rate p")
         ax.set_ylabel("last-lap error / original's")
+    return fig
+
+
+def scenario_boxes(frame, value="ratio", ylabel="method / original", log=True, scenarios=None,
+                   methods=("counter", "ellipse", "existence"), associations=("known", "unknown"), panel_size=2.6):
+    """Boxplots of ``value`` per method, one panel per (association, scenario): rows the association
+    modes, columns the scenarios.  ``frame`` has columns ``scenario``, ``association``, ``method``
+    and ``value`` (one row per run); a dashed line marks no change (1 on a log axis, else 0)."""
+    import seaborn as sns
+
+    scenarios = list(dict.fromkeys(frame["scenario"])) if scenarios is None else list(scenarios)
+    fig, axes = plt.subplots(len(associations), len(scenarios), figsize=(panel_size * len(scenarios),
+                             panel_size * len(associations)), sharey=True, squeeze=False)
+    for i, mode in enumerate(associations):
+        for k, scenario in enumerate(scenarios):
+            ax = axes[i, k]
+            sub = frame[(frame["association"] == mode) & (frame["scenario"] == scenario)]
+            sns.boxplot(data=sub, x="method", y=value, hue="method", order=list(methods), hue_order=list(methods),
+                        palette=[_colour(m) for m in methods], ax=ax, fliersize=2, legend=False, log_scale=log)
+            ax.axhline(1.0 if log else 0.0, color="0.4", ls="--", lw=0.8)
+            ax.set_title(f"{scenario}, {mode}", fontsize=9)
+            ax.set_xlabel("")
+            ax.set_ylabel(ylabel if k == 0 else "")
+            ax.tick_params(axis="x", labelsize=8)
+    fig.tight_layout()
     return fig
 
 

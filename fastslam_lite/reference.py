@@ -482,8 +482,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             rec[f"{name}_mean"][j] = mean_pose[:, col]
         rec["map_rmse"][j] = map_rmse(ps, best, truth_landmarks)
         extra["associations"][j] = extra["associations_correct"][j] = N * inp.detected[j].sum(axis=1)
-        for name, value in evaluate_step(ps, best, np.exp(ps.logw), mean_pose[:, :2], mean_pose[:, 2], known, truth,
-                                         truth_order, has_truth,
+        for name, value in evaluate_step(ps, best, np.exp(ps.logw), mean_pose[:, :2], mean_pose[:, 2], known,
+                                         np.ones(len(truth), dtype=bool), truth, truth_order, has_truth,
                                          None if inp.truth_poses is None else inp.truth_poses[j]).items():
             extra[name][j] = value
         if inp.obs_lap[j] >= params.resample_from_lap:

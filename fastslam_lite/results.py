@@ -37,7 +37,7 @@ def _signature(meta: dict) -> dict:
     """What must agree between the files of one analysis: the settings (the configuration without
     its grid coordinates) and the code version.  ``meta`` was read from JSON, so its values compare
     as stored."""
-    config = {k: v for k, v in (meta.get("config") or {}).items() if k not in ("environment", "landmarks", "miss_rate")}
+    config = {k: v for k, v in (meta.get("config") or {}).items() if k not in ("environment", "landmarks", "miss_rate", "scenario")}
     return {**config, "code_hash": meta.get("code_hash")}
 
 
@@ -80,8 +80,14 @@ def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
                           f"{'; '.join(parts)}. Recompute them (rerun the sweep) or pass allow_mixed=True "
                           "(--allow-mixed) to analyse them together")
     heads = {p: metrics.headline(frames[p]) for p in paths}
-    headline = pd.concat(heads.values(), ignore_index=True)
     keys = list(metrics.RUN_KEYS)
+    # A set of changing worlds (the dynamic study) repeats the thesis's keys once per scenario: the
+    # scenario becomes one of the keys (a thesis set, all static, keeps its columns as they were).
+    scenarios = {p: (metas[p]["config"] or {}).get("scenario", "static") for p in paths}
+    if set(scenarios.values()) != {"static"}:
+        heads = {p: h.assign(scenario=scenarios[p]) for p, h in heads.items()}
+        keys.append("scenario")
+    headline = pd.concat(heads.values(), ignore_index=True)
     owner = pd.concat([pd.Series(p.name, index=pd.MultiIndex.from_frame(h[keys])) for p, h in heads.items()])
     dup = owner.index.duplicated(keep=False)
     if dup.any():
@@ -93,6 +99,7 @@ def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
         "environment": metas[p]["config"].get("environment"),
         "landmarks": metas[p]["config"].get("landmarks"),
         "miss_rate": metas[p]["config"].get("miss_rate"),
+        **({"scenario": scenarios[p]} if "scenario" in keys else {}),
         "seeds": len(metas[p]["config"].get("seeds", ())),
         "particles": metas[p]["config"].get("particles"),
         "rows": len(frames[p]),

@@ -63,13 +63,16 @@ __all__ = [
     "first_difference_summary",
     "format_p",
     "format_table",
+    "helps_table",
     "holm",
     "markdown",
     "normalise",
+    "paired_frame",
     "one_seed_protocol",
     "paired_table",
     "save_table",
     "show",
+    "split_variant",
     "table1",
     "thesis_claims",
 ]
@@ -778,6 +781,96 @@ def cluster_table(
     equiv_label = f"equivalent (±{margin * 100:g} %)"
     table["conclusion"] = [("worse" if gm > 1 else "better") if p < alpha else (equiv_label if eq else "inconclusive")
                            for gm, p, eq in zip(table["gm_ratio"], table["holm_log_t_p"], table["equivalent"])]
+    return table
+
+
+# --------------------------------------------------------------------------------------------
+# helps_table: the dynamic study's headline
+# --------------------------------------------------------------------------------------------
+
+VERDICTS = ("helps", "no difference", "hurts")
+
+
+def split_variant(variant: str) -> tuple:
+    """``'counter/unknown'`` -> ``('counter', 'unknown')``; a label without a mode -> ``(label, 'known')``
+    for a method of the thesis's filter, ``(label, '-')`` for a reference."""
+    if "/" in variant:
+        method, mode = variant.split("/", 1)
+        return method, mode
+    return variant, "-" if variant in ("unchanged", "true-map", "dead-reckoning") else "known"
+
+
+def paired_frame(df, value, reference="original", by="scenario", kind="ratio"):
+    """Each run's ``value`` against ``reference`` with the same association, in the same run (same
+    ``by`` value, configuration and seed): ``kind='ratio'`` (method / reference) or
+    ``'difference'`` (method - reference).  One row per (run, method) with columns ``by``,
+    ``association``, ``method``, the run keys and ``value`` (the ratio or difference); the
+    reference itself and the references of :func:`split_variant` are left out."""
+    keys = [by, *RUN_KEYS]
+    parts = df["variant"].map(split_variant)
+    frame = df.assign(method=[m for m, _ in parts], association=[a for _, a in parts])
+    frame = frame[frame["association"] != "-"]
+    ref = frame[frame["method"] == reference].set_index(keys + ["association"])[value]
+    met = frame[frame["method"] != reference].set_index(keys + ["association"])
+    base = ref.reindex(met.index).to_numpy(dtype=float)
+    x = met[value].to_numpy(dtype=float)
+    out = met[["method"]].copy()
+    out[value] = x / base if kind == "ratio" else x - base
+    return out.reset_index()
+
+
+def helps_table(df, methods=("counter", "ellipse", "existence"), reference="original",
+                values=("last_lap_error", "last_lap_gospa"), by="scenario", n_resamples=9999, rng=0,
+                alpha=0.05, confidence_level=0.95):
+    """When does negative information help?  Each method against ``reference`` with the same
+    association, per ``by`` value (scenario) and association mode, for each metric.
+
+    Rows come from :func:`cluster_table` on the ``by`` value's runs (variants ``method/mode``
+    against ``reference/mode``): the geometric-mean ratio of the configurations' seed means, its
+    two-stage cluster-bootstrap interval (layouts, then seeds within them) and the t-test of the
+    layouts' log ratios.  Each metric is one family: its p-values are Holm-corrected over every
+    (scenario, association, method) row, and the verdict is ``helps`` (ratio below 1) or ``hurts``
+    (above 1) when the corrected p is below ``alpha``, else ``no difference``.  Every row's
+    bootstrap is seeded afresh from ``rng`` and its position, so a row does not depend on which
+    others the table holds.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``metric``, ``by``, ``association``, ``method``, ``n`` (layouts), ``gm_ratio``,
+        ``gm_ci_low``, ``gm_ci_high``, ``median_ratio``, ``share_worse``, ``log_t_p``, ``holm_p``,
+        ``verdict``.
+    """
+    parts = df["variant"].map(split_variant)
+    modes = sorted({mode for _, mode in parts if mode != "-"})
+    rows = []
+    seeds = np.random.SeedSequence(rng)
+    for value in values:
+        for key in sorted(df[by].unique()):
+            sub = df[df[by] == key]
+            for mode in modes:
+                for method in methods:
+                    label, ref = f"{method}/{mode}", f"{reference}/{mode}"
+                    if label not in set(sub["variant"]):
+                        label, ref = (method, reference) if mode == "known" and method in set(sub["variant"]) else (None, None)
+                    if label is None:
+                        continue
+                    [child] = seeds.spawn(1)
+                    t = cluster_table(sub, methods=(label,), reference=ref, value=value,
+                                      n_resamples=n_resamples, rng=np.random.default_rng(child),
+                                      confidence_level=confidence_level)
+                    r = t.iloc[0]
+                    rows.append({"metric": value, by: key, "association": mode, "method": method, "n": int(r["n"]),
+                                 "gm_ratio": r["gm_ratio"], "gm_ci_low": r["gm_ci_low"], "gm_ci_high": r["gm_ci_high"],
+                                 "median_ratio": r["median_ratio"], "share_worse": r["share_worse"],
+                                 "log_t_p": r["log_t_p"]})
+    table = pd.DataFrame(rows)
+    table["holm_p"] = np.nan
+    for value in values:
+        at = table["metric"] == value
+        table.loc[at, "holm_p"] = holm(table.loc[at, "log_t_p"].to_numpy(dtype=float))
+    table["verdict"] = [("hurts" if gm > 1 else "helps") if p < alpha else "no difference"
+                        for gm, p in zip(table["gm_ratio"], table["holm_p"])]
     return table
 
 

@@ -9,6 +9,8 @@
 * :data:`THESIS` - the thesis's study (``10_configuration.ipynb`` over 6 environments x 3
   densities x 3 miss rates; environments, aggregate and, on request, sensitivity reports), with
   :func:`config_from_parameters`, the mapping its notebook makes;
+* :data:`DYNAMIC` - the second study: when does negative information help (four methods x two
+  association modes in five changing worlds, with references; ``40_dynamic.ipynb``);
 * :data:`STUDIES`, :func:`get_study` - the registry by name that ``fastslam-lite sweep --study``
   and ``status`` read.
 
@@ -27,6 +29,7 @@ from typing import Any, Callable, Mapping
 from . import experiment
 from .environments import DENSITIES, ENVIRONMENTS
 from .experiment import ConfigError, ExperimentConfig
+from .scenarios import SCENARIOS
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 #: The parameter through which the sweep tells every configuration notebook where to write its
@@ -200,7 +203,7 @@ THESIS_AXES = (
 #: existed builds its configuration with :class:`ExperimentConfig`'s defaults for them.
 OPTIONAL_PARAMETERS = ("detection_probability", "clutter_rate", "association", "gate_probability",
                        "new_landmark_likelihood", "existence_initial", "existence_hit", "existence_miss",
-                       "existence_prune", "existence_clamp")
+                       "existence_prune", "existence_clamp", "scenario", "severity", "references")
 
 
 def config_from_parameters(p: dict) -> ExperimentConfig:
@@ -221,6 +224,11 @@ def config_from_parameters(p: dict) -> ExperimentConfig:
     if not isinstance(variants, (list, tuple)) or not all(isinstance(v, str) for v in variants):
         raise ConfigError(f"variants: must be a list of variant names, got {variants!r}")
     sensor = {k: p[k] for k in OPTIONAL_PARAMETERS if k in p}
+    if "references" in sensor:
+        refs = sensor["references"]
+        if not isinstance(refs, (list, tuple)) or not all(isinstance(r, str) for r in refs):
+            raise ConfigError(f"references: must be a list of reference names, got {refs!r}")
+        sensor["references"] = tuple(refs)
     try:
         return ExperimentConfig(
             environment=p["environment"], landmarks=p["landmarks"], miss_rate=p["miss_rate"],
@@ -303,8 +311,43 @@ THESIS = Study(
     stem=_thesis_stem,
 )
 
+# --------------------------------------------------------------------------- the dynamic study
+
+DYNAMIC_DENSITIES = (25, 75)
+DYNAMIC_METHODS = ("original", "counter", "ellipse", "existence")
+DYNAMIC_AXES = (
+    Axis("environment", "environments", ENVIRONMENTS, str, "e", "environments"),
+    Axis("landmarks", "landmarks", DYNAMIC_DENSITIES, int, "l", "landmark densities"),
+    Axis("scenario", "scenarios", SCENARIOS, str, "s", "scenarios"),
+)
+
+
+def _dynamic_parameters(ctx: ReportContext) -> dict:
+    return {"run_set": ctx.name, "data_dir": ctx.relative(ctx.data_dir.parent),
+            "reports_dir": ctx.relative(ctx.reports_dir.parent)}
+
+
+#: When does negative information help?  The four methods with known and unknown association in five
+#: worlds (:mod:`fastslam_lite.scenarios`), with the references; the thesis's misses are off (p = 0)
+#: so that the scenario is the only cause of negative information.
+DYNAMIC = Study(
+    name="dynamic",
+    notebook=NOTEBOOKS / "10_configuration.ipynb",
+    axes=DYNAMIC_AXES,
+    configure=config_from_parameters,
+    defaults=MappingProxyType({"seeds": CANONICAL_SEEDS, "miss_rate": 0.0, "association": "both",
+                               "variants": list(DYNAMIC_METHODS),
+                               "references": ["unchanged", "true-map", "dead-reckoning"]}),
+    reports=(
+        ReportStep("dynamic", NOTEBOOKS / "40_dynamic.ipynb", "summary", _dynamic_parameters,
+                   needs_every_configuration=True),
+    ),
+    front_page="dynamic",
+    check=_thesis_check,
+)
+
 #: Every study the command line knows, by name.
-STUDIES: dict[str, Study] = {THESIS.name: THESIS}
+STUDIES: dict[str, Study] = {THESIS.name: THESIS, DYNAMIC.name: DYNAMIC}
 
 
 def get_study(name: str) -> Study:

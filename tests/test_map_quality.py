@@ -66,7 +66,7 @@ def test_kernel_map_quality_equals_scipy_gospa(seed):
             ps.origin[b, 1, m] = dup if unknown[b] and rng.random() < 0.5 else -1
     best = np.ones(B, dtype=np.int64)
     spurious, missing, parts = np.zeros(B), np.zeros(B), np.zeros((B, 3))
-    kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, truth, np.argsort(truth[:, 0]), True, 1.0,
+    kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, np.ones(n_true, dtype=bool), truth, np.argsort(truth[:, 0]), True, 1.0,
                        spurious, missing, parts, np.zeros(n_true, dtype=np.int64))
     for b in range(B):
         held = ps.exists[b, 1]
