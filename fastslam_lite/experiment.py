@@ -308,9 +308,9 @@ class ExperimentConfig:
         """Method 3 with this configuration's parameters, each None derived from the sensor model."""
         derived = Existence.from_sensor(self.sensor_detection_probability,
                                         false_alarm_probability(self.sensor_clutter_rate, SensorParams(),
-                                                                self.gate_probability),
-                                        clamp=math.inf if self.existence_clamp is None else self.existence_clamp)
-        given = {k: getattr(self, f"existence_{k}") for k in ("initial", "hit", "miss", "prune")}
+                                                                self.gate_probability))
+        given = {k: getattr(self, f"existence_{k}") for k in ("initial", "hit", "miss", "prune", "clamp")}
+        # Replaced together, so that a clamp is checked against the initial log odds in effect.
         return dataclasses.replace(derived, **{k: v for k, v in given.items() if v is not None})
 
     @property

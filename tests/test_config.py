@@ -35,6 +35,18 @@ BAD = [
     ({"sensor_every": 0}, "sensor_every: must be >= 1"),
     ({"resampler": "multinomial"}, "resampler: unknown 'multinomial'"),
     ({"map_path": "/no/such/map.csv"}, "map_path: no such file"),
+    ({"scenario": "earthquake"}, "scenario: unknown 'earthquake'"),
+    ({"scenario": "vanish", "severity": 1.5}, "severity: must be <= 1.0"),
+    ({"scenario": "relocate", "severity": -0.1}, "severity: must be >= 0.0"),
+    ({"scenario": "clutter", "severity": math.inf}, "severity: must be finite"),
+    ({"scenario": "dropout", "severity": 0.0}, "severity: must be > 0.0"),
+    ({"scenario": "static", "severity": 0.3}, "severity: the static scenario has none"),
+    ({"scenario": "clutter", "clutter_rate": 0.5}, "clutter_rate: the clutter scenario sets the rate"),
+    ({"scenario": "dropout", "detection_probability": 0.9}, "detection_probability: the dropout scenario"),
+    ({"association": "sometimes"}, "association: unknown 'sometimes'"),
+    ({"references": ("oracle",)}, "references: unknown 'oracle'"),
+    ({"references": "true-map"}, "references: must be a list"),
+    ({"references": ("true-map", "true-map")}, "references: must be distinct"),
 ]
 
 
