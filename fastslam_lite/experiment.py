@@ -572,18 +572,25 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     C = max(len(d.clutter.scan) for d in data)
     check_memory(config, M, V, n_false=C)
 
-    # A changing world has a truth per seed, so each seed is a batch of its own; the rows of a
-    # batch are independent given their group's streams, so the numbers do not depend on it.
-    chunks = [data] if config.scenario not in WORLD_CHANGES else [[d] for d in data]
-    results, seconds = [], 0.0
-    for chunk in chunks:
-        inp, motion_rngs, resample_rngs = _batch_input(chunk, rows, truth, obs_step, obs_lap, M, C, config)
-        tic = time.perf_counter()
-        results.append(run_batch(inp, motion_rngs, resample_rngs, vehicle, sensor, fparams,
-                                 truth_landmarks=chunk[0].change.positions(obs_lap),
-                                 truth_present=chunk[0].change.exists(obs_lap)))
-        seconds += time.perf_counter() - tic
-    result = results[0] if len(results) == 1 else _concat_results(results)
+    # Batches: a changing world has a truth per seed, so each seed is a batch of its own; and the
+    # association modes run apart, because unknown association's maps need room for duplicates that
+    # known association's copies would carry for nothing.  Rows are independent given their
+    # group's streams, so the numbers do not depend on the batching.
+    seed_chunks = [list(range(S))] if config.scenario not in WORLD_CHANGES else [[s] for s in range(S)]
+    mode_chunks = [[v for v, row in enumerate(rows) if row[3] == mode] for mode in modes]
+    results, order, seconds = [], [], 0.0
+    for seeds in seed_chunks:
+        for subset in mode_chunks:
+            chunk = [data[s] for s in seeds]
+            inp, motion_rngs, resample_rngs = _batch_input(chunk, [rows[v] for v in subset], truth, obs_step,
+                                                           obs_lap, M, C, config)
+            tic = time.perf_counter()
+            results.append(run_batch(inp, motion_rngs, resample_rngs, vehicle, sensor, fparams,
+                                     truth_landmarks=chunk[0].change.positions(obs_lap),
+                                     truth_present=chunk[0].change.exists(obs_lap)))
+            seconds += time.perf_counter() - tic
+            order.extend(s * V + v for s in seeds for v in subset)
+    result = results[0] if len(results) == 1 else _concat_results(results, np.argsort(order))
 
     detected = np.concatenate([_detected(d, rows, M, C) for d in data], axis=1)
     clutter_counts = np.stack([d.clutter.counts for d in data], axis=1)
@@ -761,19 +768,36 @@ def _batch_input(chunk, rows, truth, obs_step, obs_lap, M, C, config):
     return inp, motion, resample
 
 
-def _concat_results(results):
-    """One :class:`BatchResult` of batches run one after the other (rows in batch order)."""
+def _concat_results(results, rows):
+    """One :class:`BatchResult` of batches run apart: their rows concatenated, then taken in the
+    order ``rows`` (indices into the concatenation).  A smaller map (known association's) is padded
+    with empty slots to the largest, and a field that a batch did not need (its (1, 1, 1)
+    placeholder) with zeros."""
     from .filter import BatchResult, ParticleSet
 
-    B = [r.records["neff"].shape[1] for r in results]
+    sizes = [r.records["neff"].shape[1] for r in results]
+    slots = max(r.final.exists.shape[2] for r in results)
+    n = results[0].final.exists.shape[1]
     final = {}
     for f in dataclasses.fields(ParticleSet):
-        parts = [getattr(r.final, f.name) for r in results]
-        final[f.name] = (np.concatenate(parts) if all(np.ndim(p) and len(p) == b for p, b in zip(parts, B))
-                         else parts[0])
-    return BatchResult(records={k: np.concatenate([r.records[k] for r in results], axis=1) for k in results[0].records},
-                       pruned_ids=np.concatenate([r.pruned_ids for r in results]),
-                       final=ParticleSet(**final), best=np.concatenate([r.best for r in results]))
+        parts = [np.asarray(getattr(r.final, f.name)) for r in results]
+        if all(p.shape[0] != b for p, b in zip(parts, sizes)):
+            final[f.name] = parts[0]
+            continue
+        axis = {"poses": None, "logw": None, "anchor": 1, "spread": 1}.get(f.name, 2)
+        fixed = []
+        for p, b in zip(parts, sizes):
+            if p.shape[0] != b:
+                p = np.zeros((b, n, slots), dtype=p.dtype)
+            elif axis is not None and p.shape[axis] < slots:
+                pad = list(p.shape)
+                pad[axis] = slots - p.shape[axis]
+                p = np.concatenate([p, np.zeros(pad, dtype=p.dtype)], axis=axis)
+            fixed.append(p)
+        final[f.name] = np.concatenate(fixed)[rows]
+    records = {k: np.concatenate([r.records[k] for r in results], axis=1)[:, rows] for k in results[0].records}
+    return BatchResult(records=records, pruned_ids=np.concatenate([r.pruned_ids for r in results])[rows],
+                       final=ParticleSet(**final), best=np.concatenate([r.best for r in results])[rows])
 
 
 def time_variants(config: ExperimentConfig, repeats: int = 3) -> pd.DataFrame:

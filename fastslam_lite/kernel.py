@@ -458,34 +458,24 @@ def on_miss(kind, par, virtual, covs, seen, missed, streak, logodds, b, n, m):
 
 
 @njit(cache=True)
-def innovation(poses, means, covs, b, n, m, zr, zb, R):
-    """Squared Mahalanobis distance and log likelihood of observation ``(zr, zb)`` for landmark m of
-    particle (b, n): ``d^2 = v^T S^-1 v``, ``log l = -d^2 / 2 - log det S / 2 - log 2 pi``, with
-    ``S = H P H^T + R`` (libm's atan2 and log: association is not part of the bit-identical path).
-    """
-    ddx, ddy, r, _, _, _, _, _, _, _, _, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
-    i00, i01, i11, det_n, sc = inverse_symmetric(s00, s01, s11)
-    bearing = math.atan2(ddy, ddx)
-    v0 = zr - r
-    v1 = wrap(zb - (bearing - poses[b, n, 2]))
-    d2 = v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)
-    logdet = math.log(det_n) + 2.0 * math.log(sc)
-    return d2, -0.5 * d2 - 0.5 * logdet - LOG_2PI, bearing, logdet
+def gated_innovation(poses, means, covs, b, n, m, zr, zb, R, pose_cov, gate):
+    """Gate test and, for a pair inside the gate, the innovation of observation ``(zr, zb)`` for
+    landmark m of particle (b, n).
 
+    The gate takes the squared Mahalanobis distance with the pose uncertainty of the row's
+    particle cloud added, ``v^T (S + H_x Sigma H_x^T)^-1 v``, where ``H_x = [[-a, -b, 0], [-c, -d,
+    -1]]`` is the observation's Jacobian in the pose (minus the landmark Jacobian ``[[a, b], [c,
+    d]]`` in x, y; the bearing falls one for one with the heading) and ``Sigma`` (3, 3) the cloud's
+    pose covariance.  FastSLAM 1.0 weights a particle as if its pose were exact, so ``S`` alone
+    gates only the particles whose drift since the landmark was mapped is below the sensor noise;
+    the wider gate lets the association find the landmark that a pose of the cloud would see there,
+    while the weight still uses the particle's own ``S``, so a particle that is
+    far off loses its weight rather than duplicating its map.  A pair whose range innovation alone
+    exceeds the gate (``v_r^2 > gate S_rr``, a lower bound of the distance) is refused before the
+    bearing is computed.  Inside the gate, ``d^2 = v^T S^-1 v`` and ``log l = -d^2 / 2 - log det S / 2
+    - log 2 pi`` (libm's atan2 and log: association is not part of the bit-identical path).
 
-@njit(cache=True)
-def gate_distance(poses, means, covs, b, n, m, zr, zb, R, pose_cov):
-    """Squared Mahalanobis distance of ``(zr, zb)`` to landmark m of particle (b, n) with the pose
-    uncertainty of the row's particle cloud added: ``v^T (S + H_x Sigma H_x^T)^-1 v``.
-
-    ``H_x = [[-a, -b, 0], [-c, -d, -1]]`` is the observation's Jacobian in the pose (minus the
-    landmark Jacobian ``[[a, b], [c, d]]`` in x, y; the bearing falls one for one with the heading)
-    and ``Sigma`` (3, 3) the cloud's weighted pose covariance.  FastSLAM 1.0 weights a particle as
-    if its pose were exact, so ``S`` alone gates only the particles whose drift since the landmark
-    was mapped is below the sensor noise: when a loop closes after a lap of dead-reckoning drift
-    (about 1 m) none is, and every landmark of the lap would be started again.  The wider gate
-    lets the association find the landmark a pose in the cloud could see there; the weight still
-    uses the particle's own ``S``, so a particle that is far off loses its weight instead of its map.
+    Returns ``(d2_gate, log l, bearing, log det S)``; ``d2_gate = inf`` outside the gate.
     """
     ddx, ddy, r, a, bb, c, d, _, _, _, _, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
     h0 = (-a, -bb, 0.0)
@@ -496,10 +486,19 @@ def gate_distance(poses, means, covs, b, n, m, zr, zb, R, pose_cov):
             g00 += h0[i] * pose_cov[i, k] * h0[k]
             g01 += h0[i] * pose_cov[i, k] * h1[k]
             g11 += h1[i] * pose_cov[i, k] * h1[k]
-    i00, i01, i11, _, _ = inverse_symmetric(s00 + g00, s01 + g01, s11 + g11)
     v0 = zr - r
-    v1 = wrap(zb - (math.atan2(ddy, ddx) - poses[b, n, 2]))
-    return v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)
+    if v0 * v0 > gate * (s00 + g00):
+        return np.inf, 0.0, 0.0, 0.0
+    bearing = math.atan2(ddy, ddx)
+    v1 = wrap(zb - (bearing - poses[b, n, 2]))
+    j00, j01, j11, _, _ = inverse_symmetric(s00 + g00, s01 + g01, s11 + g11)
+    d2_gate = v0 * (j00 * v0 + j01 * v1) + v1 * (j01 * v0 + j11 * v1)
+    if not d2_gate <= gate:
+        return np.inf, 0.0, 0.0, 0.0
+    i00, i01, i11, det_n, sc = inverse_symmetric(s00, s01, s11)
+    d2 = v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)
+    logdet = math.log(det_n) + 2.0 * math.log(sc)
+    return d2_gate, -0.5 * d2 - 0.5 * logdet - LOG_2PI, bearing, logdet
 
 
 @njit(cache=True)
@@ -546,7 +545,7 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
     For each particle (Montemerlo & Thrun 2003): every detection (the ids s with ``detected[s]``;
     the filter uses only their measurements ``z[s]``) is compared with every landmark of the
     particle's map that may be in view (the row's candidate bound); a pair counts when its distance
-    with the cloud's pose uncertainty (:func:`gate_distance`, ``pose_cov`` (3, 3)) is within the gate.  Pairs are taken greedily by likelihood, each landmark and each detection at
+    with the cloud's pose uncertainty (:func:`gated_innovation`, ``pose_cov`` (3, 3)) is within the gate.  Pairs are taken greedily by likelihood, each landmark and each detection at
     most once; an associated landmark is weighted by its likelihood and EKF-updated; a detection
     left over starts a new landmark in the first free slot, with the weight factor
     ``log_new = log p0``.  Landmarks expected before the update and left without a detection are
@@ -592,21 +591,38 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
     n_missed = 0
     n_pruned = 0
     pruned_streak = 0
+    # The gate's range test refuses a landmark farther than this from the particle for every
+    # detection of the scan: ``v_r = z_r - r < -sqrt(gate S_rr)`` once ``r > z_max + sqrt(gate t)``
+    # with ``t = tr P + sigma_r^2 + tr Sigma_xy >= S_rr``; such landmarks are skipped unopened.
+    z_max = 0.0
+    for o in range(n_obs):
+        z_max = max(z_max, z[obs[o], 0])
+    pose_spread = pose_cov[0, 0] + pose_cov[1, 1] + R[0, 0]
+    near = np.empty(max(n_cand, 1), dtype=np.int64)
     for n in range(N):
+        n_near = 0
+        for c in range(n_cand):
+            m = slots[c]
+            if not exists[b, n, m]:
+                continue
+            ex, ey = means[b, n, m, 0] - poses[b, n, 0], means[b, n, m, 1] - poses[b, n, 1]
+            reach = z_max + math.sqrt(gate * (covs[b, n, m, 0, 0] + covs[b, n, m, 1, 1] + pose_spread))
+            if ex * ex + ey * ey <= reach * reach:
+                near[n_near] = c
+                n_near += 1
         for o in range(n_obs):
             taken_obs[o] = -1
-            for c in range(n_cand):
+            for k in range(n_near):
+                c = near[k]
                 m = slots[c]
                 pair_d2[o, c] = np.inf
-                if exists[b, n, m]:
-                    zr, zb = z[obs[o], 0], z[obs[o], 1]
-                    d2_gate = gate_distance(poses, means, covs, b, n, m, zr, zb, R, pose_cov)
-                    if d2_gate <= gate:
-                        _, ll, bearing, logdet = innovation(poses, means, covs, b, n, m, zr, zb, R)
-                        pair_d2[o, c] = d2_gate
-                        pair_ll[o, c] = ll
-                        pair_bearing[o, c] = bearing
-                        pair_logdet[o, c] = logdet
+                d2_gate, ll, bearing, logdet = gated_innovation(poses, means, covs, b, n, m, z[obs[o], 0],
+                                                                z[obs[o], 1], R, pose_cov, gate)
+                if d2_gate <= gate:
+                    pair_d2[o, c] = d2_gate
+                    pair_ll[o, c] = ll
+                    pair_bearing[o, c] = bearing
+                    pair_logdet[o, c] = logdet
         for c in range(n_cand):
             slot_used[slots[c]] = False
         # Greedy by likelihood over the gated pairs.
@@ -615,7 +631,8 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
             for o in range(n_obs):
                 if taken_obs[o] >= 0:
                     continue
-                for c in range(n_cand):
+                for k in range(n_near):
+                    c = near[k]
                     if pair_d2[o, c] <= gate and not slot_used[slots[c]] and pair_ll[o, c] > best_ll:
                         best_o, best_c, best_ll = o, c, pair_ll[o, c]
             if best_o < 0:
