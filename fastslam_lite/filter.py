@@ -348,10 +348,12 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     kind, par, virtual = policy_arrays(inp.policies, J)
     unknown = (np.zeros(B, dtype=bool) if inp.unknown_association is None
                else np.ascontiguousarray(inp.unknown_association, dtype=bool))
+    n_true = M if inp.n_true is None else int(inp.n_true)
     # Known association keeps landmark id m in slot m; unknown association fills free slots and
     # may hold duplicates (a loop closed outside the gate duplicates a lap's landmarks), so its
-    # maps get room for three times the ids; a fuller map drops new landmarks (``map_overflow``).
-    M_map = 3 * M if unknown.any() else M
+    # maps get room for three times the true landmarks, plus one slot per false detection; a
+    # fuller map drops new landmarks (``map_overflow``).
+    M_map = 3 * n_true + (M - n_true) if unknown.any() else M
     ps = ParticleSet.start(inp.start_pose, B, N, M_map, existence=bool(np.any(kind == kernel.EXISTENCE)),
                            origin=bool(unknown.any()))
     log_new = np.log(np.asarray(inp.new_landmark_likelihood, dtype=float) * np.ones(B))
@@ -383,7 +385,6 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     pose_cov = np.zeros((B, 3, 3))
     stratified = params.resampler == "stratified"
     has_truth = truth_landmarks is not None
-    n_true = M if inp.n_true is None else int(inp.n_true)
     truth_steps = np.asarray(truth_landmarks, dtype=float) if has_truth else np.zeros((n_true, 2))
     if truth_steps.ndim == 2:
         truth_steps = np.broadcast_to(truth_steps, (J, *truth_steps.shape))
