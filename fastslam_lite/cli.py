@@ -73,6 +73,9 @@ def _add_run(sub):
                    "(per-particle maximum likelihood in a chi^2 gate) or both (every variant with each)")
     p.add_argument("--gate-probability", type=float, default=0.99,
                    help="unknown association: chi^2 gate probability in (0, 1) (0.99: d^2 <= 9.21)")
+    p.add_argument("--gate-drift", type=float, default=1.0,
+                   help="unknown association: factor on the dead-reckoning drift since a landmark was last seen "
+                        "that its gate allows for (0: none)")
     p.add_argument("--new-landmark-likelihood", type=float, default=None,
                    help="p0 > 0, the weight factor of a new landmark (default: 1 known, the gate's edge unknown)")
     for name, what in (("initial", "log odds of a new landmark"), ("hit", "log-odds step of a detection"),
@@ -108,7 +111,7 @@ def _cmd_run(args) -> int:
         variants=args.variants, counter_threshold=args.counter_threshold, ellipse_factor=args.ellipse_factor,
         ellipse_threshold=args.ellipse_threshold, miss_model=args.miss_model, laps=args.laps,
         map_path=args.map_path, detection_probability=args.detection_probability, clutter_rate=args.clutter_rate,
-        association=args.association, gate_probability=args.gate_probability,
+        association=args.association, gate_probability=args.gate_probability, gate_drift=args.gate_drift,
         new_landmark_likelihood=args.new_landmark_likelihood, existence_initial=args.existence_initial,
         existence_hit=args.existence_hit, existence_miss=args.existence_miss, existence_prune=args.existence_prune,
         existence_clamp=args.existence_clamp, scenario=args.scenario, severity=args.severity,

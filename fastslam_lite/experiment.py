@@ -131,6 +131,9 @@ class ExperimentConfig:
         associates them by maximum likelihood within a chi^2 gate (:mod:`fastslam_lite.kernel`).
     gate_probability : float
         Unknown association's gate, in (0, 1): 0.99 accepts ``d^2 <= 9.21``.
+    gate_drift : float
+        Unknown association: the factor (>= 0) on the dead-reckoning drift since a landmark was
+        last seen that its gate allows for (:func:`fastslam_lite.filter.drift_rates`; 0: none).
     new_landmark_likelihood : float or None
         p0 > 0, the weight factor of an observation that starts a landmark.  None: 1 with known
         association (the thesis), and with unknown association the likelihood of a re-observation
@@ -172,6 +175,7 @@ class ExperimentConfig:
     clutter_rate: float = 0.0
     association: str = "known"
     gate_probability: float = 0.99
+    gate_drift: float = 1.0
     new_landmark_likelihood: float | None = None
     existence_initial: float | None = None
     existence_hit: float | None = None
@@ -232,6 +236,7 @@ class ExperimentConfig:
         _check_number("gate_probability", self.gate_probability, low=0.0, low_open=True, high=1.0)
         if self.gate_probability == 1.0:
             raise ConfigError("gate_probability: must be below 1 (a gate of probability 1 accepts everything)")
+        _check_number("gate_drift", self.gate_drift, low=0.0)
         if self.new_landmark_likelihood is not None:
             _check_number("new_landmark_likelihood", self.new_landmark_likelihood, low=0.0, low_open=True)
         for name in ("existence_initial", "existence_hit", "existence_miss", "existence_prune"):
@@ -265,16 +270,15 @@ class ExperimentConfig:
     def _check_scenario(self):
         if self.scenario not in SCENARIOS:
             raise ConfigError(f"scenario: unknown {self.scenario!r}; allowed: {', '.join(SCENARIOS)}")
-        if self.severity is None:
-            return
-        if self.scenario == "static":
-            raise ConfigError("severity: the static scenario has none; leave it None")
-        if self.scenario in WORLD_CHANGES:
-            _check_number("severity", self.severity, low=0.0, high=1.0)
-        elif self.scenario == "clutter":
-            _check_number("severity", self.severity, low=0.0)
-        else:
-            _check_number("severity", self.severity, low=0.0, low_open=True, high=1.0)
+        if self.severity is not None:
+            if self.scenario == "static":
+                raise ConfigError("severity: the static scenario has none; leave it None")
+            if self.scenario in WORLD_CHANGES:
+                _check_number("severity", self.severity, low=0.0, high=1.0)
+            elif self.scenario == "clutter":
+                _check_number("severity", self.severity, low=0.0)
+            else:
+                _check_number("severity", self.severity, low=0.0, low_open=True, high=1.0)
         if self.scenario == "clutter" and self.clutter_rate != 0:
             raise ConfigError("clutter_rate: the clutter scenario sets the rate through severity; leave clutter_rate 0")
         if self.scenario == "dropout" and self.detection_probability != 1:
@@ -562,7 +566,7 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     world = load_world(config)
     sensor = SensorParams(every=config.sensor_every)
     fparams = FilterParams(n_particles=config.particles, resampler=config.resampler,
-                           gate_probability=config.gate_probability)
+                           gate_probability=config.gate_probability, gate_drift=float(config.gate_drift))
     truth, obs_step, visible, z_true = _visibility(world, config.laps, vehicle, sensor)
     obs_lap = truth.lap[obs_step]
     J, M, S, V = len(obs_step), world.n_landmarks, len(config.seeds), len(rows)
@@ -585,9 +589,11 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
             inp, motion_rngs, resample_rngs = _batch_input(chunk, [rows[v] for v in subset], truth, obs_step,
                                                            obs_lap, M, C, config)
             tic = time.perf_counter()
-            results.append(run_batch(inp, motion_rngs, resample_rngs, vehicle, sensor, fparams,
-                                     truth_landmarks=chunk[0].change.positions(obs_lap),
-                                     truth_present=chunk[0].change.exists(obs_lap)))
+            # A static world's truth is one array (what the numpy oracle of the tests takes too).
+            truth_kw = ({"truth_landmarks": world.landmarks} if not len(chunk[0].change.changed) else
+                        {"truth_landmarks": chunk[0].change.positions(obs_lap),
+                         "truth_present": chunk[0].change.exists(obs_lap)})
+            results.append(run_batch(inp, motion_rngs, resample_rngs, vehicle, sensor, fparams, **truth_kw))
             seconds += time.perf_counter() - tic
             order.extend(s * V + v for s in seeds for v in subset)
     result = results[0] if len(results) == 1 else _concat_results(results, np.argsort(order))
@@ -705,8 +711,9 @@ def seed_data(config: ExperimentConfig, seed: int, world: World, truth, obs_step
     st = seed_streams(seed)
     J, M = visible.shape
     obs_lap = truth.lap[obs_step]
-    change = draw_world_change(np.random.default_rng(st["change"]), config.scenario, config.level or 0.0,
-                               world.landmarks, truth, truth.poses[obs_step], obs_lap, sensor)
+    change = (draw_world_change(np.random.default_rng(st["change"]), config.scenario, config.level,
+                                world.landmarks, truth, truth.poses[obs_step], obs_lap, sensor)
+              if config.scenario in WORLD_CHANGES else WorldChange.none(world.landmarks))
     if len(change.changed):
         positions = change.positions(obs_lap)
         poses = truth.poses[obs_step][:, None, :]

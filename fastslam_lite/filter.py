@@ -61,6 +61,9 @@ class FilterParams:
     gate_probability : float
         Unknown association: a detection may go to a landmark when its squared Mahalanobis
         distance is within the chi^2 (2 dof) quantile of this probability (0.99: d^2 <= 9.21).
+    gate_drift : float
+        Unknown association: the gate of a landmark also allows for the dead-reckoning drift since
+        the particle last saw it (:func:`drift_rates` times this factor; 0 leaves it out).
     """
 
     n_particles: int = 100
@@ -68,6 +71,7 @@ class FilterParams:
     resampler: str = "stratified"
     resample_from_lap: int = 2
     gate_probability: float = 0.99
+    gate_drift: float = 1.0
 
     def __post_init__(self):
         if isinstance(self.n_particles, bool) or not isinstance(self.n_particles, (int, np.integer)) or self.n_particles < 1:
@@ -81,11 +85,30 @@ class FilterParams:
         g = self.gate_probability
         if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0.0 < g < 1.0:
             raise ValueError(f"gate_probability: must be in (0, 1), got {g!r}")
+        d = self.gate_drift
+        if isinstance(d, bool) or not isinstance(d, (int, float)) or not (math.isfinite(d) and d >= 0):
+            raise ValueError(f"gate_drift: must be a finite number >= 0, got {d!r}")
 
     @property
     def gate(self) -> float:
         """The chi^2 gate on ``d^2`` (:func:`fastslam_lite.sensor.chi2_gate`)."""
         return chi2_gate(self.gate_probability)
+
+
+def drift_rates(vehicle: VehicleParams) -> np.ndarray:
+    """Dead reckoning's variance growth per metre travelled, ``(q_s, q_phi)``.
+
+    One control step moves ``V dt``; its speed noise adds ``(sigma_V dt)^2`` along the track and its
+    steering noise ``(V dt sigma_G / B)^2`` to the heading (``d phi = V dt sin G / B``, linearised
+    at ``G = 0``).  Per metre there are ``1 / (V dt)`` steps::
+
+        q_s = sigma_V^2 dt / V,      q_phi = V dt sigma_G^2 / B^2
+
+    (7.5e-4 m^2/m and 1.3e-5 rad^2/m for Bailey's vehicle; :func:`fastslam_lite.kernel.drift_covariance`
+    turns them into a pose covariance after a distance).
+    """
+    v, dt = vehicle.speed, vehicle.dt
+    return np.array([vehicle.sigma_speed ** 2 * dt / v, v * dt * vehicle.sigma_steer ** 2 / vehicle.wheelbase ** 2])
 
 
 # --------------------------------------------------------------------------- the particle set
@@ -113,6 +136,9 @@ class ParticleSet:
     # For evaluation only (unknown association): the true id of the detection that created each
     # entry, -1 for a false detection; the filter never reads it.
     origin: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1), dtype=np.int32), repr=False)
+    # Unknown association: the distance the row's odometry had travelled when the particle last
+    # saw each entry (for the drift term of its gate); with ``origin``, or a placeholder.
+    last_seen: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1)), repr=False)
 
     @classmethod
     def start(cls, start_pose, n_rows, n_particles, n_landmarks, existence=False, origin=False):
@@ -135,6 +161,7 @@ class ParticleSet:
             spread=np.full((B, M), -np.inf),
             logodds=np.zeros((B, N, M) if existence else (1, 1, 1)),
             origin=np.full((B, N, M) if origin else (1, 1, 1), -1, dtype=np.int32),
+            last_seen=np.zeros((B, N, M) if origin else (1, 1, 1)),
         )
 
     @property
@@ -383,6 +410,10 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     no_rows = np.zeros(0, dtype=np.int64)
     trig = np.zeros((N, 2))
     pose_cov = np.zeros((B, 3, 3))
+    # Distance travelled by each group's odometry at each observation step, for the gate's drift.
+    travelled = np.cumsum(np.abs(odometry[:, :, 0]) * vehicle.dt, axis=1)[:, obs_step - 1].T.copy() \
+        if unknown.any() else np.zeros((J, G))
+    drift = drift_rates(vehicle) * params.gate_drift
     stratified = params.resampler == "stratified"
     has_truth = truth_landmarks is not None
     truth_steps = np.asarray(truth_landmarks, dtype=float) if has_truth else np.zeros((n_true, 2))
@@ -429,7 +460,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
             ps.origin, ps.anchor, ps.spread, z, group, n_pairs, pair_row, pair_id, bearing, logdet, R,
             detected[j], expect, cand, kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, params.gate,
-            pose_cov)
+            pose_cov, ps.last_seen, travelled[j], drift)
         rec["observed"][j] = counts[:, kernel.COUNT_OBSERVED]
         rec["updates"][j] = counts[:, kernel.COUNT_UPDATES]
         rec["expected"][j] = counts[:, kernel.COUNT_EXPECTED] / N
@@ -470,7 +501,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         else:
             due = no_rows
         kernel.resample_and_count(ps.poses, ps.logw, w, ps.means, ps.covs, ps.exists, ps.seen, ps.missed,
-                                  ps.streak, ps.logodds, ps.origin, due, uniforms, stratified, map_size, cdf,
+                                  ps.streak, ps.logodds, ps.origin, ps.last_seen, due, uniforms, stratified, map_size,
+                                  cdf,
                                   ancestors)
         rec["map_size"][j] = map_size
     return BatchResult(records=rec, pruned_ids=pruned_ids, final=ps, best=np.argmax(ps.logw, axis=1))

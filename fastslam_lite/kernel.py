@@ -458,6 +458,20 @@ def on_miss(kind, par, virtual, covs, seen, missed, streak, logodds, b, n, m):
 
 
 @njit(cache=True)
+def drift_covariance(distance, drift):
+    """Pose drift of dead reckoning over ``distance`` metres, ``(q_xy, q_h)``: the variance added to
+    each of x and y, and to the heading.
+
+    ``drift = (q_s, q_phi)`` are the along-track position and heading variances per metre of the
+    vehicle's noise (:func:`fastslam_lite.filter.drift_rates`).  A heading random walk of variance
+    ``q_phi s`` displaces the position sideways by ``q_phi s^3 / 3``, and the speed noise along the
+    track by ``q_s s``; both are given to x and y alike (a circle around the ellipse).
+    """
+    s = max(distance, 0.0)
+    return drift[0] * s + drift[1] * s * s * s / 3.0, drift[1] * s
+
+
+@njit(cache=True)
 def gated_innovation(poses, means, covs, b, n, m, zr, zb, R, pose_cov, gate):
     """Gate test and, for a pair inside the gate, the innovation of observation ``(zr, zb)`` for
     landmark m of particle (b, n).
@@ -539,7 +553,7 @@ def widen_bound(means, anchor, spread, b, n, m):
 @njit(cache=True)
 def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread,
                   z, b, detected, n_true, R, gate, log_new, kind, par, virtual, cand, expect, pruned_ids, counts,
-                  pose_cov):
+                  pose_cov, last_seen, travelled, drift):
     """Unknown data association for row b: per particle maximum likelihood with a chi^2 gate.
 
     For each particle (Montemerlo & Thrun 2003): every detection (the ids s with ``detected[s]``;
@@ -599,16 +613,22 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
         z_max = max(z_max, z[obs[o], 0])
     pose_spread = pose_cov[0, 0] + pose_cov[1, 1] + R[0, 0]
     near = np.empty(max(n_cand, 1), dtype=np.int64)
+    sigma = np.empty((max(n_cand, 1), 3, 3))   # each near entry's pose covariance for the gate
     for n in range(N):
         n_near = 0
         for c in range(n_cand):
             m = slots[c]
             if not exists[b, n, m]:
                 continue
+            q_xy, q_h = drift_covariance(travelled - last_seen[b, n, m], drift)
             ex, ey = means[b, n, m, 0] - poses[b, n, 0], means[b, n, m, 1] - poses[b, n, 1]
-            reach = z_max + math.sqrt(gate * (covs[b, n, m, 0, 0] + covs[b, n, m, 1, 1] + pose_spread))
+            reach = z_max + math.sqrt(gate * (covs[b, n, m, 0, 0] + covs[b, n, m, 1, 1] + pose_spread + 2.0 * q_xy))
             if ex * ex + ey * ey <= reach * reach:
                 near[n_near] = c
+                sigma[n_near] = pose_cov
+                sigma[n_near, 0, 0] += q_xy
+                sigma[n_near, 1, 1] += q_xy
+                sigma[n_near, 2, 2] += q_h
                 n_near += 1
         for o in range(n_obs):
             taken_obs[o] = -1
@@ -617,7 +637,7 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
                 m = slots[c]
                 pair_d2[o, c] = np.inf
                 d2_gate, ll, bearing, logdet = gated_innovation(poses, means, covs, b, n, m, z[obs[o], 0],
-                                                                z[obs[o], 1], R, pose_cov, gate)
+                                                                z[obs[o], 1], R, sigma[k], gate)
                 if d2_gate <= gate:
                     pair_d2[o, c] = d2_gate
                     pair_ll[o, c] = ll
@@ -655,6 +675,7 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
                 logw[b, n] += ekf_update(poses, means, covs, b, n, m, zr, zb, pair_bearing[o, c], pair_logdet[o, c], R)
                 seen[b, n, m] += 1
                 streak[b, n, m] = 0
+                last_seen[b, n, m] = travelled
                 on_observe(kind, par, logodds, b, n, m)
                 widen_bound(means, anchor, spread, b, n, m)
                 updates += 1
@@ -676,6 +697,7 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
             streak[b, n, free] = 0
             exists[b, n, free] = True
             origin[b, n, free] = s if s < n_true else -1
+            last_seen[b, n, free] = travelled
             on_create(kind, par, logodds, b, n, free)
             widen_bound(means, anchor, spread, b, n, free)
             if s < n_true and own < 0:
@@ -705,7 +727,8 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
 @njit(cache=True)
 def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread, z,
                     group, n_pairs, pair_row, pair_id, bearing, logdet_s, R, detected, expect, cand,
-                    kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, gate, pose_cov):
+                    kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, gate, pose_cov, last_seen,
+                    travelled, drift):
     """Phase 2 of an observation step: observed landmarks, then misses and the policies.
 
     For each observed pair (b, m), particle by particle: a landmark the map holds is weighted by its
@@ -743,7 +766,7 @@ def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logo
         if unknown[b]:
             associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread,
                           z[group[b]], b, detected[b], n_true, R, gate, log_new[b], kind[b], par[b], virtual[b],
-                          cand, expect, pruned_ids, counts, pose_cov[b])
+                          cand, expect, pruned_ids, counts, pose_cov[b], last_seen, travelled[group[b]], drift)
     for k in range(n_pairs):
         b, m = pair_row[k], pair_id[k]
         g = group[b]
@@ -1102,7 +1125,7 @@ def ancestors_from_weights(w, uniforms, stratified, cdf, out):
 
 
 @njit(cache=True)
-def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, b, dst, src):
+def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, b, dst, src):
     """Particle ``src`` of row b, map included, overwrites particle ``dst``.
 
     The arrays are C-contiguous, so each particle's map is one contiguous block per array: copied
@@ -1128,10 +1151,12 @@ def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, ori
     if origin.shape == exists.shape:  # likewise when no row has unknown association
         for m in range(M):
             origin[b, dst, m] = origin[b, src, m]
+            last_seen[b, dst, m] = last_seen[b, src, m]
 
 
 @njit(cache=True)
-def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak, logodds, origin, due, uniforms,
+def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, due,
+                       uniforms,
                        stratified,
                        map_size, cdf, ancestors):
     """Resample each row ``due[i]`` from its weights ``w`` with its ``uniforms[i]``; reset its weights
@@ -1151,7 +1176,7 @@ def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak
     for i in range(len(due)):
         b = due[i]
         ancestors_from_weights(w[b], uniforms[i], stratified, cdf, ancestors)
-        resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, b, ancestors)
+        resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, b, ancestors)
         for n in range(N):
             logw[b, n] = -math.log(N)
     for b in range(B):
@@ -1163,7 +1188,7 @@ def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak
 
 
 @njit(cache=True)
-def resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, b, a):
+def resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, b, a):
     """Particles of row b replaced in place by copies of their sorted ancestors ``a`` (N,)."""
     N = a.shape[0]
     for n in range(1, N):
@@ -1171,7 +1196,7 @@ def resample_row(poses, means, covs, exists, seen, missed, streak, logodds, orig
             raise ValueError("resample_row: ancestors must be sorted")
     for n in range(N):
         if a[n] > n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, b, n, a[n])
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, b, n, a[n])
     for n in range(N - 1, -1, -1):
         if a[n] < n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, b, n, a[n])
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, b, n, a[n])

@@ -201,7 +201,7 @@ THESIS_AXES = (
 
 #: Configuration-notebook parameters added after the thesis study: a notebook copied before they
 #: existed builds its configuration with :class:`ExperimentConfig`'s defaults for them.
-OPTIONAL_PARAMETERS = ("detection_probability", "clutter_rate", "association", "gate_probability",
+OPTIONAL_PARAMETERS = ("detection_probability", "clutter_rate", "association", "gate_probability", "gate_drift",
                        "new_landmark_likelihood", "existence_initial", "existence_hit", "existence_miss",
                        "existence_prune", "existence_clamp", "scenario", "severity", "references")
 

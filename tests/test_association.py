@@ -7,13 +7,14 @@ from unittest import mock
 
 import numpy as np
 import pytest
-from scipy.stats import chi2
+from scipy.stats import chi2, multivariate_normal
 
 from fastslam_lite import experiment, kernel
 from fastslam_lite.experiment import ExperimentConfig, run_configuration
-from fastslam_lite.filter import BatchInput, FilterParams, ParticleSet, run_batch
+from fastslam_lite.filter import BatchInput, FilterParams, ParticleSet, drift_rates, run_batch
 from fastslam_lite.negative import Counter, Original
-from fastslam_lite.sensor import SensorParams, observe
+from fastslam_lite.sensor import SensorParams, jacobian_landmark, observe
+from fastslam_lite.vehicle import VehicleParams, propagate
 
 SENSOR = SensorParams()
 R = SENSOR.R
@@ -30,8 +31,9 @@ def test_bad_gate_probability_is_refused(p):
         FilterParams(gate_probability=p)
 
 
-def _one_step(landmarks, covs, z_list, gate=FilterParams().gate, log_new=0.0):
-    """One association step of one particle at the origin (heading 0) with the given map."""
+def _one_step(landmarks, covs, z_list, gate=FilterParams().gate, log_new=0.0, pose_cov=np.zeros((3, 3))):
+    """One association step of one particle at the origin (heading 0) with the given map; the
+    particle cloud's pose covariance for the gate is ``pose_cov``."""
     M = len(landmarks) + len(z_list) + 1
     ps = ParticleSet.start(np.zeros(3), 1, 1, M, origin=True)
     for m, (mu, P) in enumerate(zip(landmarks, covs)):
@@ -47,8 +49,26 @@ def _one_step(landmarks, covs, z_list, gate=FilterParams().gate, log_new=0.0):
     kernel.associate_row(ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
                          ps.origin, ps.anchor, ps.spread, z, 0, detected, M, R, gate, log_new, kernel.ORIGINAL,
                          np.zeros(kernel.N_PARAMETERS), np.ones(4), cand, expect, np.zeros((1, M), dtype=np.int64),
-                         counts)
+                         counts, np.asarray(pose_cov, dtype=float), ps.last_seen, 0.0,
+                         np.zeros(2))
     return ps, counts
+
+
+def test_the_gate_widens_with_the_clouds_pose_uncertainty_and_the_weight_does_not():
+    # A detection 0.6 m beside a well-known landmark 3 m ahead: outside the gate of S = H P H^T + R
+    # alone, inside it once a pose covariance of 0.5 m (x, y) and 0.03 rad is added, which is what
+    # a cloud that drifted for a lap looks like.  Inside, the weight is the particle's own Gaussian
+    # likelihood of the innovation (S without the pose term), computed here independently.
+    P = np.diag([0.001, 0.001])
+    z = observe(np.zeros(3), np.array([3.0, 0.6]))
+    ps, counts = _one_step([np.array([3.0, 0.0])], [P], [z])
+    assert ps.exists[0, 0].sum() == 2 and counts[0, kernel.COUNT_UPDATES] == 0
+    ps, counts = _one_step([np.array([3.0, 0.0])], [P], [z], pose_cov=np.diag([0.25, 0.25, 0.03 ** 2]))
+    assert ps.exists[0, 0].sum() == 1 and counts[0, kernel.COUNT_UPDATES] == 1
+    H = jacobian_landmark(np.zeros(3), np.array([3.0, 0.0]))
+    S = H @ P @ H.T + R
+    v = z - observe(np.zeros(3), np.array([3.0, 0.0]))
+    assert ps.logw[0, 0] == pytest.approx(multivariate_normal(np.zeros(2), S).logpdf(v), rel=1e-9)
 
 
 def test_two_landmarks_in_each_others_gate_associate_as_the_likelihoods_say():
@@ -120,14 +140,54 @@ def test_counter_equals_original_before_its_first_prune_under_unknown_associatio
 @pytest.mark.parametrize("environment", list("123456"))
 def test_unknown_association_within_a_pass_is_nearly_always_right(environment):
     # Lap 1, before the loop closes: each landmark is seen in one stretch, so a particle's own
-    # recent estimate is close; at least 95 % of detections (particles x detections) must go to
-    # the entry of their true landmark, and no map may overflow.  (Closing the loop is another
-    # matter: the drift of a lap puts the old landmarks outside the gate; see the README.)
-    config = ExperimentConfig(environment=environment, landmarks=50, miss_rate=0.0, seeds=(0,), laps=2,
-                              variants=("original",))
-    df, result = _run(config)
-    lap1 = (df["lap"] == 1).to_numpy()
-    rec = result.records
-    acc = rec["associations_correct"][lap1].sum() / rec["associations"][lap1].sum()
-    assert acc >= 0.95
-    assert not rec["map_overflow"][lap1].any()
+    # recent estimate is close; over 10 seeds at least 99 % of detections (particles x detections)
+    # must go to the entry of their true landmark, and no map may overflow.  (Closing the loop is
+    # another matter: after a lap's drift no particle is near enough; see the README.)
+    config = ExperimentConfig(environment=environment, landmarks=50, miss_rate=0.0, seeds=tuple(range(10)), laps=2,
+                              variants=("original",), association="unknown")
+    lap1 = run_configuration(config).query("lap == 1")
+    assert lap1["associations_correct"].sum() / lap1["associations"].sum() >= 0.99
+    assert not lap1["map_overflow"].any()
+
+
+def test_drift_rates_match_dead_reckoning_simulated_here():
+    # 4,000 straight drives of 400 control steps (120 m) with Bailey's odometry noise: the heading's
+    # variance grows by q_phi per metre and the along-track position's by q_s (chi^2 bands on the
+    # sample variances, 99.9 %).
+    veh = VehicleParams()
+    rng = np.random.default_rng(5)
+    K, n = 400, 4000
+    speeds = veh.speed + veh.sigma_speed * rng.standard_normal((n, K))
+    steers = veh.sigma_steer * rng.standard_normal((n, K))
+    poses = propagate(np.zeros((n, 3)), speeds, steers, veh.dt, veh.wheelbase)
+    distance = veh.speed * veh.dt * K
+    q_s, q_phi = drift_rates(veh)
+    for sample, expected in ((poses[:, 2], q_phi * distance), (poses[:, 0], q_s * distance)):
+        ratio = np.var(sample, ddof=1) / expected
+        low, high = chi2.ppf([0.0005, 0.9995], n - 1) / (n - 1)
+        # The position's variance also holds a small share from the heading (second order).
+        assert low < ratio < high * 1.05, ratio
+
+
+def test_the_gate_of_a_landmark_seen_long_ago_allows_for_the_drift_since():
+    # The same detection 0.6 m beside a landmark: refused when the particle saw the landmark a
+    # moment ago, associated when it last saw it a lap (120 m) ago.
+    P = np.diag([0.001, 0.001])
+    z = observe(np.zeros(3), np.array([3.0, 0.6]))
+    drift = drift_rates(VehicleParams())
+    for travelled, associated in ((0.0, False), (120.0, True)):
+        M = 3
+        ps = ParticleSet.start(np.zeros(3), 1, 1, M, origin=True)
+        ps.means[0, 0, 0], ps.covs[0, 0, 0], ps.exists[0, 0, 0], ps.seen[0, 0, 0], ps.origin[0, 0, 0] = [3.0, 0], P, True, 1, 0
+        zz = np.zeros((M, 2))
+        zz[1] = z
+        detected = np.array([False, True, False])
+        counts = np.zeros((1, kernel.N_COUNTS))
+        kernel.associate_row(ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak,
+                             ps.logodds, ps.origin, ps.anchor, ps.spread, zz, 0, detected, M, R, FilterParams().gate,
+                             0.0, kernel.ORIGINAL, np.zeros(kernel.N_PARAMETERS), np.ones(4), np.ones((1, M), dtype=bool),
+                             ps.exists.copy(), np.zeros((1, M), dtype=np.int64), counts, np.zeros((3, 3)),
+                             ps.last_seen, travelled, drift)
+        assert (counts[0, kernel.COUNT_UPDATES] == 1) == associated
+        assert ps.exists[0, 0].sum() == (1 if associated else 2)
+        assert ps.last_seen[0, 0, 0 if associated else 1] == travelled

@@ -173,6 +173,8 @@ class _Recorder:
 
 
 def test_no_random_draw_depends_on_the_map(monkeypatch):
+    experiment.load_world(ExperimentConfig())  # the layout's own draws (cached) are not the run's
+
     def draws(variant, threshold):
         log = []
         real = np.random.default_rng

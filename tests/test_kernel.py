@@ -156,13 +156,13 @@ def test_in_place_resampling_equals_a_gather(seed):
     for name, arr in expected.items():
         arr[due] = arr[due[:, None], ancestors]
     for b, a in zip(due, ancestors):
-        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds, ps.origin,
+        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds, ps.origin, ps.last_seen,
                             b, a)
     for name, arr in expected.items():
         assert np.array_equal(getattr(ps, name), arr), name
     with pytest.raises(ValueError, match="sorted"):
         kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
-                            ps.origin, 0, ancestors[0, ::-1].copy())
+                            ps.origin, ps.last_seen, 0, ancestors[0, ::-1].copy())
 
 
 @pytest.mark.parametrize("stratified", [True, False])

@@ -35,9 +35,9 @@ def _outputs(nb, kind):
             if kind in o.get("data", {}) or o.get("output_type") == kind]
 
 
-def test_the_three_notebooks_are_there():
+def test_the_notebooks_are_there():
     assert [p.name for p in NOTEBOOKS] == ["00_environments.ipynb", "10_configuration.ipynb", "20_aggregate.ipynb",
-                                           "30_sensitivity.ipynb"]
+                                           "30_sensitivity.ipynb", "40_dynamic.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -215,5 +215,5 @@ def test_provenance_comes_last(path):
     cells = nbformat.read(path, as_version=4).cells
     headings = [i for i, c in enumerate(cells) if c.cell_type == "markdown" and c.source.startswith("## ")]
     assert cells[headings[-1]].source.startswith("## Provenance\n")
-    shown = {"20_aggregate": "runs.files"}.get(path.stem, "experiment.provenance()")
+    shown = {"20_aggregate": "runs.files", "40_dynamic": "runs.files"}.get(path.stem, "experiment.provenance()")
     assert [i for i, c in enumerate(cells) if c.cell_type == "code" and c.source.strip() == shown] == [len(cells) - 1]

@@ -39,9 +39,13 @@ def test_the_new_world_streams_leave_the_first_three_unchanged():
         st = seed_streams(seed)
         for name, old in zip(("odometry", "sensor", "misses"), three):
             np.testing.assert_array_equal(st[name].generate_state(8), old.generate_state(8))
-        # The two new streams are new: distinct from each other and from the old ones.
+        motion, resample = np.random.SeedSequence(seed).spawn(2)[1].spawn(2)
+        for name, old in (("motion", motion), ("resample", resample)):
+            np.testing.assert_array_equal(st[name].generate_state(8), old.generate_state(8))
+        # The new streams (detection, clutter, change; the references') are new: distinct from each
+        # other and from the old ones.
         states = {tuple(st[k].generate_state(4)) for k in st}
-        assert len(states) == len(st) == 7
+        assert len(states) == len(st) == 9
 
 
 # --------------------------------------------------------------------------- clutter statistics
