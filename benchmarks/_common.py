@@ -39,7 +39,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results.md"
 #: Sections of results.md in the order they are written, whatever order the scripts ran in.
-SECTION_ORDER = ("bench_filter", "bench_configuration", "bench_scaling", "bench_study")
+SECTION_ORDER = ("bench_filter", "bench_configuration", "bench_scaling", "bench_association", "bench_study",
+                 "bench_study_dynamic")
 
 #: Engine -> (module, function) of the filter it runs, swapped into ``experiment.run_batch``.
 ENGINES = {

@@ -1,4 +1,5 @@
-"""The whole canonical study: ``fastslam-lite sweep --name bench-study --seeds 10 --workers 2``.
+"""The whole canonical study: ``fastslam-lite sweep --name bench-study --seeds 10 --workers 2``
+(``--study dynamic``: the second study, ``make reproduce-dynamic``).
 
 Runs the sweep from this venv (the equivalent of ``make reproduce`` with an existing venv) in a
 fresh root folder (default: a new temporary folder, removed afterwards; a resumed run set would
@@ -18,8 +19,11 @@ skip its finished configurations and time nothing), and records
         --seeds 1 --particles 8                               # a smoke run; printed, not written
     .venv/bin/python benchmarks/bench_study.py --existing --name thesis   # overhead of a finished set
 
-Only the canonical grid (all 54 configurations, 10 seeds, the notebook's particles) writes the
-``bench_study`` section of benchmarks/results.md, unless ``--write`` is given.
+Only the canonical grid (all 54 configurations, 10 seeds, the notebook's particles; the dynamic
+study's 60) writes the ``bench_study`` (``bench_study_dynamic``) section of benchmarks/results.md,
+unless ``--write`` is given.
+
+    .venv/bin/python benchmarks/bench_study.py --study dynamic   # the dynamic study (about 14 minutes)
 """
 
 from __future__ import annotations
@@ -42,6 +46,8 @@ import _common as C  # noqa: E402
 #: Issue 11's targets: the sweep of the canonical study, and everything make reproduce runs.
 TARGET_SWEEP_S = 90.0
 TARGET_S = 150.0
+#: Issue 14's aim for the whole dynamic study.
+TARGET_DYNAMIC_S = 600.0
 CANONICAL_CONFIGURATIONS = 54
 SUMMARY_RE = re.compile(r"sweep (?P<name>\S+): (?P<total>\d+) configurations: (?P<done>\d+) done, "
                         r"(?P<skipped>\d+) skipped, (?P<failed>\d+) failed in (?P<seconds>\S+)(?: \((?P<phases>.*)\))?\s*$")
@@ -114,13 +120,15 @@ def stats(rows, key) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--name", default="bench-study")
+    ap.add_argument("--study", default="thesis", choices=("thesis", "dynamic"))
+    ap.add_argument("--name", default=None, help="run set name (default: bench-study, bench-dynamic)")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--particles", type=int, default=None, help="passed to the sweep (smoke runs)")
     ap.add_argument("--environments", default=None, help="passed to the sweep (smoke runs)")
     ap.add_argument("--landmarks", default=None, help="passed to the sweep (smoke runs)")
-    ap.add_argument("--miss-rates", default=None, help="passed to the sweep (smoke runs)")
+    ap.add_argument("--miss-rates", default=None, help="passed to the sweep (smoke runs; thesis)")
+    ap.add_argument("--scenarios", default=None, help="passed to the sweep (smoke runs; dynamic)")
     ap.add_argument("--root", default=None, help="run in this folder (must not hold the run set yet); "
                                                  "default: a fresh temporary folder")
     ap.add_argument("--keep", action="store_true", help="keep the temporary root folder")
@@ -129,6 +137,8 @@ def main(argv=None) -> int:
                     help="run no sweep: only measure papermill's overhead on the finished run set NAME under "
                          "--root (default: the repository); printed, not written")
     args = ap.parse_args(argv)
+    dynamic = args.study == "dynamic"
+    args.name = args.name or ("bench-dynamic" if dynamic else "bench-study")
     if args.existing:
         root = Path(args.root or C.ROOT).resolve()
         rows = notebook_rows(root, args.name)
@@ -156,13 +166,15 @@ def main(argv=None) -> int:
         sys.exit(f"bench_study: {root / 'data' / 'runs' / args.name} exists; a resumed sweep skips finished "
                  "configurations and would time nothing.  Remove it or choose another --root/--name")
     root.mkdir(parents=True, exist_ok=True)
-    cmd = [str(exe), "sweep", "--name", args.name, "--seeds", str(args.seeds), "--workers", str(args.workers)]
+    cmd = [str(exe), "sweep", "--study", args.study, "--name", args.name, "--seeds", str(args.seeds),
+           "--workers", str(args.workers)]
     for flag, value in (("--particles", args.particles), ("--environments", args.environments),
-                        ("--landmarks", args.landmarks), ("--miss-rates", args.miss_rates)):
+                        ("--landmarks", args.landmarks), ("--miss-rates", args.miss_rates),
+                        ("--scenarios", args.scenarios)):
         if value is not None:
             cmd += [flag, str(value)]
-    canonical = all(v is None for v in (args.particles, args.environments, args.landmarks, args.miss_rates)) \
-        and args.seeds == 10
+    canonical = all(v is None for v in (args.particles, args.environments, args.landmarks, args.miss_rates,
+                                        args.scenarios)) and args.seeds == 10
     print(f"bench_study: running {' '.join(cmd[1:])} in {root}", flush=True)
     try:
         t0 = time.perf_counter()
@@ -188,7 +200,8 @@ def main(argv=None) -> int:
         st = stats(rows, key)
         table.append({"what": label, **st})
 
-    out = ["## Whole study (`bench_study.py`)\n\n", C.machine_header(info), "\n"]
+    out = [f"## Whole {'dynamic ' if dynamic else ''}study (`bench_study.py{' --study dynamic' if dynamic else ''}`)\n\n",
+           C.machine_header(info), "\n"]
     out.append(f"Command: `fastslam-lite {' '.join(cmd[1:])}` from the existing venv, in a fresh root folder "
                f"({'a temporary folder' if temporary else root}); exit status {proc.returncode}.  One run, "
                "not repeated (it takes minutes); other engineers' tests may have run at the same time.\n\n")
@@ -206,10 +219,11 @@ def main(argv=None) -> int:
             + "; the sweep phase includes starting the worker processes.\n")
     else:
         out.append(f"- wall time: **{wall:.1f} s total** (the sweep printed no phase split).\n")
-    verdict = "met" if tot <= TARGET_S and proc.returncode == 0 else "not met"
-    out.append(f"- target 2.5 minutes ({TARGET_S:.0f} s) for the canonical study with its reports: **{verdict}** "
-               f"({tot:.1f} s).\n")
-    if summary and "sweep" in summary["phases"]:
+    target = TARGET_DYNAMIC_S if dynamic else TARGET_S
+    verdict = "met" if tot <= target and proc.returncode == 0 else "not met"
+    out.append(f"- target {target / 60:g} minutes ({target:.0f} s) for the {'dynamic' if dynamic else 'canonical'} "
+               f"study with its reports: **{verdict}** ({tot:.1f} s).\n")
+    if summary and "sweep" in summary["phases"] and not dynamic:
         sweep_s = summary["phases"]["sweep"]
         out.append(f"- target {TARGET_SWEEP_S:.0f} s for its sweep: **{'met' if sweep_s <= TARGET_SWEEP_S else 'not met'}** "
                    f"({sweep_s:.1f} s).\n")
@@ -228,7 +242,7 @@ def main(argv=None) -> int:
         out.append("- no executed notebooks or run files to measure papermill's overhead.\n")
     body = "".join(out)
     if canonical or args.write:
-        C.write_section("bench_study", body)
+        C.write_section("bench_study_dynamic" if dynamic else "bench_study", body)
         print(f"wrote {C.RESULTS}")
     else:
         print(body)

@@ -51,6 +51,12 @@ BAD = [
     (["--laps", "1"], "laps"),
     (["--seed", "-3"], "seed"),
     (["--seeds", "0"], "seeds"),
+    (["--scenario", "earthquake"], "scenario"),
+    (["--scenario", "vanish", "--severity", "1.5"], "severity"),
+    (["--scenario", "static", "--severity", "0.3"], "severity"),
+    (["--association", "maybe"], "association"),
+    (["--references", "oracle"], "references"),
+    (["--gate-drift", "-1"], "gate_drift"),
 ]
 
 
