@@ -132,3 +132,29 @@ def test_a_second_study_declared_here_runs_end_to_end(tmp_path, monkeypatch, cap
               "--miss-rates", "0.5"]
     assert cli.main(thesis) == 2
     assert "belongs to the study 'tiny-study', not 'thesis'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_dynamic_study_runs_end_to_end_on_a_small_grid(tmp_path, capsys):
+    """``sweep --study dynamic`` on 2 layouts x 2 scenarios, 2 seeds, 8 particles: every
+    configuration notebook, the aggregate notebook and its pages; the headline table has a verdict
+    for every (scenario, association, method, metric), and status and resume know the set."""
+    root = tmp_path / "root"
+    args = ["sweep", "--study", "dynamic", "--root", str(root), "--environments", "1,2", "--landmarks", "25",
+            "--scenarios", "static,vanish", "--seeds", "2", "--particles", "8", "--workers", "1"]
+    assert cli.main(args) == 0
+    out = capsys.readouterr().out
+    assert "4 configurations: 4 done, 0 skipped, 0 failed" in out
+    assert (root / "reports" / "dynamic" / "summary.html").is_file()
+    helps = pd.read_csv(root / "reports" / "dynamic" / "tables" / "when_it_helps.csv")
+    assert len(helps) == 2 * 2 * 2 * 3  # metrics x scenarios x associations x methods
+    assert set(helps["verdict"]) <= {"helps", "no difference", "hurts"}
+    refs = pd.read_csv(root / "reports" / "dynamic" / "tables" / "references.csv")
+    assert list(refs["scenario"]) == ["static", "vanish"]
+    assert (refs["true-map"] < refs["dead-reckoning"]).all()
+    # A static world costs nothing: its unchanged reference is its own original/known run.
+    assert refs.loc[refs["scenario"] == "static", "change costs (original/known ÷ unchanged)"].item() == 1.0
+    assert cli.main(["status", "--root", str(root)]) == 0
+    assert "dynamic: 4 configurations: 4 done" in capsys.readouterr().out
+    assert cli.main([*args, "--no-reports"]) == 0
+    assert "4 configurations: 0 done, 4 skipped, 0 failed" in capsys.readouterr().out
