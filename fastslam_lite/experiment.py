@@ -38,7 +38,7 @@ from . import __version__
 from .angles import wrap_angle
 from .environments import ENVIRONMENTS, make_world
 from .files import atomic_target
-from .filter import BatchInput, FilterParams, RESAMPLERS, run_batch
+from .filter import BatchInput, BatchResult, FilterParams, ParticleSet, RESAMPLERS, run_batch
 from .negative import Counter, Ellipse, Existence, Original, false_alarm_probability
 from .references import dead_reckoning, localise
 from .scenarios import DEFAULT_SEVERITY, SCENARIOS, WORLD_CHANGES, WorldChange, draw_world_change
@@ -190,7 +190,7 @@ class ExperimentConfig:
         object.__setattr__(self, "environment", str(self.environment))
         object.__setattr__(self, "seeds", tuple(self.seeds) if not isinstance(self.seeds, (int, np.integer)) else (self.seeds,))
         object.__setattr__(self, "variants", tuple(self.variants))
-        if isinstance(self.references, str):
+        if not isinstance(self.references, (list, tuple)):
             raise ConfigError(f"references: must be a list of reference names, got {self.references!r}")
         object.__setattr__(self, "references", tuple(self.references))
         if self.map_path is None:
@@ -317,13 +317,6 @@ class ExperimentConfig:
         # Replaced together, so that a clamp is checked against the initial log odds in effect.
         return dataclasses.replace(derived, **{k: v for k, v in given.items() if v is not None})
 
-    @property
-    def p0(self) -> float:
-        """The new-landmark weight factor in effect (``new_landmark_likelihood`` or its default)."""
-        if self.new_landmark_likelihood is not None:
-            return float(self.new_landmark_likelihood)
-        return self.p0_for(self.association)
-
     def p0_for(self, association: str) -> float:
         """The new-landmark weight factor of one association mode."""
         if self.new_landmark_likelihood is not None:
@@ -369,12 +362,16 @@ def estimate_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int 
                     n_false: int = 0) -> int:
     """Bytes the batch's particle arrays need, with room for resampling's copies.
 
-    Per (row, particle, landmark id): mean 16 B, covariance 32 B, existence 1 B, three counters 12 B.
-    The ids are the ``n_landmarks`` true landmarks and ``n_false`` false detections (known
-    association gives each false detection an id of its own, :func:`count_false_detections`).
+    Per (row, particle, map slot): mean 16 B, covariance 32 B, existence 1 B, three counters 12 B.
+    The slots are the ``n_landmarks`` true landmarks and ``n_false`` false detections (known
+    association gives each false detection an id of its own, :func:`count_false_detections`), and
+    with unknown association three per true landmark (:func:`fastslam_lite.filter.run_batch`).  The
+    rows are ``n_variants`` (default: the variants) per seed: each association mode is a batch of
+    its own.
     """
     rows = len(config.seeds) * (n_variants or len(config.variants))
-    return int(3 * rows * config.particles * max(n_landmarks + n_false, 1) * 61)
+    slots = (3 if config.association in ("unknown", "both") else 1) * n_landmarks + n_false
+    return int(3 * rows * config.particles * max(slots, 1) * 61)
 
 
 def check_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | None = None,
@@ -503,12 +500,13 @@ def count_false_detections(config: ExperimentConfig, world: World, vehicle: Vehi
     starts): :func:`draw_clutter` takes them from the first J uniforms of the seed's clutter stream,
     so only those are drawn here.  0 without clutter.
     """
-    if config.clutter_rate == 0:
+    rate = config.sensor_clutter_rate
+    if rate == 0:
         return 0
     sensor = SensorParams(every=config.sensor_every)
     n_scans = len(_visibility(world, config.laps, vehicle, sensor)[1])
     return max(int(_clutter_counts(np.random.default_rng(seed_streams(s)["clutter"]).random(n_scans),
-                                   config.clutter_rate).sum()) for s in config.seeds)
+                                   rate).sum()) for s in config.seeds)
 
 
 @lru_cache(maxsize=32)
@@ -569,12 +567,12 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
                            gate_probability=config.gate_probability, gate_drift=float(config.gate_drift))
     truth, obs_step, visible, z_true = _visibility(world, config.laps, vehicle, sensor)
     obs_lap = truth.lap[obs_step]
-    J, M, S, V = len(obs_step), world.n_landmarks, len(config.seeds), len(rows)
-    sigma_z = np.array([sensor.sigma_range, sensor.sigma_bearing])
+    M, S, V = world.n_landmarks, len(config.seeds), len(rows)
 
     data = [seed_data(config, seed, world, truth, obs_step, visible, z_true, vehicle, sensor) for seed in config.seeds]
     C = max(len(d.clutter.scan) for d in data)
-    check_memory(config, M, V, n_false=C)
+    check_memory(config, M, len(policies), n_false=C)
+    detected = [_detected(d, rows, M, C) for d in data]   # per seed, (J, V, M + C)
 
     # Batches: a changing world has a truth per seed, so each seed is a batch of its own; and the
     # association modes run apart, because unknown association's maps need room for duplicates that
@@ -586,8 +584,9 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     for seeds in seed_chunks:
         for subset in mode_chunks:
             chunk = [data[s] for s in seeds]
-            inp, motion_rngs, resample_rngs = _batch_input(chunk, [rows[v] for v in subset], truth, obs_step,
-                                                           obs_lap, M, C, config)
+            inp, motion_rngs, resample_rngs = _batch_input(chunk, [rows[v] for v in subset],
+                                                           [detected[s][:, subset] for s in seeds], truth,
+                                                           obs_step, obs_lap, M, C, config)
             tic = time.perf_counter()
             # A static world's truth is one array (what the numpy oracle of the tests takes too).
             truth_kw = ({"truth_landmarks": world.landmarks} if not len(chunk[0].change.changed) else
@@ -598,7 +597,7 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
             order.extend(s * V + v for s in seeds for v in subset)
     result = results[0] if len(results) == 1 else _concat_results(results, np.argsort(order))
 
-    detected = np.concatenate([_detected(d, rows, M, C) for d in data], axis=1)
+    detected = np.concatenate(detected, axis=1)
     clutter_counts = np.stack([d.clutter.counts for d in data], axis=1)
     visible_rows = np.stack([d.visible for d in data], axis=1)
     df = _tidy(config, labels, truth, obs_step, obs_lap, result, visible_rows, detected, clutter_counts, vehicle)
@@ -637,7 +636,7 @@ def _reference_runs(config, data, truth, obs_step, obs_lap, vehicle, sensor):
             est.update({"x_mean": poses[..., 0], "y_mean": poses[..., 1], "heading_mean": poses[..., 2]})
             detected = np.zeros((len(obs_step), len(data), M), dtype=bool)
         else:
-            detected = np.stack([d.visible & d.sensed & ~d.dropped for d in data], axis=1)
+            detected = np.stack([d.detections(inject=True) for d in data], axis=1)
             landmarks = np.stack([d.change.positions(obs_lap) for d in data], axis=1)
             rngs = [np.random.default_rng(seed_streams(d.seed)["reference"]) for d in data]
             est = localise(truth.poses[0], odo, obs_step, np.stack([d.z for d in data], axis=1), detected,
@@ -704,6 +703,11 @@ class SeedData:
     sensed: np.ndarray
     clutter: "Clutter"
 
+    def detections(self, inject: bool) -> np.ndarray:
+        """(J, M) true landmarks detected: in view and sensed, and not dropped when misses are injected."""
+        seen = self.visible & self.sensed
+        return seen & ~self.dropped if inject else seen
+
 
 def seed_data(config: ExperimentConfig, seed: int, world: World, truth, obs_step, visible, z_true,
               vehicle: VehicleParams, sensor: SensorParams) -> SeedData:
@@ -740,16 +744,16 @@ def _detected(d: SeedData, rows, M: int, C: int) -> np.ndarray:
     (and, for rows with injected misses, the miss model does not drop), then its false detections."""
     J = d.visible.shape[0]
     out = np.zeros((J, len(rows), M + C), dtype=bool)
-    in_view_detected = d.visible & d.sensed
     ids = M + np.arange(len(d.clutter.scan))
     for v, (_, _, inject, _) in enumerate(rows):
-        out[:, v, :M] = in_view_detected & ~d.dropped if inject else in_view_detected
+        out[:, v, :M] = d.detections(inject)
         out[d.clutter.scan, v, ids] = True
     return out
 
 
-def _batch_input(chunk, rows, truth, obs_step, obs_lap, M, C, config):
-    """The filter's input for the seeds of ``chunk`` (one group each) and their streams."""
+def _batch_input(chunk, rows, detected, truth, obs_step, obs_lap, M, C, config):
+    """The filter's input for the seeds of ``chunk`` (one group each) and their streams;
+    ``detected`` holds each seed's (J, len(rows), M + C) detections of these rows."""
     J, S = len(obs_step), len(chunk)
     z_ids = np.zeros((J, S, M + C, 2))
     for s, d in enumerate(chunk):
@@ -763,7 +767,7 @@ def _batch_input(chunk, rows, truth, obs_step, obs_lap, M, C, config):
         obs_step=obs_step,
         obs_lap=obs_lap,
         z=z_ids,
-        detected=np.concatenate([_detected(d, rows, M, C) for d in chunk], axis=1),
+        detected=np.concatenate(detected, axis=1),
         policies=tuple(policy for _ in chunk for _, policy, _, _ in rows),
         n_true=M,
         new_landmark_likelihood=np.array([config.p0_for(mode) for _ in chunk for _, _, _, mode in rows]),
@@ -780,8 +784,6 @@ def _concat_results(results, rows):
     order ``rows`` (indices into the concatenation).  A smaller map (known association's) is padded
     with empty slots to the largest, and a field that a batch did not need (its (1, 1, 1)
     placeholder) with zeros."""
-    from .filter import BatchResult, ParticleSet
-
     sizes = [r.records["neff"].shape[1] for r in results]
     slots = max(r.final.exists.shape[2] for r in results)
     n = results[0].final.exists.shape[1]

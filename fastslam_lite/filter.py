@@ -324,20 +324,18 @@ def pose_nees(poses, w, mean_xy, mean_heading, truth_pose):
     return out
 
 
-def evaluate_step(ps: ParticleSet, best, w, mean_xy, mean_heading, unknown, alive, truth, truth_order, has_truth,
+def evaluate_step(ps: ParticleSet, best, w, mean_xy, mean_heading, unknown, alive, present, present_order, has_truth,
                   truth_pose):
     """The evaluation-only records of one step, which the filter never reads: the best particle's
     ``spurious`` and ``missing`` entries and its map's GOSPA with its parts
     (:func:`fastslam_lite.kernel.map_quality`), and the cloud's ``nees`` (:func:`pose_nees`; NaN
     without ``truth_pose``).  Shapes: ``best`` (B,), ``w`` (B, N), ``mean_xy`` (B, 2),
-    ``mean_heading`` (B,), ``alive`` (n_true,) the landmarks that exist now, ``truth`` (n_true, 2)
-    their positions, sorted by x through ``truth_order``."""
+    ``mean_heading`` (B,), ``alive`` (n_true,) the true landmarks that exist now, ``present``
+    (n_alive, 2) their positions, sorted by x through ``present_order``."""
     B = len(best)
     spurious, missing, parts = np.zeros(B), np.zeros(B), np.zeros((B, 3))
-    present = truth[alive] if has_truth else truth
-    order = np.argsort(present[:, 0], kind="stable").astype(np.int64) if truth_order is None else truth_order
-    kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, alive, present, order, has_truth, GOSPA_CUTOFF,
-                       spurious, missing, parts, np.zeros(max(len(alive), 1), dtype=np.int64))
+    kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, alive, present, present_order, has_truth,
+                       GOSPA_CUTOFF, spurious, missing, parts, np.zeros(max(len(alive), 1), dtype=np.int64))
     nees = np.full(B, np.nan) if truth_pose is None else pose_nees(ps.poses, w, mean_xy, mean_heading, truth_pose)
     return {"spurious": spurious, "missing": missing, "gospa_localisation": parts[:, 0], "gospa_false": parts[:, 1],
             "gospa_missed": parts[:, 2], "gospa": np.sqrt(parts[:, 0] + GOSPA_CUTOFF ** 2 / 2.0 * (parts[:, 1] + parts[:, 2])),
@@ -439,7 +437,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         if changes[j]:
             truth = np.ascontiguousarray(truth_steps[j])
             alive = np.ascontiguousarray(present[j])
-            truth_order = np.argsort(truth[alive][:, 0], kind="stable").astype(np.int64)
+            existing = np.ascontiguousarray(truth[alive])
+            existing_order = np.argsort(existing[:, 0], kind="stable").astype(np.int64)
         noise, off = next(noise_blocks)
         K = int(intervals[j])
         z = np.ascontiguousarray(inp.z[j])
@@ -455,7 +454,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             np.log(scale[:n_pairs], out=log_scale[:n_pairs])
             logdet[:n_pairs] += 2.0 * log_scale[:n_pairs]
         if unknown.any():
-            kernel.pose_covariance(ps.poses, np.full((B, N), 1.0 / N), unknown, pose_cov)
+            kernel.pose_covariance(ps.poses, unknown, pose_cov)
         kernel.update_and_miss(
             ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
             ps.origin, ps.anchor, ps.spread, z, group, n_pairs, pair_row, pair_id, bearing, logdet, R,
@@ -487,8 +486,9 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         rec["x_mean"][j], rec["y_mean"][j] = mean_xy.T
         rec["heading_mean"][j] = np.arctan2(sin_cos[:, 0], sin_cos[:, 1])
         rec["map_rmse"][j] = rmse
-        for name, value in evaluate_step(ps, best, w, mean_xy, rec["heading_mean"][j], unknown, alive, truth, truth_order,
-                                         has_truth, None if truth_poses is None else truth_poses[j]).items():
+        for name, value in evaluate_step(ps, best, w, mean_xy, rec["heading_mean"][j], unknown, alive, existing,
+                                         existing_order, has_truth,
+                                         None if truth_poses is None else truth_poses[j]).items():
             rec[name][j] = value
         if inp.obs_lap[j] >= params.resample_from_lap:
             due = np.flatnonzero(n_eff < params.neff_fraction * N)
@@ -502,8 +502,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             due = no_rows
         kernel.resample_and_count(ps.poses, ps.logw, w, ps.means, ps.covs, ps.exists, ps.seen, ps.missed,
                                   ps.streak, ps.logodds, ps.origin, ps.last_seen, due, uniforms, stratified, map_size,
-                                  cdf,
-                                  ancestors)
+                                  cdf, ancestors)
         rec["map_size"][j] = map_size
     return BatchResult(records=rec, pruned_ids=pruned_ids, final=ps, best=np.argmax(ps.logw, axis=1))
 

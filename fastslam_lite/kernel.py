@@ -516,27 +516,32 @@ def gated_innovation(poses, means, covs, b, n, m, zr, zb, R, pose_cov, gate):
 
 
 @njit(cache=True)
-def pose_covariance(poses, w, unknown, out):
-    """Weighted covariance of each unknown-association row's particle poses, (B, N, 3), (B, N) ->
-    (B, 3, 3), about the weighted mean with the heading's deviations wrapped around the circular
-    mean (the rows with known association are left alone)."""
+def pose_covariance(poses, unknown, out):
+    """Covariance of each unknown-association row's particle poses, every particle counted alike,
+    (B, N, 3) -> (B, 3, 3), about their mean with the heading's deviations wrapped around the
+    circular mean (the rows with known association are left alone).
+
+    Unweighted, because in lap 1 the weights are never reset and the weighted cloud collapses onto
+    one particle, while the spread of the poses is what the gate must allow for.
+    """
     B, N, _ = poses.shape
+    w = 1.0 / N
     for b in range(B):
         if not unknown[b]:
             continue
         mx, my, sn, cs = 0.0, 0.0, 0.0, 0.0
         for n in range(N):
-            mx += w[b, n] * poses[b, n, 0]
-            my += w[b, n] * poses[b, n, 1]
-            sn += w[b, n] * math.sin(poses[b, n, 2])
-            cs += w[b, n] * math.cos(poses[b, n, 2])
+            mx += w * poses[b, n, 0]
+            my += w * poses[b, n, 1]
+            sn += w * math.sin(poses[b, n, 2])
+            cs += w * math.cos(poses[b, n, 2])
         mh = math.atan2(sn, cs)
         out[b, :, :] = 0.0
         for n in range(N):
             e = (poses[b, n, 0] - mx, poses[b, n, 1] - my, wrap(poses[b, n, 2] - mh))
             for i in range(3):
                 for k in range(3):
-                    out[b, i, k] += w[b, n] * e[i] * e[k]
+                    out[b, i, k] += w * e[i] * e[k]
 
 
 @njit(cache=True)
@@ -559,8 +564,10 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
     For each particle (Montemerlo & Thrun 2003): every detection (the ids s with ``detected[s]``;
     the filter uses only their measurements ``z[s]``) is compared with every landmark of the
     particle's map that may be in view (the row's candidate bound); a pair counts when its distance
-    with the cloud's pose uncertainty (:func:`gated_innovation`, ``pose_cov`` (3, 3)) is within the gate.  Pairs are taken greedily by likelihood, each landmark and each detection at
-    most once; an associated landmark is weighted by its likelihood and EKF-updated; a detection
+    with the cloud's pose covariance ``pose_cov`` (3, 3) and the drift since the particle last saw
+    the landmark (``travelled - last_seen``, :func:`drift_covariance`) is within the gate
+    (:func:`gated_innovation`).  Pairs are taken greedily by likelihood, each landmark and each
+    detection at most once; an associated landmark is weighted by its likelihood and EKF-updated; a detection
     left over starts a new landmark in the first free slot, with the weight factor
     ``log_new = log p0``.  Landmarks expected before the update and left without a detection are
     missed and go to the policy.

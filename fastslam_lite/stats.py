@@ -800,6 +800,12 @@ def split_variant(variant: str) -> tuple:
     return variant, "-" if variant in ("unchanged", "true-map", "dead-reckoning") else "known"
 
 
+def _with_modes(df):
+    """``df`` with the columns ``method`` and ``association`` of each row's variant (:func:`split_variant`)."""
+    parts = df["variant"].map(split_variant)
+    return df.assign(method=[m for m, _ in parts], association=[a for _, a in parts])
+
+
 def paired_frame(df, value, reference="original", by="scenario", kind="ratio"):
     """Each run's ``value`` against ``reference`` with the same association, in the same run (same
     ``by`` value, configuration and seed): ``kind='ratio'`` (method / reference) or
@@ -807,8 +813,7 @@ def paired_frame(df, value, reference="original", by="scenario", kind="ratio"):
     ``association``, ``method``, the run keys and ``value`` (the ratio or difference); the
     reference itself and the references of :func:`split_variant` are left out."""
     keys = [by, *RUN_KEYS]
-    parts = df["variant"].map(split_variant)
-    frame = df.assign(method=[m for m, _ in parts], association=[a for _, a in parts])
+    frame = _with_modes(df)
     frame = frame[frame["association"] != "-"]
     ref = frame[frame["method"] == reference].set_index(keys + ["association"])[value]
     met = frame[frame["method"] != reference].set_index(keys + ["association"])
@@ -841,22 +846,21 @@ def helps_table(df, methods=("counter", "ellipse", "existence"), reference="orig
         ``gm_ci_low``, ``gm_ci_high``, ``median_ratio``, ``share_worse``, ``log_t_p``, ``holm_p``,
         ``verdict``.
     """
-    parts = df["variant"].map(split_variant)
-    modes = sorted({mode for _, mode in parts if mode != "-"})
+    # One association mode at a time, its rows labelled by their method alone.
+    frame = _with_modes(df)
+    frame["variant"] = frame["method"]
+    modes = sorted(set(frame["association"]) - {"-"})
     rows = []
     seeds = np.random.SeedSequence(rng)
     for value in values:
         for key in sorted(df[by].unique()):
-            sub = df[df[by] == key]
             for mode in modes:
+                sub = frame[(frame[by] == key) & (frame["association"] == mode)]
                 for method in methods:
-                    label, ref = f"{method}/{mode}", f"{reference}/{mode}"
-                    if label not in set(sub["variant"]):
-                        label, ref = (method, reference) if mode == "known" and method in set(sub["variant"]) else (None, None)
-                    if label is None:
+                    if method not in set(sub["variant"]):
                         continue
                     [child] = seeds.spawn(1)
-                    t = cluster_table(sub, methods=(label,), reference=ref, value=value,
+                    t = cluster_table(sub, methods=(method,), reference=reference, value=value,
                                       n_resamples=n_resamples, rng=np.random.default_rng(child),
                                       confidence_level=confidence_level)
                     r = t.iloc[0]

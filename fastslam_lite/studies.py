@@ -224,11 +224,6 @@ def config_from_parameters(p: dict) -> ExperimentConfig:
     if not isinstance(variants, (list, tuple)) or not all(isinstance(v, str) for v in variants):
         raise ConfigError(f"variants: must be a list of variant names, got {variants!r}")
     sensor = {k: p[k] for k in OPTIONAL_PARAMETERS if k in p}
-    if "references" in sensor:
-        refs = sensor["references"]
-        if not isinstance(refs, (list, tuple)) or not all(isinstance(r, str) for r in refs):
-            raise ConfigError(f"references: must be a list of reference names, got {refs!r}")
-        sensor["references"] = tuple(refs)
     try:
         return ExperimentConfig(
             environment=p["environment"], landmarks=p["landmarks"], miss_rate=p["miss_rate"],
@@ -337,7 +332,7 @@ DYNAMIC = Study(
     configure=config_from_parameters,
     defaults=MappingProxyType({"seeds": CANONICAL_SEEDS, "miss_rate": 0.0, "association": "both",
                                "variants": list(DYNAMIC_METHODS),
-                               "references": ["unchanged", "true-map", "dead-reckoning"]}),
+                               "references": list(experiment.REFERENCES)}),
     reports=(
         ReportStep("dynamic", NOTEBOOKS / "40_dynamic.ipynb", "summary", _dynamic_parameters,
                    needs_every_configuration=True),

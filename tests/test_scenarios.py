@@ -200,3 +200,13 @@ def test_a_relocated_landmark_makes_original_jump_and_a_pruning_method_does_not(
     low = jump.mean() - st.t.ppf(0.99, len(jump) - 1) * jump.std(ddof=1) / math.sqrt(len(jump))
     assert low > 0, jump
     assert abs(kept.mean()) < 0.3 * jump.mean(), (kept, jump)
+
+
+def test_the_memory_check_counts_the_clutter_scenarios_ids_and_unknown_associations_slots():
+    base = dict(environment="2", landmarks=25, seeds=(0, 1))
+    world = experiment.load_world(ExperimentConfig(**base))
+    scenario = experiment.count_false_detections(ExperimentConfig(**base, scenario="clutter"), world)
+    assert scenario == experiment.count_false_detections(ExperimentConfig(**base, clutter_rate=0.5), world) > 0
+    known = experiment.estimate_memory(ExperimentConfig(**base), 25, n_false=10)
+    unknown = experiment.estimate_memory(ExperimentConfig(**base, association="unknown"), 25, n_false=10)
+    assert unknown / known == pytest.approx((3 * 25 + 10) / (25 + 10))
