@@ -362,16 +362,18 @@ def estimate_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int 
                     n_false: int = 0) -> int:
     """Bytes the batch's particle arrays need, with room for resampling's copies.
 
-    Per (row, particle, map slot): mean 16 B, covariance 32 B, existence 1 B, three counters 12 B.
-    The slots are the ``n_landmarks`` true landmarks and ``n_false`` false detections (known
-    association gives each false detection an id of its own, :func:`count_false_detections`), and
-    with unknown association three per true landmark (:func:`fastslam_lite.filter.run_batch`).  The
-    rows are ``n_variants`` (default: the variants) per seed: each association mode is a batch of
-    its own.
+    Per (row, particle, map slot): mean 16 B, covariance 32 B, existence 1 B, three counters 12 B,
+    and with unknown association the entry's origin 4 B, last consistent sighting 8 B and last
+    sighting 24 B.  The slots are the ``n_landmarks`` true landmarks and ``n_false`` false
+    detections (known association gives each false detection an id of its own,
+    :func:`count_false_detections`), and with unknown association three per true landmark
+    (:func:`fastslam_lite.filter.run_batch`).  The rows are ``n_variants`` (default: the variants)
+    per seed: each association mode is a batch of its own.
     """
     rows = len(config.seeds) * (n_variants or len(config.variants))
-    slots = (3 if config.association in ("unknown", "both") else 1) * n_landmarks + n_false
-    return int(3 * rows * config.particles * max(slots, 1) * 61)
+    unknown = config.association in ("unknown", "both")
+    slots = (3 if unknown else 1) * n_landmarks + n_false
+    return int(3 * rows * config.particles * max(slots, 1) * (61 + 36 * unknown))
 
 
 def check_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | None = None,
@@ -790,14 +792,16 @@ def _concat_results(results, rows):
     final = {}
     for f in dataclasses.fields(ParticleSet):
         parts = [np.asarray(getattr(r.final, f.name)) for r in results]
-        if all(p.shape[0] != b for p, b in zip(parts, sizes)):
+        # A placeholder is (1, 1, 1, ...), which a batch of one row of one particle cannot tell apart.
+        placeholder = [f.name not in ("poses", "logw", "anchor", "spread") and p.shape[:2] != (b, n) for p, b in zip(parts, sizes)]
+        if all(placeholder):
             final[f.name] = parts[0]
             continue
         axis = {"poses": None, "logw": None, "anchor": 1, "spread": 1}.get(f.name, 2)
         fixed = []
-        for p, b in zip(parts, sizes):
-            if p.shape[0] != b:
-                p = np.zeros((b, n, slots), dtype=p.dtype)
+        for p, b, empty in zip(parts, sizes, placeholder):
+            if empty:
+                p = np.zeros((b, n, slots) + p.shape[3:], dtype=p.dtype)
             elif axis is not None and p.shape[axis] < slots:
                 pad = list(p.shape)
                 pad[axis] = slots - p.shape[axis]

@@ -139,6 +139,9 @@ class ParticleSet:
     # Unknown association: the distance the row's odometry had travelled when the particle last
     # saw each entry (for the drift term of its gate); with ``origin``, or a placeholder.
     last_seen: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1)), repr=False)
+    # Unknown association: where each particle placed the detection it last associated with each
+    # entry, and when, ``(travelled, x, y)`` (B, N, M, 3) (the sighting test of its gate); likewise.
+    sighting: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1, 3)), repr=False)
 
     @classmethod
     def start(cls, start_pose, n_rows, n_particles, n_landmarks, existence=False, origin=False):
@@ -162,6 +165,7 @@ class ParticleSet:
             logodds=np.zeros((B, N, M) if existence else (1, 1, 1)),
             origin=np.full((B, N, M) if origin else (1, 1, 1), -1, dtype=np.int32),
             last_seen=np.zeros((B, N, M) if origin else (1, 1, 1)),
+            sighting=np.zeros((B, N, M, 3) if origin else (1, 1, 1, 3)),
         )
 
     @property
@@ -459,7 +463,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
             ps.origin, ps.anchor, ps.spread, z, group, n_pairs, pair_row, pair_id, bearing, logdet, R,
             detected[j], expect, cand, kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, params.gate,
-            pose_cov, ps.last_seen, travelled[j], drift)
+            pose_cov, ps.last_seen, ps.sighting, travelled[j], drift)
         rec["observed"][j] = counts[:, kernel.COUNT_OBSERVED]
         rec["updates"][j] = counts[:, kernel.COUNT_UPDATES]
         rec["expected"][j] = counts[:, kernel.COUNT_EXPECTED] / N
@@ -501,7 +505,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         else:
             due = no_rows
         kernel.resample_and_count(ps.poses, ps.logw, w, ps.means, ps.covs, ps.exists, ps.seen, ps.missed,
-                                  ps.streak, ps.logodds, ps.origin, ps.last_seen, due, uniforms, stratified, map_size,
+                                  ps.streak, ps.logodds, ps.origin, ps.last_seen, ps.sighting, due, uniforms, stratified, map_size,
                                   cdf, ancestors)
         rec["map_size"][j] = map_size
     return BatchResult(records=rec, pruned_ids=pruned_ids, final=ps, best=np.argmax(ps.logw, axis=1))

@@ -472,47 +472,53 @@ def drift_covariance(distance, drift):
 
 
 @njit(cache=True)
-def gated_innovation(poses, means, covs, b, n, m, zr, zb, R, pose_cov, gate):
-    """Gate test and, for a pair inside the gate, the innovation of observation ``(zr, zb)`` for
-    landmark m of particle (b, n).
+def pose_terms(a, bb, c, d, pose_cov, q_xy, q_h):
+    """``H_x Sigma H_x^T`` (its three entries) for the pose covariance ``Sigma = pose_cov +
+    diag(q_xy, q_xy, q_h)`` ((3, 3) plus a drift), where ``H_x = [[-a, -b, 0], [-c, -d, -1]]`` is
+    the observation's Jacobian in the pose: minus the landmark Jacobian ``[[a, b], [c, d]]`` in
+    x, y, and the bearing falls one for one with the heading.
 
-    The gate takes the squared Mahalanobis distance with the pose uncertainty of the row's
-    particle cloud added, ``v^T (S + H_x Sigma H_x^T)^-1 v``, where ``H_x = [[-a, -b, 0], [-c, -d,
-    -1]]`` is the observation's Jacobian in the pose (minus the landmark Jacobian ``[[a, b], [c,
-    d]]`` in x, y; the bearing falls one for one with the heading) and ``Sigma`` (3, 3) the cloud's
-    pose covariance.  FastSLAM 1.0 weights a particle as if its pose were exact, so ``S`` alone
-    gates only the particles whose drift since the landmark was mapped is below the sensor noise;
-    the wider gate lets the association find the landmark that a pose of the cloud would see there,
-    while the weight still uses the particle's own ``S``, so a particle that is
-    far off loses its weight rather than duplicating its map.  A pair whose range innovation alone
-    exceeds the gate (``v_r^2 > gate S_rr``, a lower bound of the distance) is refused before the
-    bearing is computed.  Inside the gate, ``d^2 = v^T S^-1 v`` and ``log l = -d^2 / 2 - log det S / 2
-    - log 2 pi`` (libm's atan2 and log: association is not part of the bit-identical path).
+    With ``u = (a, b)``, ``w = (c, d)`` (``|u| = 1``, ``u . w = 0``, ``|w|^2 = 1 / r^2``) and the
+    blocks ``P`` (x, y), ``p`` (x, y with heading), ``s`` (heading) of ``pose_cov``::
 
-    Returns ``(d2_gate, log l, bearing, log det S)``; ``d2_gate = inf`` outside the gate.
+        g00 = u P u + q_xy,   g01 = u P w + u . p,   g11 = w P w + 2 w . p + s + q_xy |w|^2 + q_h
     """
-    ddx, ddy, r, a, bb, c, d, _, _, _, _, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
-    h0 = (-a, -bb, 0.0)
-    h1 = (-c, -d, -1.0)
-    g00, g01, g11 = 0.0, 0.0, 0.0
-    for i in range(3):
-        for k in range(3):
-            g00 += h0[i] * pose_cov[i, k] * h0[k]
-            g01 += h0[i] * pose_cov[i, k] * h1[k]
-            g11 += h1[i] * pose_cov[i, k] * h1[k]
+    p00, p01, p11 = pose_cov[0, 0], pose_cov[0, 1], pose_cov[1, 1]
+    ph0, ph1 = pose_cov[0, 2], pose_cov[1, 2]
+    pu0, pu1 = p00 * a + p01 * bb, p01 * a + p11 * bb     # P u
+    pw0, pw1 = p00 * c + p01 * d, p01 * c + p11 * d       # P w
+    g00 = a * pu0 + bb * pu1 + q_xy
+    g01 = c * pu0 + d * pu1 + a * ph0 + bb * ph1
+    g11 = c * pw0 + d * pw1 + 2.0 * (c * ph0 + d * ph1) + pose_cov[2, 2] + q_xy * (c * c + d * d) + q_h
+    return g00, g01, g11
+
+
+@njit(cache=True)
+def sighting_distance(poses, sighting, b, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate):
+    """Squared Mahalanobis distance of observation ``(zr, zb)`` from entry m's last sighting, or
+    ``inf`` beyond ``gate``.
+
+    The sighting ``sighting[b, n, m, 1:]`` is where particle (b, n) placed the detection it last
+    associated with the entry.  Seen from the particle's pose now, the next detection of the same
+    landmark differs from it by two sensor noises and by the pose drift since (the cloud's
+    covariance ``pose_cov`` and the drift ``q_xy, q_h`` since the sighting), so the covariance is
+    ``2 R + H_x Sigma H_x^T`` with ``H_x`` at the sighting (:func:`pose_terms`); the range alone is
+    tested first.
+    """
+    ddx = sighting[b, n, m, 1] - poses[b, n, 0]
+    ddy = sighting[b, n, m, 2] - poses[b, n, 1]
+    q = ddx * ddx + ddy * ddy
+    r = math.sqrt(q)
+    g00, g01, g11 = pose_terms(ddx / r, ddy / r, -ddy / q, ddx / q, pose_cov, q_xy, q_h)
+    g00 += 2.0 * R[0, 0]
+    g11 += 2.0 * R[1, 1]
     v0 = zr - r
-    if v0 * v0 > gate * (s00 + g00):
-        return np.inf, 0.0, 0.0, 0.0
-    bearing = math.atan2(ddy, ddx)
-    v1 = wrap(zb - (bearing - poses[b, n, 2]))
-    j00, j01, j11, _, _ = inverse_symmetric(s00 + g00, s01 + g01, s11 + g11)
-    d2_gate = v0 * (j00 * v0 + j01 * v1) + v1 * (j01 * v0 + j11 * v1)
-    if not d2_gate <= gate:
-        return np.inf, 0.0, 0.0, 0.0
-    i00, i01, i11, det_n, sc = inverse_symmetric(s00, s01, s11)
-    d2 = v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)
-    logdet = math.log(det_n) + 2.0 * math.log(sc)
-    return d2_gate, -0.5 * d2 - 0.5 * logdet - LOG_2PI, bearing, logdet
+    if v0 * v0 > gate * g00:
+        return np.inf
+    v1 = wrap(zb - (math.atan2(ddy, ddx) - poses[b, n, 2]))
+    j00, j01, j11, _, _ = inverse_symmetric(g00, g01, g11)
+    d2 = v0 * (j00 * v0 + j01 * v1) + v1 * (j01 * v0 + j11 * v1)
+    return d2 if d2 <= gate else np.inf
 
 
 @njit(cache=True)
@@ -558,19 +564,36 @@ def widen_bound(means, anchor, spread, b, n, m):
 @njit(cache=True)
 def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread,
                   z, b, detected, n_true, R, gate, log_new, kind, par, virtual, cand, expect, pruned_ids, counts,
-                  pose_cov, last_seen, travelled, drift):
+                  pose_cov, last_seen, sighting, travelled, drift):
     """Unknown data association for row b: per particle maximum likelihood with a chi^2 gate.
 
     For each particle (Montemerlo & Thrun 2003): every detection (the ids s with ``detected[s]``;
     the filter uses only their measurements ``z[s]``) is compared with every landmark of the
-    particle's map that may be in view (the row's candidate bound); a pair counts when its distance
-    with the cloud's pose covariance ``pose_cov`` (3, 3) and the drift since the particle last saw
-    the landmark (``travelled - last_seen``, :func:`drift_covariance`) is within the gate
-    (:func:`gated_innovation`).  Pairs are taken greedily by likelihood, each landmark and each
-    detection at most once; an associated landmark is weighted by its likelihood and EKF-updated; a detection
-    left over starts a new landmark in the first free slot, with the weight factor
-    ``log_new = log p0``.  Landmarks expected before the update and left without a detection are
-    missed and go to the policy.
+    particle's map that may be in view (the row's candidate bound).  A pair is in the gate when
+
+    * its innovation ``v`` passes ``v^T (S + H_x Sigma H_x^T)^-1 v <= gate``, where ``Sigma`` (3, 3)
+      is the cloud's pose covariance ``pose_cov`` plus the drift (:func:`drift_covariance`) since
+      the particle last saw the landmark where its own ``S`` expected it (``travelled -
+      last_seen``: an association with ``v^T S^-1 v <= gate``), :func:`pose_terms`; or
+    * it passes that test at twice the gate (the chi^2 quantile of ``1 - (1 - p)^2``, 0.9999 for
+      p = 0.99) and lies within the gate of the entry's last sighting
+      (:func:`sighting_distance`, the drift counted since that sighting).
+
+    FastSLAM 1.0 never corrects a particle's pose, so after a loop closes the whole cloud can sit
+    off its old map by more than ``S`` allows, and the offset stays in every later innovation of
+    those entries.  The drift since the last *consistent* sighting keeps their gates open for as
+    long as that lasts, and the last sighting, which carries the same offset, predicts the next
+    detection to within two sensor noises; the looser test on the mean keeps a sighting from
+    following a landmark onto a neighbour's entry.  Pairs are taken greedily by the particle's own
+    likelihood (``S`` alone), each landmark and each detection at most once; an associated
+    landmark is weighted by that likelihood and EKF-updated; a detection left over starts a new
+    landmark in the first free slot, with the weight factor ``log_new = log p0``.  Landmarks
+    expected before the update and left without a detection are missed and go to the policy.
+
+    The geometry of each (particle, entry) pair (range, Jacobians, both covariances and their
+    inverses, the predicted bearing) is computed once, when a first detection passes its range
+    test, and shared by the scan's detections; an entry farther than any detection's gate can
+    reach is skipped unopened.
 
     For evaluation only, each entry keeps the true id of the detection that created it
     (``origin``, -1 for a false detection), and the counts record the detections of true landmarks
@@ -594,13 +617,20 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
         if cand[b, m]:
             slots[n_cand] = m
             n_cand += 1
-    pair_d2 = np.empty((n_obs, max(n_cand, 1)))
-    pair_ll = np.empty((n_obs, max(n_cand, 1)))
-    pair_bearing = np.empty((n_obs, max(n_cand, 1)))   # for the update of the pair chosen
-    pair_logdet = np.empty((n_obs, max(n_cand, 1)))
-    taken_cand = np.empty(n_obs, dtype=np.int64)
+    W = max(n_cand, 1)
+    loose = 2.0 * gate
+    pair_ok = np.zeros((n_obs, W), dtype=np.bool_)
+    pair_ll = np.empty((n_obs, W))
+    pair_d2 = np.empty((n_obs, W))    # v^T S^-1 v, for the consistency of the sighting
     taken_obs = np.empty(n_obs, dtype=np.int64)      # slot given to each detection, -1 none
+    taken_k = np.empty(n_obs, dtype=np.int64)
     slot_used = np.zeros(M, dtype=np.bool_)
+    # Per near entry: 0 r, 1-4 Jacobian a, b, c, d, 5-7 S, 8-10 H_x Sigma H_x^T, 11-12 the drift
+    # (q_xy, q_h) since the last sighting, 13 bearing, 14-16 (S + H_x Sigma H_x^T)^-1, 17-19 S^-1,
+    # 20 log det S; the last eight once ``opened``.
+    near = np.empty(W, dtype=np.int64)
+    geo = np.empty((W, 21))
+    opened = np.zeros(W, dtype=np.bool_)
     n_true_obs = 0
     for o in range(n_obs):
         n_true_obs += obs[o] < n_true
@@ -612,15 +642,13 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
     n_missed = 0
     n_pruned = 0
     pruned_streak = 0
-    # The gate's range test refuses a landmark farther than this from the particle for every
-    # detection of the scan: ``v_r = z_r - r < -sqrt(gate S_rr)`` once ``r > z_max + sqrt(gate t)``
-    # with ``t = tr P + sigma_r^2 + tr Sigma_xy >= S_rr``; such landmarks are skipped unopened.
+    # The range test refuses a landmark farther than this from the particle for every detection of
+    # the scan: ``v_r = z_r - r < -sqrt(loose S_rr)`` once ``r > z_max + sqrt(loose t)`` with
+    # ``t = tr P + sigma_r^2 + tr Sigma_xy >= S_rr``; such landmarks are skipped unopened.
     z_max = 0.0
     for o in range(n_obs):
         z_max = max(z_max, z[obs[o], 0])
     pose_spread = pose_cov[0, 0] + pose_cov[1, 1] + R[0, 0]
-    near = np.empty(max(n_cand, 1), dtype=np.int64)
-    sigma = np.empty((max(n_cand, 1), 3, 3))   # each near entry's pose covariance for the gate
     for n in range(N):
         n_near = 0
         for c in range(n_cand):
@@ -629,66 +657,84 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
                 continue
             q_xy, q_h = drift_covariance(travelled - last_seen[b, n, m], drift)
             ex, ey = means[b, n, m, 0] - poses[b, n, 0], means[b, n, m, 1] - poses[b, n, 1]
-            reach = z_max + math.sqrt(gate * (covs[b, n, m, 0, 0] + covs[b, n, m, 1, 1] + pose_spread + 2.0 * q_xy))
-            if ex * ex + ey * ey <= reach * reach:
-                near[n_near] = c
-                sigma[n_near] = pose_cov
-                sigma[n_near, 0, 0] += q_xy
-                sigma[n_near, 1, 1] += q_xy
-                sigma[n_near, 2, 2] += q_h
-                n_near += 1
+            reach = z_max + math.sqrt(loose * (covs[b, n, m, 0, 0] + covs[b, n, m, 1, 1] + pose_spread + 2.0 * q_xy))
+            if ex * ex + ey * ey > reach * reach:
+                continue
+            g = geo[n_near]
+            _, _, g[0], g[1], g[2], g[3], g[4], _, _, _, _, g[5], g[6], g[7] = landmark_geometry(
+                poses, means, covs, b, n, m, R)
+            g[8], g[9], g[10] = pose_terms(g[1], g[2], g[3], g[4], pose_cov, q_xy, q_h)
+            g[11], g[12] = drift_covariance(travelled - sighting[b, n, m, 0], drift)
+            opened[n_near] = False
+            near[n_near] = c
+            n_near += 1
         for o in range(n_obs):
             taken_obs[o] = -1
+            zr, zb = z[obs[o], 0], z[obs[o], 1]
             for k in range(n_near):
-                c = near[k]
-                m = slots[c]
-                pair_d2[o, c] = np.inf
-                d2_gate, ll, bearing, logdet = gated_innovation(poses, means, covs, b, n, m, z[obs[o], 0],
-                                                                z[obs[o], 1], R, sigma[k], gate)
-                if d2_gate <= gate:
-                    pair_d2[o, c] = d2_gate
-                    pair_ll[o, c] = ll
-                    pair_bearing[o, c] = bearing
-                    pair_logdet[o, c] = logdet
-        for c in range(n_cand):
-            slot_used[slots[c]] = False
+                pair_ok[o, k] = False
+                g = geo[k]
+                v0 = zr - g[0]
+                if v0 * v0 > loose * (g[5] + g[8]):
+                    continue
+                if not opened[k]:
+                    m = slots[near[k]]
+                    g[13] = math.atan2(means[b, n, m, 1] - poses[b, n, 1], means[b, n, m, 0] - poses[b, n, 0])
+                    g[14], g[15], g[16], _, _ = inverse_symmetric(g[5] + g[8], g[6] + g[9], g[7] + g[10])
+                    g[17], g[18], g[19], det_n, sc = inverse_symmetric(g[5], g[6], g[7])
+                    g[20] = math.log(det_n) + 2.0 * math.log(sc)
+                    opened[k] = True
+                v1 = wrap(zb - (g[13] - poses[b, n, 2]))
+                d2_gate = v0 * (g[14] * v0 + g[15] * v1) + v1 * (g[15] * v0 + g[16] * v1)
+                if not d2_gate <= loose:
+                    continue
+                if d2_gate > gate and not sighting_distance(poses, sighting, b, n, slots[near[k]], zr, zb, R,
+                                                            pose_cov, g[11], g[12], gate) <= gate:
+                    continue
+                d2 = v0 * (g[17] * v0 + g[18] * v1) + v1 * (g[18] * v0 + g[19] * v1)
+                pair_ok[o, k] = True
+                pair_d2[o, k] = d2
+                pair_ll[o, k] = -0.5 * d2 - 0.5 * g[20] - LOG_2PI
+        for k in range(n_near):
+            slot_used[slots[near[k]]] = False
         # Greedy by likelihood over the gated pairs.
         while True:
-            best_o, best_c, best_ll = -1, -1, -np.inf
+            best_o, best_k, best_ll = -1, -1, -np.inf
             for o in range(n_obs):
                 if taken_obs[o] >= 0:
                     continue
                 for k in range(n_near):
-                    c = near[k]
-                    if pair_d2[o, c] <= gate and not slot_used[slots[c]] and pair_ll[o, c] > best_ll:
-                        best_o, best_c, best_ll = o, c, pair_ll[o, c]
+                    if pair_ok[o, k] and not slot_used[slots[near[k]]] and pair_ll[o, k] > best_ll:
+                        best_o, best_k, best_ll = o, k, pair_ll[o, k]
             if best_o < 0:
                 break
-            taken_obs[best_o] = slots[best_c]
-            taken_cand[best_o] = best_c
-            slot_used[slots[best_c]] = True
+            taken_obs[best_o] = slots[near[best_k]]
+            taken_k[best_o] = best_k
+            slot_used[slots[near[best_k]]] = True
         for o in range(n_obs):
             s = obs[o]
             zr, zb = z[s, 0], z[s, 1]
             m = taken_obs[o]
-            own = -1  # a candidate entry created by this detection's landmark, if any
-            if s < n_true:
-                for c in range(n_cand):
-                    if exists[b, n, slots[c]] and origin[b, n, slots[c]] == s:
-                        own = slots[c]
-                        break
             if m >= 0:
-                c = taken_cand[o]
-                logw[b, n] += ekf_update(poses, means, covs, b, n, m, zr, zb, pair_bearing[o, c], pair_logdet[o, c], R)
+                k = taken_k[o]
+                logw[b, n] += ekf_update(poses, means, covs, b, n, m, zr, zb, geo[k, 13], geo[k, 20], R)
                 seen[b, n, m] += 1
                 streak[b, n, m] = 0
-                last_seen[b, n, m] = travelled
+                if pair_d2[o, k] <= gate:
+                    last_seen[b, n, m] = travelled
+                place_sighting(poses, sighting, b, n, m, zr, zb, travelled)
                 on_observe(kind, par, logodds, b, n, m)
                 widen_bound(means, anchor, spread, b, n, m)
                 updates += 1
                 if s < n_true and origin[b, n, m] == s:
                     correct += 1
                 continue
+            own = -1  # a candidate entry created by this detection's landmark, if any
+            if s < n_true:
+                for c in range(n_cand):
+                    if exists[b, n, slots[c]] and origin[b, n, slots[c]] == s:
+                        own = slots[c]
+                        break
             free = -1
             for mm in range(M):
                 if not exists[b, n, mm]:
@@ -705,6 +751,7 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
             exists[b, n, free] = True
             origin[b, n, free] = s if s < n_true else -1
             last_seen[b, n, free] = travelled
+            place_sighting(poses, sighting, b, n, free, zr, zb, travelled)
             on_create(kind, par, logodds, b, n, free)
             widen_bound(means, anchor, spread, b, n, free)
             if s < n_true and own < 0:
@@ -732,9 +779,19 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
 
 
 @njit(cache=True)
+def place_sighting(poses, sighting, b, n, m, zr, zb, travelled):
+    """Record where particle (b, n) places detection ``(zr, zb)`` of entry m, and when
+    (``sighting[b, n, m] = (travelled, x, y)``)."""
+    a = poses[b, n, 2] + zb
+    sighting[b, n, m, 0] = travelled
+    sighting[b, n, m, 1] = poses[b, n, 0] + zr * math.cos(a)
+    sighting[b, n, m, 2] = poses[b, n, 1] + zr * math.sin(a)
+
+
+@njit(cache=True)
 def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread, z,
                     group, n_pairs, pair_row, pair_id, bearing, logdet_s, R, detected, expect, cand,
-                    kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, gate, pose_cov, last_seen,
+                    kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, gate, pose_cov, last_seen, sighting,
                     travelled, drift):
     """Phase 2 of an observation step: observed landmarks, then misses and the policies.
 
@@ -773,7 +830,7 @@ def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logo
         if unknown[b]:
             associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread,
                           z[group[b]], b, detected[b], n_true, R, gate, log_new[b], kind[b], par[b], virtual[b],
-                          cand, expect, pruned_ids, counts, pose_cov[b], last_seen, travelled[group[b]], drift)
+                          cand, expect, pruned_ids, counts, pose_cov[b], last_seen, sighting, travelled[group[b]], drift)
     for k in range(n_pairs):
         b, m = pair_row[k], pair_id[k]
         g = group[b]
@@ -1132,37 +1189,56 @@ def ancestors_from_weights(w, uniforms, stratified, cdf, out):
 
 
 @njit(cache=True)
-def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, b, dst, src):
+def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, dst, src,
+                  used):
     """Particle ``src`` of row b, map included, overwrites particle ``dst``.
 
-    The arrays are C-contiguous, so each particle's map is one contiguous block per array: copied
-    through flat views, which compile to block moves.
+    Only the first ``used`` map slots are copied: no particle of the row holds an entry beyond
+    them, and an empty slot is never read before a new entry initialises it.  The arrays are
+    C-contiguous, so each particle's map is one contiguous block per array: copied through flat
+    views, which compile to block moves.
     """
     M = exists.shape[2]
     for i in range(3):
         poses[b, dst, i] = poses[b, src, i]
     flat_means = means[b].reshape(means.shape[1], 2 * M)
     flat_covs = covs[b].reshape(covs.shape[1], 4 * M)
-    for k in range(2 * M):
+    for k in range(2 * used):
         flat_means[dst, k] = flat_means[src, k]
-    for k in range(4 * M):
+    for k in range(4 * used):
         flat_covs[dst, k] = flat_covs[src, k]
-    for m in range(M):
+    for m in range(used):
         exists[b, dst, m] = exists[b, src, m]
         seen[b, dst, m] = seen[b, src, m]
         missed[b, dst, m] = missed[b, src, m]
         streak[b, dst, m] = streak[b, src, m]
     if logodds.shape == exists.shape:  # a (1, 1, 1) placeholder when no row tracks existence
-        for m in range(M):
+        for m in range(used):
             logodds[b, dst, m] = logodds[b, src, m]
     if origin.shape == exists.shape:  # likewise when no row has unknown association
-        for m in range(M):
+        flat_sighting = sighting[b].reshape(sighting.shape[1], 3 * M)
+        for m in range(used):
             origin[b, dst, m] = origin[b, src, m]
             last_seen[b, dst, m] = last_seen[b, src, m]
+        for k in range(3 * used):
+            flat_sighting[dst, k] = flat_sighting[src, k]
 
 
 @njit(cache=True)
-def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, due,
+def used_slots(exists, b):
+    """One past the highest map slot any particle of row b holds (0 for empty maps)."""
+    N, M = exists.shape[1], exists.shape[2]
+    used = 0
+    for n in range(N):
+        m = M - 1
+        while m >= used and not exists[b, n, m]:
+            m -= 1
+        used = max(used, m + 1)
+    return used
+
+
+@njit(cache=True)
+def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, due,
                        uniforms,
                        stratified,
                        map_size, cdf, ancestors):
@@ -1183,7 +1259,7 @@ def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak
     for i in range(len(due)):
         b = due[i]
         ancestors_from_weights(w[b], uniforms[i], stratified, cdf, ancestors)
-        resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, b, ancestors)
+        resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, ancestors)
         for n in range(N):
             logw[b, n] = -math.log(N)
     for b in range(B):
@@ -1195,15 +1271,18 @@ def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak
 
 
 @njit(cache=True)
-def resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, b, a):
+def resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, a):
     """Particles of row b replaced in place by copies of their sorted ancestors ``a`` (N,)."""
     N = a.shape[0]
     for n in range(1, N):
         if a[n] < a[n - 1]:
             raise ValueError("resample_row: ancestors must be sorted")
+    used = used_slots(exists, b)
     for n in range(N):
         if a[n] > n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, b, n, a[n])
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, n, a[n],
+                          used)
     for n in range(N - 1, -1, -1):
         if a[n] < n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, b, n, a[n])
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, n, a[n],
+                          used)

@@ -49,7 +49,7 @@ def _one_step(landmarks, covs, z_list, gate=FilterParams().gate, log_new=0.0, po
     kernel.associate_row(ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
                          ps.origin, ps.anchor, ps.spread, z, 0, detected, M, R, gate, log_new, kernel.ORIGINAL,
                          np.zeros(kernel.N_PARAMETERS), np.ones(4), cand, expect, np.zeros((1, M), dtype=np.int64),
-                         counts, np.asarray(pose_cov, dtype=float), ps.last_seen, 0.0,
+                         counts, np.asarray(pose_cov, dtype=float), ps.last_seen, ps.sighting, 0.0,
                          np.zeros(2))
     return ps, counts
 
@@ -137,17 +137,36 @@ def test_counter_equals_original_before_its_first_prune_under_unknown_associatio
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("environment", list("123456"))
-def test_unknown_association_within_a_pass_is_nearly_always_right(environment):
-    # Lap 1, before the loop closes: each landmark is seen in one stretch, so a particle's own
-    # recent estimate is close; over 10 seeds at least 99 % of detections (particles x detections)
-    # must go to the entry of their true landmark, and no map may overflow.  (Closing the loop is
-    # another matter: after a lap's drift no particle is near enough; see the README.)
-    config = ExperimentConfig(environment=environment, landmarks=50, miss_rate=0.0, seeds=tuple(range(10)), laps=2,
-                              variants=("original",), association="unknown")
-    lap1 = run_configuration(config).query("lap == 1")
-    assert lap1["associations_correct"].sum() / lap1["associations"].sum() >= 0.99
-    assert not lap1["map_overflow"].any()
+def test_unknown_association_on_the_six_environments_is_right_99_percent_and_costs_little_accuracy():
+    # lambda = 0, Pd = 1, 50 landmarks, three laps, 10 seeds, known and unknown association on the
+    # same data.  Stated bounds (README, "Unknown data association"):
+    # - lap 1, before any loop closes: at least 99 % of detections (particles x detections) go to
+    #   their true landmark's entry in every environment, and no map overflows;
+    # - the whole run, loop closures included: at least 99 % over the six environments together and
+    #   at least 98 % in each (one seed of environment 3 closes its first loop 2.2 m off, with a
+    #   neighbour's entry nearer than its own; no per-scan association recovers that);
+    # - the last lap's mean position error: at most 20 % above known association's in each
+    #   environment and 10 % over all 60 runs.
+    correct = total = 0
+    err = {"known": 0.0, "unknown": 0.0}
+    for environment in "123456":
+        config = ExperimentConfig(environment=environment, landmarks=50, miss_rate=0.0, seeds=tuple(range(10)),
+                                  variants=("original",), association="both")
+        df = run_configuration(config)
+        unknown = df[df.variant == "original/unknown"]
+        lap1 = unknown[unknown.lap == 1]
+        assert lap1["associations_correct"].sum() / lap1["associations"].sum() >= 0.99, environment
+        assert not unknown["map_overflow"].any(), environment
+        accuracy = unknown["associations_correct"].sum() / unknown["associations"].sum()
+        assert accuracy >= 0.98, (environment, accuracy)
+        correct += unknown["associations_correct"].sum()
+        total += unknown["associations"].sum()
+        last = df[df.lap == config.laps].groupby("variant")["position_error"].mean()
+        assert last["original/unknown"] <= 1.2 * last["original/known"], (environment, last)
+        for mode in err:
+            err[mode] += last[f"original/{mode}"]
+    assert correct / total >= 0.99, correct / total
+    assert err["unknown"] <= 1.1 * err["known"], err
 
 
 def test_drift_rates_match_dead_reckoning_simulated_here():
@@ -187,7 +206,57 @@ def test_the_gate_of_a_landmark_seen_long_ago_allows_for_the_drift_since():
                              ps.logodds, ps.origin, ps.anchor, ps.spread, zz, 0, detected, M, R, FilterParams().gate,
                              0.0, kernel.ORIGINAL, np.zeros(kernel.N_PARAMETERS), np.ones(4), np.ones((1, M), dtype=bool),
                              ps.exists.copy(), np.zeros((1, M), dtype=np.int64), counts, np.zeros((3, 3)),
-                             ps.last_seen, travelled, drift)
+                             ps.last_seen, ps.sighting, travelled, drift)
         assert (counts[0, kernel.COUNT_UPDATES] == 1) == associated
         assert ps.exists[0, 0].sum() == (1 if associated else 2)
-        assert ps.last_seen[0, 0, 0 if associated else 1] == travelled
+        # Either way the particle now holds a sighting of the detection where it placed it.  An
+        # association by the drift's allowance is not one the particle's own S expected (d2 > gate),
+        # so the drift keeps counting from the last sighting that was.
+        slot = 0 if associated else 1
+        assert ps.sighting[0, 0, slot, 0] == travelled
+        np.testing.assert_allclose(ps.sighting[0, 0, slot, 1:], [3.0, 0.6], atol=1e-12)
+        assert ps.last_seen[0, 0, slot] == (0.0 if associated else travelled)
+
+
+def _d2(mu, P, z):
+    """v^T S^-1 v of observation z for a landmark (mu, P) seen from the origin, from the textbook formulas."""
+    r = np.hypot(*mu)
+    H = np.array([[mu[0] / r, mu[1] / r], [-mu[1] / r ** 2, mu[0] / r ** 2]])
+    v = z - observe(np.zeros(3), mu)
+    v[1] = (v[1] + np.pi) % (2 * np.pi) - np.pi
+    return v @ np.linalg.solve(H @ P @ H.T + R, v)
+
+
+@pytest.mark.parametrize("offset, sighted, associated", [
+    (0.2, True, True),     # mean between the gate and twice it, sighting on the spot: associated
+    (0.2, False, False),   # the same without a sighting there: a new landmark
+    (0.6, True, False),    # mean beyond twice the gate: the sighting alone does not associate
+])
+def test_an_entry_is_associated_through_its_last_sighting_only_if_its_mean_is_within_twice_the_gate(
+        offset, sighted, associated):
+    # A landmark mapped 3 m ahead, seen consistently a moment ago (no drift), whose mean now sits
+    # ``offset`` m beside the detection: the offset a cloud that closed a loop off its old map keeps
+    # in every innovation.  Its last sighting, if any, is where the detection is.
+    P = np.diag([0.001, 0.001])
+    z = observe(np.zeros(3), np.array([3.0, offset]))
+    gate = FilterParams().gate
+    d2 = _d2(np.array([3.0, 0.0]), P, z)
+    assert (gate < d2 <= 2 * gate) if offset == 0.2 else d2 > 2 * gate     # the case is what it claims
+    M = 3
+    ps = ParticleSet.start(np.zeros(3), 1, 1, M, origin=True)
+    ps.means[0, 0, 0], ps.covs[0, 0, 0], ps.exists[0, 0, 0], ps.seen[0, 0, 0] = [3.0, 0.0], P, True, 5
+    ps.sighting[0, 0, 0] = [0.0, 3.0, offset if sighted else -offset]
+    zz = np.zeros((M, 2))
+    zz[1] = z
+    counts = np.zeros((1, kernel.N_COUNTS))
+    kernel.associate_row(ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak,
+                         ps.logodds, ps.origin, ps.anchor, ps.spread, zz, 0, np.array([False, True, False]), M, R,
+                         gate, 0.0, kernel.ORIGINAL, np.zeros(kernel.N_PARAMETERS), np.ones(4),
+                         np.ones((1, M), dtype=bool), ps.exists.copy(), np.zeros((1, M), dtype=np.int64), counts,
+                         np.zeros((3, 3)), ps.last_seen, ps.sighting, 0.0, drift_rates(VehicleParams()))
+    assert (counts[0, kernel.COUNT_UPDATES] == 1) == associated
+    assert ps.exists[0, 0].sum() == (1 if associated else 2)
+    if associated:  # weighted by the particle's own likelihood, S without the sighting's allowance
+        H = jacobian_landmark(np.zeros(3), np.array([3.0, 0.0]))
+        v = z - observe(np.zeros(3), np.array([3.0, 0.0]))
+        assert ps.logw[0, 0] == pytest.approx(multivariate_normal(np.zeros(2), H @ P @ H.T + R).logpdf(v), rel=1e-9)

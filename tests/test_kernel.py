@@ -28,6 +28,7 @@ from fastslam_lite.sensor import SensorParams
 #: The variants the numpy oracle knows (the thesis study and the ablations of method 2).
 ORACLE_VARIANTS = VARIANTS + ABLATIONS
 STATE = ("poses", "logw", "means", "covs", "exists", "seen", "missed", "streak", "anchor", "spread")
+MAP_STATE = ("means", "covs", "seen", "missed", "streak")
 
 
 def assert_identical(compiled, oracle):
@@ -41,8 +42,15 @@ def assert_identical(compiled, oracle):
         a, b = compiled.records[name], oracle.records[name]
         assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), \
             f"record {name!r} differs at {np.argwhere(a != b)[:3].tolist()}"
+    # A map slot no particle holds is not state: nothing reads it before a new entry initialises it
+    # (and the compiled resampling does not copy the slots past the last one held).
+    held = oracle.final.exists
+    assert np.array_equal(compiled.final.exists, held)
     for name in STATE:
-        assert np.array_equal(getattr(compiled.final, name), getattr(oracle.final, name), equal_nan=True), name
+        a, b = getattr(compiled.final, name), getattr(oracle.final, name)
+        if name in MAP_STATE:
+            a, b = a[held], b[held]
+        assert np.array_equal(a, b, equal_nan=True), name
     assert np.array_equal(compiled.pruned_ids, oracle.pruned_ids)
     assert np.array_equal(compiled.best, oracle.best)
 
@@ -139,30 +147,44 @@ def test_wrap_is_wrap_angle_on_edges_and_random_angles():
 
 @pytest.mark.parametrize("seed", range(5))
 def test_in_place_resampling_equals_a_gather(seed):
+    # Random particle sets whose last two map slots no particle holds (as in a map that has room
+    # to grow): every slot a particle holds, and every existence flag, must equal a gather.  The
+    # slots beyond the last one held are not copied, so they are left out of the comparison.
     rng = np.random.default_rng(seed)
-    B, N, M = 3, 9, 4
-    ps = flt.ParticleSet.start(np.zeros(3), B, N, M, existence=seed % 2 == 1)
+    B, N, M = 3, 9, 6
+    ps = flt.ParticleSet.start(np.zeros(3), B, N, M, existence=seed % 2 == 1, origin=seed >= 2)
     ps.poses[:] = rng.standard_normal(ps.poses.shape)
-    ps.logodds[:] = rng.standard_normal(ps.logodds.shape)
-    ps.means[:] = rng.standard_normal(ps.means.shape)
-    ps.covs[:] = rng.standard_normal(ps.covs.shape)
+    for name in ("logodds", "means", "covs", "last_seen", "sighting"):
+        getattr(ps, name)[:] = rng.standard_normal(getattr(ps, name).shape)
     ps.exists[:] = rng.random(ps.exists.shape) < 0.5
-    for name in ("seen", "missed", "streak"):
-        getattr(ps, name)[:] = rng.integers(0, 9, ps.exists.shape)
+    ps.exists[:, :, M - 2:] = False
+    for name in ("seen", "missed", "streak", "origin"):
+        getattr(ps, name)[:] = rng.integers(0, 9, getattr(ps, name).shape)
     due = np.array([0, 2])
     ancestors = np.sort(rng.integers(0, N, (2, N)), axis=1)
-    names = ("poses", "means", "covs", "exists", "seen", "missed", "streak") + (("logodds",) if seed % 2 else ())
+    names = (("poses", "means", "covs", "exists", "seen", "missed", "streak") + (("logodds",) if seed % 2 else ())
+             + (("origin", "last_seen", "sighting") if seed >= 2 else ()))
     expected = {name: getattr(ps, name).copy() for name in names}
     for name, arr in expected.items():
         arr[due] = arr[due[:, None], ancestors]
     for b, a in zip(due, ancestors):
-        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds, ps.origin, ps.last_seen,
-                            b, a)
+        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
+                            ps.origin, ps.last_seen, ps.sighting, b, a)
+    assert np.array_equal(ps.exists, expected["exists"])
     for name, arr in expected.items():
-        assert np.array_equal(getattr(ps, name), arr), name
+        held = slice(None) if name in ("poses", "exists") else (slice(None), slice(None), slice(0, M - 2))
+        assert np.array_equal(getattr(ps, name)[held], arr[held]), name
     with pytest.raises(ValueError, match="sorted"):
         kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
-                            ps.origin, ps.last_seen, 0, ancestors[0, ::-1].copy())
+                            ps.origin, ps.last_seen, ps.sighting, 0, ancestors[0, ::-1].copy())
+
+
+def test_used_slots_is_one_past_the_last_slot_any_particle_holds():
+    exists = np.zeros((2, 3, 7), dtype=bool)
+    exists[0, 1, 4] = exists[0, 2, 1] = True
+    assert kernel.used_slots(exists, 0) == 5 and kernel.used_slots(exists, 1) == 0
+    exists[1, 0, 6] = True
+    assert kernel.used_slots(exists, 1) == 7
 
 
 @pytest.mark.parametrize("stratified", [True, False])

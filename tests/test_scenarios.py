@@ -13,6 +13,7 @@ from scipy.spatial import cKDTree
 from fastslam_lite import experiment
 from fastslam_lite.environments import LANDMARK_OFFSETS, MIN_LANDMARK_SPACING, MIN_STEPS_PER_PASS
 from fastslam_lite.experiment import ExperimentConfig, run_configuration, seed_data, seed_streams
+from fastslam_lite.filter import ParticleSet
 from fastslam_lite.metrics import headline
 from fastslam_lite.scenarios import RELOCATION_DISTANCE, WorldChange, n_changed
 from fastslam_lite.sensor import SensorParams, in_view
@@ -209,4 +210,10 @@ def test_the_memory_check_counts_the_clutter_scenarios_ids_and_unknown_associati
     assert scenario == experiment.count_false_detections(ExperimentConfig(**base, clutter_rate=0.5), world) > 0
     known = experiment.estimate_memory(ExperimentConfig(**base), 25, n_false=10)
     unknown = experiment.estimate_memory(ExperimentConfig(**base, association="unknown"), 25, n_false=10)
-    assert unknown / known == pytest.approx((3 * 25 + 10) / (25 + 10))
+    # Three times (room for resampling's copies) the bytes of the arrays ParticleSet really holds.
+    for estimate, n_slots, origin in ((known, 25 + 10, False), (unknown, 3 * 25 + 10, True)):
+        ps = ParticleSet.start(np.zeros(3), 1, 1, n_slots, origin=origin)
+        per_slot = sum(a.nbytes for a in (ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.origin,
+                                          ps.last_seen, ps.sighting) if a.shape[:3] == (1, 1, n_slots)) / n_slots
+        config = ExperimentConfig(**base)
+        assert estimate == 3 * len(config.seeds) * len(config.variants) * config.particles * n_slots * per_slot
