@@ -55,9 +55,11 @@ def main() -> int:
            f"Environment 5, 50 landmarks, p = 0.25, no clutter, Pd = 1; the four methods "
            f"({', '.join(METHODS)}) as one batch of one seed; median of {args.repeats} repeats, known and unknown "
            "interleaved in one process.  Unknown association gates every detection against the map entries "
-           "in reach with the cloud's pose spread, and its maps hold the duplicates that failed loop closures "
-           "create (up to three slots per landmark), which the expected set, the evaluation and the "
-           "resampling copies then carry.\n\n",
+           "in reach (the geometry of each particle-entry pair computed once per scan, the sighting test only "
+           "where the mean's gate fails), and each of its map slots carries three more arrays (origin, last "
+           "consistent sighting, last sighting: 97 bytes a slot against 61), which resampling copies for the "
+           "slots in use.  Where the rest goes (one profiled run at N = 1,000): the association and its "
+           "updates about 4x known's update phase, the copies about 2.5x known's.\n\n",
            C.md_table(rows, [("N", "N"), ("known_s", "known s"), ("unknown_s", "unknown s"),
                              ("known_us", "known µs/particle-step"), ("unknown_us", "unknown µs/particle-step"),
                              ("ratio", "unknown / known"), ("met", f"target <= {TARGET_RATIO:g}x")])]

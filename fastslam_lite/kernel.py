@@ -590,10 +590,10 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
     landmark in the first free slot, with the weight factor ``log_new = log p0``.  Landmarks
     expected before the update and left without a detection are missed and go to the policy.
 
-    The geometry of each (particle, entry) pair (range, Jacobians, both covariances and their
-    inverses, the predicted bearing) is computed once, when a first detection passes its range
-    test, and shared by the scan's detections; an entry farther than any detection's gate can
-    reach is skipped unopened.
+    The geometry of each (particle, entry) pair (Jacobians, both covariances and their inverses,
+    the predicted bearing) is computed once per scan and shared by its detections, and only for
+    entries whose range some detection's gate can reach (tested with an upper bound of the range
+    variance, so no pair in the gate is lost).
 
     For evaluation only, each entry keeps the true id of the detection that created it
     (``origin``, -1 for a false detection), and the counts record the detections of true landmarks
@@ -642,12 +642,6 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
     n_missed = 0
     n_pruned = 0
     pruned_streak = 0
-    # The range test refuses a landmark farther than this from the particle for every detection of
-    # the scan: ``v_r = z_r - r < -sqrt(loose S_rr)`` once ``r > z_max + sqrt(loose t)`` with
-    # ``t = tr P + sigma_r^2 + tr Sigma_xy >= S_rr``; such landmarks are skipped unopened.
-    z_max = 0.0
-    for o in range(n_obs):
-        z_max = max(z_max, z[obs[o], 0])
     pose_spread = pose_cov[0, 0] + pose_cov[1, 1] + R[0, 0]
     for n in range(N):
         n_near = 0
@@ -657,8 +651,15 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
                 continue
             q_xy, q_h = drift_covariance(travelled - last_seen[b, n, m], drift)
             ex, ey = means[b, n, m, 0] - poses[b, n, 0], means[b, n, m, 1] - poses[b, n, 1]
-            reach = z_max + math.sqrt(loose * (covs[b, n, m, 0, 0] + covs[b, n, m, 1, 1] + pose_spread + 2.0 * q_xy))
-            if ex * ex + ey * ey > reach * reach:
+            r = math.sqrt(ex * ex + ey * ey)
+            # The range test with an upper bound of S_rr + (H_x Sigma H_x^T)_rr: tr P + sigma_r^2 +
+            # tr Sigma_xy (|H_r| = 1); an entry no detection passes is not opened.
+            bound = loose * (covs[b, n, m, 0, 0] + covs[b, n, m, 1, 1] + pose_spread + q_xy) * (1.0 + 1e-9)
+            within = False
+            for o in range(n_obs):
+                v0 = z[obs[o], 0] - r
+                within = within or v0 * v0 <= bound
+            if not within:
                 continue
             g = geo[n_near]
             _, _, g[0], g[1], g[2], g[3], g[4], _, _, _, _, g[5], g[6], g[7] = landmark_geometry(
@@ -695,8 +696,8 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
                 pair_ok[o, k] = True
                 pair_d2[o, k] = d2
                 pair_ll[o, k] = -0.5 * d2 - 0.5 * g[20] - LOG_2PI
-        for k in range(n_near):
-            slot_used[slots[near[k]]] = False
+        for c in range(n_cand):
+            slot_used[slots[c]] = False
         # Greedy by likelihood over the gated pairs.
         while True:
             best_o, best_k, best_ll = -1, -1, -np.inf

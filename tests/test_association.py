@@ -260,3 +260,24 @@ def test_an_entry_is_associated_through_its_last_sighting_only_if_its_mean_is_wi
         H = jacobian_landmark(np.zeros(3), np.array([3.0, 0.0]))
         v = z - observe(np.zeros(3), np.array([3.0, 0.0]))
         assert ps.logw[0, 0] == pytest.approx(multivariate_normal(np.zeros(2), H @ P @ H.T + R).logpdf(v), rel=1e-9)
+
+
+def test_a_landmark_one_particle_associates_is_still_missed_by_another_that_expected_it():
+    # Two particles hold slot 0, both expect it; the detection lies on particle 0's estimate and far
+    # beyond every gate of particle 1's (4 m away), so particle 0 updates the landmark and particle 1
+    # misses it (and starts a new entry for the detection).
+    P = np.diag([0.001, 0.001])
+    M = 3
+    ps = ParticleSet.start(np.zeros(3), 1, 2, M, origin=True)
+    ps.means[0, :, 0] = [[3.0, 0.0], [3.0, 4.0]]
+    ps.covs[0, :, 0], ps.exists[0, :, 0], ps.seen[0, :, 0] = P, True, 1
+    zz = np.zeros((M, 2))
+    zz[1] = observe(np.zeros(3), np.array([3.0, 0.0]))
+    counts = np.zeros((1, kernel.N_COUNTS))
+    kernel.associate_row(ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak,
+                         ps.logodds, ps.origin, ps.anchor, ps.spread, zz, 0, np.array([False, True, False]), M, R,
+                         FilterParams().gate, 0.0, kernel.ORIGINAL, np.zeros(kernel.N_PARAMETERS), np.ones(4),
+                         np.ones((1, M), dtype=bool), ps.exists.copy(), np.zeros((1, M), dtype=np.int64), counts,
+                         np.zeros((3, 3)), ps.last_seen, ps.sighting, 0.0, drift_rates(VehicleParams()))
+    assert list(ps.seen[0, :, 0]) == [2, 1] and list(ps.missed[0, :, 0]) == [0, 1]
+    assert counts[0, kernel.COUNT_MISSED] == 1 and ps.exists[0, 1].sum() == 2
