@@ -58,8 +58,7 @@ def main() -> int:
            "in reach (the geometry of each particle-entry pair computed once per scan, the sighting test only "
            "where the mean's gate fails), and each of its map slots carries three more arrays (origin, last "
            "consistent sighting, last sighting: 97 bytes a slot against 61), which resampling copies for the "
-           "slots in use.  Where the rest goes (one profiled run at N = 1,000): the association and its "
-           "updates about 4x known's update phase, the copies about 2.5x known's.\n\n",
+           "slots in use; the EKF update of an associated pair reuses the association's geometry.\n\n",
            C.md_table(rows, [("N", "N"), ("known_s", "known s"), ("unknown_s", "unknown s"),
                              ("known_us", "known µs/particle-step"), ("unknown_us", "unknown µs/particle-step"),
                              ("ratio", "unknown / known"), ("met", f"target <= {TARGET_RATIO:g}x")])]

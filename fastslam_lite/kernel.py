@@ -369,10 +369,19 @@ def ekf_update(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R):
     The information form keeps P' symmetric and positive-definite even for a prior inflated far
     above R (the ellipse policy).  ``bearing = arctan2(dy, dx)`` and ``log det S`` come from numpy.
     """
-    r0, r1 = R[0, 0], R[1, 1]
-    _, _, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
-    p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
+    _, _, r, a, bb, c, d, _, _, _, _, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
     i00, i01, i11, _, _ = inverse_symmetric(s00, s01, s11)
+    return ekf_apply(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, i00, i01, i11)
+
+
+@njit(cache=True)
+def ekf_apply(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, i00, i01, i11):
+    """:func:`ekf_update` given the prior's geometry: the range r, the Jacobian ``[[a, b], [c, d]]``
+    and ``S^-1 = [[i00, i01], [i01, i11]]`` (for association, which has them already)."""
+    r0, r1 = R[0, 0], R[1, 1]
+    p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
+    hp00, hp01 = a * p + bb * s, a * s + bb * t
+    hp10, hp11 = c * p + d * s, c * s + d * t
     v0 = zr - r
     v1 = wrap(zb - (bearing - poses[b, n, 2]))
     w0 = i00 * v0 + i01 * v1
@@ -718,7 +727,9 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
             m = taken_obs[o]
             if m >= 0:
                 k = taken_k[o]
-                logw[b, n] += ekf_update(poses, means, covs, b, n, m, zr, zb, geo[k, 13], geo[k, 20], R)
+                g = geo[k]
+                logw[b, n] += ekf_apply(poses, means, covs, b, n, m, zr, zb, g[13], g[20], R, g[0], g[1], g[2], g[3],
+                                        g[4], g[17], g[18], g[19])
                 seen[b, n, m] += 1
                 streak[b, n, m] = 0
                 if pair_d2[o, k] <= gate:
