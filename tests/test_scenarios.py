@@ -122,6 +122,24 @@ def test_both_association_modes_and_references_leave_every_run_as_it_is_alone():
                                   "gospa_localisation", "gospa_false", "gospa_missed", "nees", "neff"]).isna().any().any()
 
 
+def test_both_association_modes_with_batches_of_one_row_combine_their_particle_sets():
+    # One seed and one variant: each association mode is a batch of one row, whose (1, N, M, ...)
+    # arrays must not be taken for the (1, 1, 1, ...) placeholders of a batch that has no such rows.
+    base = dict(environment="2", landmarks=25, miss_rate=0.0, seeds=(3,), particles=20, variants=("original",))
+    df, result = run_configuration(ExperimentConfig(**base, association="both"), return_result=True)
+    known, unknown = (run_configuration(ExperimentConfig(**base, association=m), return_result=True)
+                      for m in ("known", "unknown"))
+    for row, (_, alone) in enumerate((known, unknown)):
+        held = alone.final.exists[0]
+        assert np.array_equal(result.final.exists[row, :, :held.shape[1]], held)
+        assert not result.final.exists[row, :, held.shape[1]:].any()
+        assert np.array_equal(result.final.means[row, :, :held.shape[1]][held], alone.final.means[0][held])
+    assert np.array_equal(result.final.origin[1], unknown[1].final.origin[0])
+    assert np.array_equal(result.final.sighting[1], unknown[1].final.sighting[0])
+    assert not result.final.sighting[0].any()     # known association's row has none: zeros
+    assert df.variant.unique().tolist() == ["original/known", "original/unknown"]
+
+
 def test_dead_reckoning_is_the_odometry_integrated_step_by_step():
     config = ExperimentConfig(environment="6", landmarks=25, miss_rate=0.0, seeds=(2, 5), variants=("original",),
                               references=("dead-reckoning",))
