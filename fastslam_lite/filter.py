@@ -63,7 +63,8 @@ class FilterParams:
         distance is within the chi^2 (2 dof) quantile of this probability (0.99: d^2 <= 9.21).
     gate_drift : float
         Unknown association: the gate of a landmark also allows for the dead-reckoning drift since
-        the particle last saw it (:func:`drift_rates` times this factor; 0 leaves it out).
+        the particle last saw it where its own S expected it, and the sighting test for the drift
+        since its last sighting (:func:`drift_rates` times this factor; 0 leaves both out).
     """
 
     n_particles: int = 100
