@@ -138,7 +138,8 @@ class ParticleSet:
     # entry, -1 for a false detection; the filter never reads it.
     origin: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1), dtype=np.int32), repr=False)
     # Unknown association: the distance the row's odometry had travelled when the particle last
-    # saw each entry (for the drift term of its gate); with ``origin``, or a placeholder.
+    # saw each entry where its own S expected it (for the drift term of its gate); with
+    # ``origin``, or a placeholder.
     last_seen: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1)), repr=False)
     # Unknown association: where each particle placed the detection it last associated with each
     # entry, and when, ``(travelled, x, y)`` (B, N, M, 3) (the sighting test of its gate); likewise.

@@ -369,19 +369,20 @@ def ekf_update(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R):
     The information form keeps P' symmetric and positive-definite even for a prior inflated far
     above R (the ellipse policy).  ``bearing = arctan2(dy, dx)`` and ``log det S`` come from numpy.
     """
-    _, _, r, a, bb, c, d, _, _, _, _, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
+    _, _, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
     i00, i01, i11, _, _ = inverse_symmetric(s00, s01, s11)
-    return ekf_apply(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, i00, i01, i11)
+    return ekf_apply(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, hp00, hp01, hp10,
+                     hp11, i00, i01, i11)
 
 
 @njit(cache=True)
-def ekf_apply(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, i00, i01, i11):
-    """:func:`ekf_update` given the prior's geometry: the range r, the Jacobian ``[[a, b], [c, d]]``
-    and ``S^-1 = [[i00, i01], [i01, i11]]`` (for association, which has them already)."""
+def ekf_apply(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, hp00, hp01, hp10, hp11,
+              i00, i01, i11):
+    """:func:`ekf_update` given the prior's geometry (:func:`landmark_geometry`): the range r, the
+    Jacobian ``[[a, b], [c, d]]``, ``H P`` and ``S^-1 = [[i00, i01], [i01, i11]]`` (for association,
+    which has them already)."""
     r0, r1 = R[0, 0], R[1, 1]
     p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
-    hp00, hp01 = a * p + bb * s, a * s + bb * t
-    hp10, hp11 = c * p + d * s, c * s + d * t
     v0 = zr - r
     v1 = wrap(zb - (bearing - poses[b, n, 2]))
     w0 = i00 * v0 + i01 * v1
@@ -634,11 +635,11 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
     taken_obs = np.empty(n_obs, dtype=np.int64)      # slot given to each detection, -1 none
     taken_k = np.empty(n_obs, dtype=np.int64)
     slot_used = np.zeros(M, dtype=np.bool_)
-    # Per near entry: 0 r, 1-4 Jacobian a, b, c, d, 5-7 S, 8-10 H_x Sigma H_x^T, 11-12 the drift
-    # (q_xy, q_h) since the last sighting, 13 bearing, 14-16 (S + H_x Sigma H_x^T)^-1, 17-19 S^-1,
-    # 20 log det S; the last eight once ``opened``.
+    # Per near entry (``landmark_geometry`` and more): 0 r, 1-4 Jacobian a, b, c, d, 5-8 H P, 9-11 S,
+    # 12-14 H_x Sigma H_x^T, 15 bearing, 16-18 (S + H_x Sigma H_x^T)^-1, 19-21 S^-1, 22 log det S;
+    # the last eight once ``opened``.
     near = np.empty(W, dtype=np.int64)
-    geo = np.empty((W, 21))
+    geo = np.empty((W, 23))
     opened = np.zeros(W, dtype=np.bool_)
     n_true_obs = 0
     for o in range(n_obs):
@@ -671,10 +672,9 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
             if not within:
                 continue
             g = geo[n_near]
-            _, _, g[0], g[1], g[2], g[3], g[4], _, _, _, _, g[5], g[6], g[7] = landmark_geometry(
+            _, _, g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8], g[9], g[10], g[11] = landmark_geometry(
                 poses, means, covs, b, n, m, R)
-            g[8], g[9], g[10] = pose_terms(g[1], g[2], g[3], g[4], pose_cov, q_xy, q_h)
-            g[11], g[12] = drift_covariance(travelled - sighting[b, n, m, 0], drift)
+            g[12], g[13], g[14] = pose_terms(g[1], g[2], g[3], g[4], pose_cov, q_xy, q_h)
             opened[n_near] = False
             near[n_near] = c
             n_near += 1
@@ -685,26 +685,27 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
                 pair_ok[o, k] = False
                 g = geo[k]
                 v0 = zr - g[0]
-                if v0 * v0 > loose * (g[5] + g[8]):
+                m = slots[near[k]]
+                if v0 * v0 > loose * (g[9] + g[12]):
                     continue
                 if not opened[k]:
-                    m = slots[near[k]]
-                    g[13] = math.atan2(means[b, n, m, 1] - poses[b, n, 1], means[b, n, m, 0] - poses[b, n, 0])
-                    g[14], g[15], g[16], _, _ = inverse_symmetric(g[5] + g[8], g[6] + g[9], g[7] + g[10])
-                    g[17], g[18], g[19], det_n, sc = inverse_symmetric(g[5], g[6], g[7])
-                    g[20] = math.log(det_n) + 2.0 * math.log(sc)
+                    g[15] = math.atan2(means[b, n, m, 1] - poses[b, n, 1], means[b, n, m, 0] - poses[b, n, 0])
+                    g[16], g[17], g[18], _, _ = inverse_symmetric(g[9] + g[12], g[10] + g[13], g[11] + g[14])
+                    g[19], g[20], g[21], det_n, sc = inverse_symmetric(g[9], g[10], g[11])
+                    g[22] = math.log(det_n) + 2.0 * math.log(sc)
                     opened[k] = True
-                v1 = wrap(zb - (g[13] - poses[b, n, 2]))
-                d2_gate = v0 * (g[14] * v0 + g[15] * v1) + v1 * (g[15] * v0 + g[16] * v1)
+                v1 = wrap(zb - (g[15] - poses[b, n, 2]))
+                d2_gate = v0 * (g[16] * v0 + g[17] * v1) + v1 * (g[17] * v0 + g[18] * v1)
                 if not d2_gate <= loose:
                     continue
-                if d2_gate > gate and not sighting_distance(poses, sighting, b, n, slots[near[k]], zr, zb, R,
-                                                            pose_cov, g[11], g[12], gate) <= gate:
-                    continue
-                d2 = v0 * (g[17] * v0 + g[18] * v1) + v1 * (g[18] * v0 + g[19] * v1)
+                if d2_gate > gate:
+                    q_xy, q_h = drift_covariance(travelled - sighting[b, n, m, 0], drift)
+                    if not sighting_distance(poses, sighting, b, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate) <= gate:
+                        continue
+                d2 = v0 * (g[19] * v0 + g[20] * v1) + v1 * (g[20] * v0 + g[21] * v1)
                 pair_ok[o, k] = True
                 pair_d2[o, k] = d2
-                pair_ll[o, k] = -0.5 * d2 - 0.5 * g[20] - LOG_2PI
+                pair_ll[o, k] = -0.5 * d2 - 0.5 * g[22] - LOG_2PI
         for c in range(n_cand):
             slot_used[slots[c]] = False
         # Greedy by likelihood over the gated pairs.
@@ -728,8 +729,8 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
             if m >= 0:
                 k = taken_k[o]
                 g = geo[k]
-                logw[b, n] += ekf_apply(poses, means, covs, b, n, m, zr, zb, g[13], g[20], R, g[0], g[1], g[2], g[3],
-                                        g[4], g[17], g[18], g[19])
+                logw[b, n] += ekf_apply(poses, means, covs, b, n, m, zr, zb, g[15], g[22], R, g[0], g[1], g[2], g[3],
+                                        g[4], g[5], g[6], g[7], g[8], g[19], g[20], g[21])
                 seen[b, n, m] += 1
                 streak[b, n, m] = 0
                 if pair_d2[o, k] <= gate:
