@@ -55,10 +55,12 @@ def main() -> int:
            f"Environment 5, 50 landmarks, p = 0.25, no clutter, Pd = 1; the four methods "
            f"({', '.join(METHODS)}) as one batch of one seed; median of {args.repeats} repeats, known and unknown "
            "interleaved in one process.  Unknown association gates every detection against the map entries "
-           "in reach (the geometry of each particle-entry pair computed once per scan, the sighting test only "
-           "where the mean's gate fails), and each of its map slots carries three more arrays (origin, last "
-           "consistent sighting, last sighting: 97 bytes a slot against 61), which resampling copies for the "
-           "slots in use; the EKF update of an associated pair reuses the association's geometry.\n\n",
+           "in reach (an entry is opened only if some detection passes cheap range and distance tests that "
+           "every pair in the gate passes; the geometry of each particle-entry pair computed once per scan; "
+           "the sighting test only where the mean's gate fails), and each of its map slots carries three more "
+           "arrays (origin, last consistent sighting, last sighting: 97 bytes a slot against 61), which "
+           "resampling copies for the slots in use; its maps are allocated as they fill; the EKF update of an "
+           "associated pair reuses the association's geometry.\n\n",
            C.md_table(rows, [("N", "N"), ("known_s", "known s"), ("unknown_s", "unknown s"),
                              ("known_us", "known µs/particle-step"), ("unknown_us", "unknown µs/particle-step"),
                              ("ratio", "unknown / known"), ("met", f"target <= {TARGET_RATIO:g}x")])]

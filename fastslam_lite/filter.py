@@ -5,7 +5,8 @@ variants and seeds of one configuration), so one pass advances all of them::
 
     poses   (B, N, 3)        x, y, phi of each particle
     logw    (B, N)           log weights, normalised after every observation step
-    means   (B, N, M, 2)     landmark means, M = number of landmark ids in the world
+    means   (B, N, M, 2)     landmark means, M = number of landmark ids in the world (known
+                             association) or the map slots allocated so far (unknown)
     covs    (B, N, M, 2, 2)  landmark covariances, symmetric positive-definite
     exists  (B, N, M)        which landmarks each particle's map holds
     seen, missed (B, N, M)   observation and miss counts (negative information)
@@ -30,6 +31,7 @@ localization and mapping problem", AAAI 2002.  T. Bailey, J. Nieto, FastSLAM 1.0
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -169,6 +171,23 @@ class ParticleSet:
             last_seen=np.zeros((B, N, M) if origin else (1, 1, 1)),
             sighting=np.zeros((B, N, M, 3) if origin else (1, 1, 1, 3)),
         )
+
+    def grown(self, n_landmarks):
+        """The same particles with ``n_landmarks`` map slots (no fewer than now), the new ones empty
+        as in :meth:`start`."""
+        B, N, M = self.exists.shape
+        if n_landmarks < M:
+            raise ValueError(f"n_landmarks: {n_landmarks} is fewer than the {M} slots held")
+        new = ParticleSet.start(np.zeros(3), B, N, n_landmarks, existence=self.logodds.shape == self.exists.shape,
+                                origin=self.origin.shape == self.exists.shape)
+        for f in dataclasses.fields(self):
+            old, to = getattr(self, f.name), getattr(new, f.name)
+            if old.shape == to.shape:  # no slot axis, or a placeholder
+                to[...] = old
+                continue
+            axis = 1 if f.name in ("anchor", "spread") else 2
+            to[(slice(None),) * axis + (slice(0, M),)] = old
+        return new
 
     @property
     def map_size(self):
@@ -350,7 +369,7 @@ def evaluate_step(ps: ParticleSet, best, w, mean_xy, mean_heading, unknown, aliv
 
 def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParams = VehicleParams(),
               sensor: SensorParams = SensorParams(), params: FilterParams = FilterParams(),
-              truth_landmarks=None, truth_present=None) -> BatchResult:
+              truth_landmarks=None, truth_present=None, map_capacity=None) -> BatchResult:
     """Run FastSLAM 1.0 for every row of a batch.
 
     Parameters
@@ -368,6 +387,9 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     truth_present : (J, n_true) bool ndarray, optional
         Which true landmarks exist at each step (default: all); an entry of a vanished landmark
         counts as spurious, and GOSPA scores the map against the existing ones.
+    map_capacity : int, optional
+        Unknown association: the map slots allocated at the start (default: the true landmarks
+        plus the largest scan); the maps grow as they fill, and the results do not depend on it.
 
     Neither stream's use depends on the size or content of any map.  The estimate of a step is taken
     from the weighted particles just before the resampling test: after a resampling every weight is
@@ -382,9 +404,15 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     n_true = M if inp.n_true is None else int(inp.n_true)
     # Known association keeps landmark id m in slot m; unknown association fills free slots and
     # may hold duplicates (a loop closed outside the gate duplicates a lap's landmarks), so its
-    # maps get room for three times the true landmarks, plus one slot per false detection; a
-    # fuller map drops new landmarks (``map_overflow``).
-    M_map = 3 * n_true + (M - n_true) if unknown.any() else M
+    # maps get room for up to three times the true landmarks, plus one slot per false detection; a
+    # fuller map drops new landmarks (``map_overflow``).  That room is allocated as the maps fill:
+    # the arrays start with the true landmarks and the largest scan and grow by half ahead of any
+    # scan that could fill them, so the kernels only touch memory a map can use.  New entries take
+    # the first free slot, so the slots, and every number, do not depend on the allocation.
+    scan_size = np.asarray(inp.detected).sum(axis=2).max(axis=1, initial=0)
+    M_max = 3 * n_true + (M - n_true) if unknown.any() else M
+    M_map = M if not unknown.any() else \
+        min(M_max, n_true + int(scan_size.max(initial=0)) if map_capacity is None else max(int(map_capacity), 1))
     ps = ParticleSet.start(inp.start_pose, B, N, M_map, existence=bool(np.any(kind == kernel.EXISTENCE)),
                            origin=bool(unknown.any()))
     log_new = np.log(np.asarray(inp.new_landmark_likelihood, dtype=float) * np.ones(B))
@@ -399,14 +427,17 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
 
     # Scratch of the kernels, allocated once for the largest step.
     P = max(int(detected.sum(axis=(1, 2)).max(initial=0)), 1)
-    expect = np.zeros((B, N, M_map), dtype=bool)
-    cand = np.zeros((B, M_map), dtype=bool)
+
+    def slot_scratch(slots):
+        return (np.zeros((B, N, slots), dtype=bool), np.zeros((B, slots), dtype=bool),
+                np.zeros(max(2 * int(intervals.max(initial=1)), N, slots)))
+
+    expect, cand, work = slot_scratch(M_map)
     pair_row = np.zeros(P, dtype=np.int64)
     pair_id = np.zeros(P, dtype=np.int64)
     dx, dy, det, scale, bearing, logdet = (np.zeros((P, N)) for _ in range(6))
     log_scale = np.zeros((P, N))
     counts = np.zeros((B, kernel.N_COUNTS))
-    work = np.zeros(max(2 * int(intervals.max(initial=1)), N, M_map))
     shifted, w, w2 = np.zeros((B, N)), np.zeros((B, N)), np.zeros((B, N))
     sums, n_eff, rmse = np.zeros(B), np.zeros(B), np.zeros(B)
     best, best_pose, sin_cos = np.zeros(B, dtype=np.int64), np.zeros((B, 3)), np.zeros((B, 2))
@@ -445,6 +476,11 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             alive = np.ascontiguousarray(present[j])
             existing = np.ascontiguousarray(truth[alive])
             existing_order = np.argsort(existing[:, 0], kind="stable").astype(np.int64)
+        need = kernel.slots_in_use(ps.exists) + int(scan_size[j]) if M_map < M_max else 0
+        if need > M_map:
+            M_map = min(M_max, max(need, M_map + M_map // 4))
+            ps = ps.grown(M_map)
+            expect, cand, work = slot_scratch(M_map)
         noise, off = next(noise_blocks)
         K = int(intervals[j])
         z = np.ascontiguousarray(inp.z[j])

@@ -572,6 +572,38 @@ def widen_bound(means, anchor, spread, b, n, m):
 
 
 @njit(cache=True)
+def gate_bounds(tr, r, pose_cov, skew, q_xy, q_h, R):
+    """Upper bounds ``(s_rr, s_bb)`` of the diagonal of the gate covariance ``S' = H P H^T + R +
+    H_x Sigma H_x^T`` of an entry at range ``r`` with ``tr = tr P``, without its Jacobians.
+
+    ``Sigma = pose_cov + diag(q_xy, q_xy, q_h)`` (:func:`pose_terms`); ``skew`` is ``|(Sigma_x phi,
+    Sigma_y phi)|``.  The range row of ``H`` is a unit vector and the bearing row has length
+    ``1 / r``; the pose's rows are minus those in x, y, and ``-1`` in the heading.  So ``u^T A u <=
+    |u|^2 tr A`` for each block, and the cross term by Cauchy-Schwarz::
+
+        s_rr = tr P + tr Sigma_xy + q_xy + R_rr
+        s_bb = (tr P + tr Sigma_xy + q_xy) / r^2 + 2 skew / r + Sigma_phi phi + q_h + R_bb
+    """
+    spread = tr + pose_cov[0, 0] + pose_cov[1, 1] + q_xy
+    return spread + R[0, 0], spread / (r * r) + 2.0 * skew / r + pose_cov[2, 2] + q_h + R[1, 1]
+
+
+@njit(cache=True)
+def near_detection(zr, r, dx, dy, s_rr, s_bb, d2_max):
+    """Whether a detection at range ``zr``, placed ``(dx, dy)`` from an entry at range ``r``, can
+    be within ``v^T S'^-1 v <= d2_max`` of it, given ``s_rr >= S'_rr`` and ``s_bb >= S'_bb`` and
+    that its range innovation ``v_r`` passes ``v_r^2 <= d2_max s_rr``.
+
+    Inside that ellipse each innovation component is bounded by its marginal, ``v_r^2 <= d2_max
+    S'_rr`` and ``v_b^2 <= d2_max S'_bb``, and the two points lie ``|d|^2 = v_r^2 + 2 zr r (1 -
+    cos v_b) <= v_r^2 + zr r v_b^2`` apart; a pair failing this test is outside the gate (the
+    factor ``1 + 1e-9`` and ``1e-12`` m^2 cover rounding).  Cheaper than the bearing's ``atan2``,
+    it keeps detections at the right range but in another direction from opening the entry.
+    """
+    return zr < 0.0 or dx * dx + dy * dy <= d2_max * (s_rr + zr * r * s_bb) * (1.0 + 1e-9) + 1e-12
+
+
+@njit(cache=True)
 def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread,
                   z, b, detected, n_true, R, gate, log_new, kind, par, virtual, cand, expect, pruned_ids, counts,
                   pose_cov, last_seen, sighting, travelled, drift):
@@ -602,8 +634,10 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
 
     The geometry of each (particle, entry) pair (Jacobians, both covariances and their inverses,
     the predicted bearing) is computed once per scan and shared by its detections, and only for
-    entries whose range some detection's gate can reach (tested with an upper bound of the range
-    variance, so no pair in the gate is lost).
+    entries some detection's gate can reach: its range, and its distance from where the particle
+    places the detection, against upper bounds of the gate covariance (:func:`gate_bounds`,
+    :func:`near_detection`), tests that every pair in the gate passes, so none is lost and the
+    association is the one without them.
 
     For evaluation only, each entry keeps the true id of the detection that created it
     (``origin``, -1 for a false detection), and the counts record the detections of true landmarks
@@ -652,8 +686,18 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
     n_missed = 0
     n_pruned = 0
     pruned_streak = 0
-    pose_spread = pose_cov[0, 0] + pose_cov[1, 1] + R[0, 0]
+    pose_skew = math.sqrt(pose_cov[0, 2] * pose_cov[0, 2] + pose_cov[1, 2] * pose_cov[1, 2])
+    cos_zb, sin_zb = np.empty(n_obs), np.empty(n_obs)
+    for o in range(n_obs):
+        cos_zb[o] = math.cos(z[obs[o], 1])
+        sin_zb[o] = math.sin(z[obs[o], 1])
+    at_x, at_y = np.empty(n_obs), np.empty(n_obs)   # where the particle places each detection
     for n in range(N):
+        cos_h, sin_h = math.cos(poses[b, n, 2]), math.sin(poses[b, n, 2])
+        for o in range(n_obs):
+            zr = z[obs[o], 0]
+            at_x[o] = poses[b, n, 0] + zr * (cos_h * cos_zb[o] - sin_h * sin_zb[o])
+            at_y[o] = poses[b, n, 1] + zr * (sin_h * cos_zb[o] + cos_h * sin_zb[o])
         n_near = 0
         for c in range(n_cand):
             m = slots[c]
@@ -662,13 +706,15 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
             q_xy, q_h = drift_covariance(travelled - last_seen[b, n, m], drift)
             ex, ey = means[b, n, m, 0] - poses[b, n, 0], means[b, n, m, 1] - poses[b, n, 1]
             r = math.sqrt(ex * ex + ey * ey)
-            # The range test with an upper bound of S_rr + (H_x Sigma H_x^T)_rr: tr P + sigma_r^2 +
-            # tr Sigma_xy (|H_r| = 1); an entry no detection passes is not opened.
-            bound = loose * (covs[b, n, m, 0, 0] + covs[b, n, m, 1, 1] + pose_spread + q_xy) * (1.0 + 1e-9)
+            # Tests every pair in the gate passes; an entry no detection passes is not opened.
+            bound_rr, bound_bb = gate_bounds(covs[b, n, m, 0, 0] + covs[b, n, m, 1, 1], r, pose_cov, pose_skew,
+                                             q_xy, q_h, R)
             within = False
             for o in range(n_obs):
                 v0 = z[obs[o], 0] - r
-                within = within or v0 * v0 <= bound
+                within = within or (v0 * v0 <= loose * bound_rr * (1.0 + 1e-9) and near_detection(
+                    z[obs[o], 0], r, at_x[o] - means[b, n, m, 0], at_y[o] - means[b, n, m, 1], bound_rr, bound_bb,
+                    loose))
             if not within:
                 continue
             g = geo[n_near]
@@ -686,7 +732,9 @@ def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodd
                 g = geo[k]
                 v0 = zr - g[0]
                 m = slots[near[k]]
-                if v0 * v0 > loose * (g[9] + g[12]):
+                if v0 * v0 > loose * (g[9] + g[12]) or not near_detection(
+                        zr, g[0], at_x[o] - means[b, n, m, 0], at_y[o] - means[b, n, m, 1], g[9] + g[12], g[11] + g[14],
+                        loose):
                     continue
                 if not opened[k]:
                     g[15] = math.atan2(means[b, n, m, 1] - poses[b, n, 1], means[b, n, m, 0] - poses[b, n, 0])
@@ -1247,6 +1295,15 @@ def used_slots(exists, b):
         while m >= used and not exists[b, n, m]:
             m -= 1
         used = max(used, m + 1)
+    return used
+
+
+@njit(cache=True)
+def slots_in_use(exists):
+    """One past the highest map slot any particle of any row holds (0 for empty maps)."""
+    used = 0
+    for b in range(exists.shape[0]):
+        used = max(used, used_slots(exists, b))
     return used
 
 

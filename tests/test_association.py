@@ -6,6 +6,7 @@ import math
 from unittest import mock
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.stats import chi2, multivariate_normal
 
@@ -13,7 +14,7 @@ from fastslam_lite import experiment, kernel
 from fastslam_lite.experiment import ExperimentConfig, run_configuration
 from fastslam_lite.filter import BatchInput, FilterParams, ParticleSet, drift_rates, run_batch
 from fastslam_lite.negative import Counter, Original
-from fastslam_lite.sensor import SensorParams, jacobian_landmark, observe
+from fastslam_lite.sensor import SensorParams, jacobian_landmark, jacobian_pose, observe
 from fastslam_lite.vehicle import VehicleParams, propagate
 
 SENSOR = SensorParams()
@@ -281,3 +282,102 @@ def test_a_landmark_one_particle_associates_is_still_missed_by_another_that_expe
                          np.zeros((3, 3)), ps.last_seen, ps.sighting, 0.0, drift_rates(VehicleParams()))
     assert list(ps.seen[0, :, 0]) == [2, 1] and list(ps.missed[0, :, 0]) == [0, 1]
     assert counts[0, kernel.COUNT_MISSED] == 1 and ps.exists[0, 1].sum() == 2
+
+
+def _random_spd(rng, n, scale):
+    a = rng.normal(size=(n, n)) * scale
+    return a @ a.T + 1e-6 * np.eye(n)
+
+
+def test_the_prefilter_passes_every_pair_in_the_gate_and_stops_most_pairs_beyond_it():
+    # Random particles, entries and detections, some near and most far.  The gate covariance
+    # S' = H P H^T + R + H_x Sigma H_x^T and the innovation are computed here from the textbook
+    # Jacobians; the kernel's bounds must cover S's diagonal, and its cheap tests must pass every
+    # pair with v^T S'^-1 v <= twice the gate (the loosest gate associate_row uses), while stopping
+    # most of the others: the atan2 they save is the point of them.
+    rng = np.random.default_rng(7)
+    d2_max = 2 * FilterParams().gate
+    inside = stopped = outside = 0
+    for _ in range(4000):
+        pose = np.array([*rng.uniform(-50, 50, 2), rng.uniform(-np.pi, np.pi)])
+        r_true, b_true = rng.uniform(0.3, 5.0), rng.uniform(-np.pi / 2, np.pi / 2)
+        mu = pose[:2] + r_true * np.array([np.cos(pose[2] + b_true), np.sin(pose[2] + b_true)])
+        P = _random_spd(rng, 2, rng.choice([0.01, 0.1, 0.5]))
+        pose_cov = _random_spd(rng, 3, rng.choice([0.0, 0.02, 0.2]))
+        q_xy, q_h = rng.choice([0.0, 0.01, 0.5]), rng.choice([0.0, 1e-4, 1e-2])
+        where = mu + rng.normal(size=2) * rng.choice([0.05, 0.3, 1.0, 3.0])
+        z = observe(pose, where) + rng.normal(size=2) * np.sqrt(np.diag(R))
+        H, Hx = jacobian_landmark(pose, mu), jacobian_pose(pose, mu)
+        Sigma = pose_cov + np.diag([q_xy, q_xy, q_h])
+        S = H @ P @ H.T + R + Hx @ Sigma @ Hx.T
+        v = z - observe(pose, mu)
+        v[1] = (v[1] + np.pi) % (2 * np.pi) - np.pi
+        d2 = v @ np.linalg.solve(S, v)
+        r = np.hypot(*(mu - pose[:2]))
+        s_rr, s_bb = kernel.gate_bounds(np.trace(P), r, pose_cov, np.hypot(pose_cov[0, 2], pose_cov[1, 2]),
+                                        q_xy, q_h, R)
+        assert s_rr >= S[0, 0] * (1 - 1e-12) and s_bb >= S[1, 1] * (1 - 1e-12)
+        placed = pose[:2] + z[0] * np.array([np.cos(pose[2] + z[1]), np.sin(pose[2] + z[1])])
+        dx, dy = placed - mu
+        for bound_rr, bound_bb in ((S[0, 0], S[1, 1]), (s_rr, s_bb)):
+            passes = v[0] ** 2 <= d2_max * bound_rr and kernel.near_detection(z[0], r, dx, dy, bound_rr, bound_bb,
+                                                                             d2_max)
+            if d2 <= d2_max:
+                assert passes, (d2, bound_rr, bound_bb)
+                inside += bound_rr == S[0, 0]
+            elif bound_rr == S[0, 0]:
+                outside += 1
+                stopped += not passes
+    assert inside > 1000 and outside > 800, (inside, outside)
+    assert stopped > 0.5 * outside, (stopped, outside)   # 78 % here
+
+
+def test_maps_that_grow_as_they_fill_give_the_numbers_of_maps_allocated_in_full():
+    # Unknown association allocates map slots as its maps fill (ParticleSet.grown); from one slot,
+    # from the default, or from the full three per true landmark plus one per false detection,
+    # every number and every final map is the same.
+    config = ExperimentConfig(environment="3", landmarks=25, miss_rate=0.5, seeds=(0,), particles=20,
+                              variants=("original", "counter", "existence"), association="unknown", clutter_rate=0.5)
+    real = experiment.run_batch
+    runs = {}
+    for capacity in (1, None, 10 ** 6):
+        def with_capacity(*args, **kwargs):
+            runs[capacity] = real(*args, map_capacity=capacity, **kwargs)
+            return runs[capacity]
+        with mock.patch.object(experiment, "run_batch", with_capacity):
+            runs[capacity, "df"] = run_configuration(config)
+    full = runs[10 ** 6].final
+    for capacity in (1, None):
+        pd.testing.assert_frame_equal(runs[capacity, "df"], runs[10 ** 6, "df"])
+        grown = runs[capacity].final
+        M = grown.exists.shape[2]
+        assert M < full.exists.shape[2] and not full.exists[:, :, M:].any()   # it did stop short of the full room
+        for name in ("poses", "logw", "means", "covs", "exists", "seen", "missed", "streak", "logodds", "origin",
+                     "last_seen", "sighting"):
+            a, b = getattr(grown, name), getattr(full, name)
+            if a.shape[:3] == grown.exists.shape:
+                b = b[:, :, :M]
+            np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+def test_a_grown_particle_set_keeps_its_maps_and_adds_empty_slots():
+    rng = np.random.default_rng(3)
+    ps = ParticleSet.start(np.array([1.0, 2.0, 0.3]), 2, 3, 4, existence=True, origin=True)
+    for f in dataclasses.fields(ps):
+        a = getattr(ps, f.name)
+        a[...] = rng.integers(0, 2, a.shape) if a.dtype == bool else rng.integers(-5, 5, a.shape)
+    big = ps.grown(7)
+    empty = ParticleSet.start(np.zeros(3), 2, 3, 7, existence=True, origin=True)
+    np.testing.assert_array_equal(big.poses, ps.poses)
+    np.testing.assert_array_equal(big.logw, ps.logw)
+    for f in dataclasses.fields(ps):
+        if f.name in ("poses", "logw"):
+            continue
+        axis = 1 if f.name in ("anchor", "spread") else 2
+        a, b, e = getattr(ps, f.name), getattr(big, f.name), getattr(empty, f.name)
+        assert b.shape[axis] == 7 and b.dtype == a.dtype
+        np.testing.assert_array_equal(np.take(b, range(4), axis=axis), a, err_msg=f.name)
+        np.testing.assert_array_equal(np.take(b, range(4, 7), axis=axis), np.take(e, range(4, 7), axis=axis),
+                                      err_msg=f.name)
+    with pytest.raises(ValueError, match="n_landmarks"):
+        ps.grown(3)
