@@ -367,8 +367,9 @@ def estimate_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int 
     sighting 24 B.  The slots are the ``n_landmarks`` true landmarks and ``n_false`` false
     detections (known association gives each false detection an id of its own,
     :func:`count_false_detections`), and with unknown association three per true landmark, the
-    most its maps can grow to (:func:`fastslam_lite.filter.run_batch` allocates them as they fill).  The rows are ``n_variants`` (default: the variants)
-    per seed: each association mode is a batch of its own.
+    most its maps can grow to (:func:`fastslam_lite.filter.run_batch` allocates them as they
+    fill).  The rows are ``n_variants`` (default: the variants) per seed: each association mode
+    is a batch of its own.
     """
     rows = len(config.seeds) * (n_variants or len(config.variants))
     unknown = config.association in ("unknown", "both")

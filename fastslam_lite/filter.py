@@ -406,7 +406,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     # may hold duplicates (a loop closed outside the gate duplicates a lap's landmarks), so its
     # maps get room for up to three times the true landmarks, plus one slot per false detection; a
     # fuller map drops new landmarks (``map_overflow``).  That room is allocated as the maps fill:
-    # the arrays start with the true landmarks and the largest scan and grow by half ahead of any
+    # the arrays start with the true landmarks and the largest scan and grow by a quarter ahead of any
     # scan that could fill them, so the kernels only touch memory a map can use.  New entries take
     # the first free slot, so the slots, and every number, do not depend on the allocation.
     scan_size = np.asarray(inp.detected).sum(axis=2).max(axis=1, initial=0)
