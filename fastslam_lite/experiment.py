@@ -791,17 +791,16 @@ def _concat_results(results, rows):
     slots = max(r.final.exists.shape[2] for r in results)
     n = results[0].final.exists.shape[1]
     final = {}
-    # The slot axis of the fields every batch has; the others are (B, N, M, ...) or, where a batch
-    # did not need them, a (1, 1, 1, ...) placeholder (told apart by (B, N), which a batch of one
-    # row of one particle shares with it).
-    always = {"poses": None, "logw": None, "anchor": 1, "spread": 1}
     for f in dataclasses.fields(ParticleSet):
         parts = [np.asarray(getattr(r.final, f.name)) for r in results]
-        placeholder = [f.name not in always and p.shape[:2] != (b, n) for p, b in zip(parts, sizes)]
+        # Every batch has the fields without a (B, N, M, ...) shape; the others are, where a batch
+        # did not need them, a (1, 1, 1, ...) placeholder (told apart by (B, N), which a batch of
+        # one row of one particle shares with it).
+        axis = ParticleSet.slot_axis(f.name)
+        placeholder = [axis == 2 and p.shape[:2] != (b, n) for p, b in zip(parts, sizes)]
         if all(placeholder):
             final[f.name] = parts[0]
             continue
-        axis = always.get(f.name, 2)
         fixed = []
         for p, b, empty in zip(parts, sizes, placeholder):
             if empty:

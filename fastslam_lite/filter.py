@@ -172,6 +172,12 @@ class ParticleSet:
             sighting=np.zeros((B, N, M, 3) if origin else (1, 1, 1, 3)),
         )
 
+    @staticmethod
+    def slot_axis(name):
+        """The map-slot axis of field ``name``: 2 for the (B, N, M, ...) fields, 1 for the row's
+        candidate bound ``anchor``, ``spread`` (B, M, ...), None for ``poses`` and ``logw``."""
+        return {"poses": None, "logw": None, "anchor": 1, "spread": 1}.get(name, 2)
+
     def grown(self, n_landmarks):
         """The same particles with ``n_landmarks`` map slots (no fewer than now), the new ones empty
         as in :meth:`start`."""
@@ -185,7 +191,7 @@ class ParticleSet:
             if old.shape == to.shape:  # no slot axis, or a placeholder
                 to[...] = old
                 continue
-            axis = 1 if f.name in ("anchor", "spread") else 2
+            axis = self.slot_axis(f.name)
             to[(slice(None),) * axis + (slice(0, M),)] = old
         return new
 
