@@ -3,7 +3,7 @@
 * :func:`machine_header`: date, cores, CPU model, RAM, Python and package versions, BLAS variables,
   load average.
 * :func:`write_section`: replace or add one script's section of ``benchmarks/results.md``.
-* :class:`PhaseTimer`: wraps the kernels that :func:`fastslam_lite.filter.run_batch` calls through
+* :class:`PhaseTimer`: wraps the kernels that :func:`fastslam_lite.slam.filter.run_batch` calls through
   the kernel module (``kernel.predict_and_expect``, ...; see :data:`PHASES`) and its noise generator
   ``filter._noise_blocks`` with timers.  ``run_batch`` looks them up as module attributes at call
   time, so the wrappers see every call.  No package file is changed.
@@ -44,11 +44,11 @@ SECTION_ORDER = ("bench_filter", "bench_configuration", "bench_scaling", "bench_
 
 #: Engine -> (module, function) of the filter it runs, swapped into ``experiment.run_batch``.
 ENGINES = {
-    "kernel": ("fastslam_lite.filter", "run_batch"),      # the compiled filter (numba kernels)
-    "numpy": ("fastslam_lite.reference", "run_batch"),    # the vectorised-numpy filter it replaced
+    "kernel": ("fastslam_lite.slam.filter", "run_batch"),      # the compiled filter (numba kernels)
+    "numpy": ("fastslam_lite.slam.oracle", "run_batch"),    # the vectorised-numpy filter it replaced
 }
 
-#: Phase key -> (column header, functions of ``fastslam_lite.kernel`` it times).  These are the
+#: Phase key -> (column header, functions of ``fastslam_lite.slam.kernel`` it times).  These are the
 #: kernels ``run_batch`` calls as ``kernel.NAME``; the kernels they call in turn are bound when numba
 #: compiles them, so their time is inside these.  ``map_quality`` (the best particle's map scores, an
 #: evaluation like the map RMSE in ``estimate``) is new in the filter and timed when it exists; a
@@ -59,7 +59,7 @@ PHASES = {
     "resample": ("resample + map size", ("resample_and_count",)),
     "weights": ("weights + estimate", ("shift_weights", "row_sums", "normalise_weights", "estimate", "map_quality")),
 }
-#: ``run_batch``'s generator of prediction-noise blocks (``fastslam_lite.filter._noise_blocks``):
+#: ``run_batch``'s generator of prediction-noise blocks (``fastslam_lite.slam.filter._noise_blocks``):
 #: its draws are part of "other".
 NOISE = "_noise_blocks"
 #: Phase columns of the tables: the PHASES, then "other" and its two parts.
@@ -77,8 +77,8 @@ all the **ratio** of the numpy filter's time to the compiled filter's, measured 
 run, interleaved case by case.  Across sections, first compare the code hash, the machine-speed
 yardstick and the load average in each header.
 
-Two engines run every case: *compiled* = `fastslam_lite.filter.run_batch`, which drives the numba
-kernels of `fastslam_lite/kernel.py`; *numpy* = `fastslam_lite.reference.run_batch`, the vectorised
+Two engines run every case: *compiled* = `fastslam_lite.slam.filter.run_batch`, which drives the numba
+kernels of `fastslam_lite/slam/kernel.py`; *numpy* = `fastslam_lite.slam.oracle.run_batch`, the vectorised
 numpy filter it replaced (the test oracle), swapped into `experiment.run_batch` in the child process.
 Both give bit-identical tables, which every script checks (*identical*).  *speed-up* = numpy time /
 compiled time.
@@ -150,7 +150,8 @@ def machine_info() -> dict:
     import pandas
     import scipy
 
-    from fastslam_lite import __version__, experiment
+    from fastslam_lite import __version__
+    from fastslam_lite.experiment import records
 
     blas_env = {k: os.environ[k] for k in ("OPENBLAS_CORETYPE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
                                             "MKL_NUM_THREADS") if k in os.environ}
@@ -165,7 +166,7 @@ def machine_info() -> dict:
         "scipy": scipy.__version__,
         "pandas": pandas.__version__,
         "fastslam_lite": __version__,
-        "code_hash": experiment.code_hash(),
+        "code_hash": records.code_hash(),
         "package_files": package_files(),
         "blas_env": blas_env,
         "loadavg": os.getloadavg(),
@@ -174,7 +175,7 @@ def machine_info() -> dict:
 
 
 def package_files() -> dict:
-    """SHA-256 (short) of each source file of the package, the files ``experiment.code_hash`` covers."""
+    """SHA-256 (short) of each source file of the package, the files ``records.code_hash`` covers."""
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest()[:12]
             for p in sorted((ROOT / "fastslam_lite").glob("*.py"))}
 
@@ -321,8 +322,8 @@ class PhaseTimer:
         return timed
 
     def __enter__(self):
-        from fastslam_lite import filter as flt
-        from fastslam_lite import kernel
+        from fastslam_lite.slam import filter as flt
+        from fastslam_lite.slam import kernel
 
         for name in self.names:
             module = flt if name == NOISE else kernel
@@ -364,7 +365,7 @@ def untimed_kernels() -> list[str]:
     vanish silently into the remainder."""
     import inspect
 
-    from fastslam_lite import filter as flt
+    from fastslam_lite.slam import filter as flt
 
     called = set(re.findall(r"\bkernel\.(\w+)\(", inspect.getsource(flt.run_batch)))
     timed = {f for _, funcs in PHASES.values() for f in funcs}
@@ -394,7 +395,7 @@ def split(total: float, timer: PhaseTimer) -> dict:
 
 
 def write_world(path, waypoints, landmarks) -> Path:
-    from fastslam_lite.world import World
+    from fastslam_lite.model.world import World
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -411,7 +412,9 @@ def _digest(df) -> str:
     return hashlib.sha256(pd.util.hash_pandas_object(df.reset_index(drop=True), index=False).values.tobytes()).hexdigest()[:16]
 
 
-def _measure(ex, configs, cpu, timer=None, digests=None) -> dict:
+def _measure(engine, configs, cpu, timer=None, digests=None) -> dict:
+    from fastslam_lite.experiment.run import run_configuration
+
     """One pass of ``run_configuration`` over ``configs``: filter seconds (sum of
     ``df.attrs['seconds']``), its CPU time, the calls' wall time, counts from the records, the phase
     split if ``timer`` is given, and each (variant, seed) table's hash into ``digests`` if given."""
@@ -423,7 +426,7 @@ def _measure(ex, configs, cpu, timer=None, digests=None) -> dict:
             timer.reset()
         for cfg in configs:
             t0 = time.perf_counter()
-            df, result = ex.run_configuration(cfg, return_result=True)
+            df, result = run_configuration(cfg, return_result=True, engine=engine)
             wall += time.perf_counter() - t0
             filt += df.attrs["seconds"]
             steps = int(df["step"].max())
@@ -450,20 +453,20 @@ def _run_case(case: dict) -> dict:
     1-particle run first, default on)."""
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     import importlib
-
-    from fastslam_lite import experiment as ex
-    from fastslam_lite import filter as flt
+    from fastslam_lite.experiment.config import ExperimentConfig, estimate_memory, load_world
+    from fastslam_lite.experiment.run import run_configuration
+    from fastslam_lite.slam import filter as flt
 
     fields = {k: case[k] for k in ("environment", "landmarks", "miss_rate", "seeds", "particles", "variants",
                                    "laps", "map_path") if k in case}
     fields["seeds"] = tuple(fields.get("seeds", (0,)))
     fields["variants"] = tuple(fields["variants"])
-    full = ex.ExperimentConfig(**fields)
+    full = ExperimentConfig(**fields)
     mode = case.get("groups", "batch")
     if mode == "batch":
         configs = [full]
     elif mode == "run":
-        configs = [ex.ExperimentConfig(**{**fields, "variants": (v,), "seeds": (s,)})
+        configs = [ExperimentConfig(**{**fields, "variants": (v,), "seeds": (s,)})
                    for v in full.variants for s in full.seeds]
     else:
         raise ValueError(f"groups: {mode!r}")
@@ -473,9 +476,8 @@ def _run_case(case: dict) -> dict:
     engine = case.get("engine", "kernel")
     module, name = ENGINES[engine]
     run_batch = getattr(importlib.import_module(module), name)
-    world = ex.load_world(full)
-    # run_configuration looks run_batch up in experiment's namespace at call time: the engine goes in
-    # there, timed on process CPU time too (less disturbed than wall time by other processes).
+    world = load_world(full)
+    # The engine is timed on process CPU time too (less disturbed than wall time by other processes).
     cpu = [0.0]
 
     def cpu_timed(*a, **k):
@@ -485,7 +487,6 @@ def _run_case(case: dict) -> dict:
         finally:
             cpu[0] += time.process_time() - c0
 
-    ex.run_batch = cpu_timed
     # Load the compiled kernels from numba's cache (or compile them, if it is stale) before any
     # timing: every child of the compiled engine pays this once, untimed.
     kernel_load_s = flt.warm_up() if engine == "kernel" else None
@@ -494,7 +495,7 @@ def _run_case(case: dict) -> dict:
         # One untimed 1-particle run first: builds the world, simulates and caches the true path and
         # takes numpy's first-call costs, which a process pays once whatever it then runs.
         t0 = time.perf_counter()
-        ex.run_configuration(ex.ExperimentConfig(**{**fields, "particles": 1, "seeds": fields["seeds"][:1],
+        run_configuration(ExperimentConfig(**{**fields, "particles": 1, "seeds": fields["seeds"][:1],
                                                     "variants": fields["variants"][:1]}))
         warmup_s = time.perf_counter() - t0
     import_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -502,15 +503,15 @@ def _run_case(case: dict) -> dict:
     digests = {}
     for rep in range(int(case.get("repeats", 1))):
         want = digests if case.get("digest") and rep == 0 else None
-        measured = _measure(ex, configs, cpu, PhaseTimer() if phases == "measured" else None, want)
+        measured = _measure(cpu_timed, configs, cpu, PhaseTimer() if phases == "measured" else None, want)
         if phases == "separate":
-            timed = _measure(ex, configs, cpu, PhaseTimer())
+            timed = _measure(cpu_timed, configs, cpu, PhaseTimer())
             measured["phases"], measured["split_total_s"] = timed["phases"], timed["filter_s"]
         elif phases == "measured":
             measured["split_total_s"] = measured["filter_s"]
         repeats.append(measured)
     return {"case": case, "repeats": repeats, "n_landmarks": world.n_landmarks,
-            "estimate_bytes": ex.estimate_memory(full, world.n_landmarks),
+            "estimate_bytes": estimate_memory(full, world.n_landmarks),
             "rss_start_kib": base_rss, "rss_before_run_kib": import_rss,
             "rss_peak_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, "digests": digests,
             "warmups": [warmup_s], "kernel_loads": [kernel_load_s]}
@@ -641,7 +642,7 @@ def _startup() -> dict:
     """Child side of :func:`startup_times`: import the filter (numba and the kernel module) and make
     its first call, ``filter.warm_up()``, which compiles the kernels or loads them from the cache."""
     t0, c0 = time.perf_counter(), time.process_time()
-    from fastslam_lite import filter as flt
+    from fastslam_lite.slam import filter as flt
 
     t1, c1 = time.perf_counter(), time.process_time()
     flt.warm_up()

@@ -21,8 +21,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import _common as C  # noqa: E402
 
-from fastslam_lite.experiment import ExperimentConfig, run_configuration  # noqa: E402
-from fastslam_lite.filter import warm_up  # noqa: E402
+from fastslam_lite.experiment.config import ExperimentConfig  # noqa: E402
+from fastslam_lite.experiment.run import run_configuration
+from fastslam_lite.slam.filter import warm_up  # noqa: E402
 
 METHODS = ("original", "counter", "ellipse", "existence")
 TARGET_RATIO = 2.0

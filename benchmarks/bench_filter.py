@@ -135,7 +135,7 @@ def main(argv=None) -> int:
         f"- Compiled µs per particle-step, 25 / 75 landmarks: N = 100: {small['us_per_pstep']:.3f} / "
         f"{by[(100, 75)]['us_per_pstep']:.3f}; N = 1,000: {us1k:.3f} / {by[(1_000, 75)]['us_per_pstep']:.3f}; "
         f"N = 10,000: - / {big['us_per_pstep']:.3f}.\n",
-        f"- **Start-up** (a private `NUMBA_CACHE_DIR`): with an empty cache, `import fastslam_lite.filter` takes "
+        f"- **Start-up** (a private `NUMBA_CACHE_DIR`): with an empty cache, `import fastslam_lite.slam.filter` takes "
         f"{cold['import_s']:.2f} s and the first call (`filter.warm_up()`, which compiles every kernel) "
         f"{cold['first_call_s']:.1f} s wall, {cold['first_call_cpu_s']:.1f} s CPU; the whole process "
         f"{cold['process_s']:.1f} s.  With the cache warm (median of {len(startup['warm_all'])} fresh processes): "

@@ -45,7 +45,7 @@ PHASE_KEYS = [k for k, _ in C.PHASE_COLUMNS[:5]]
 
 def along_path_landmarks(world, extra: int, seed: int = 0) -> np.ndarray:
     """``extra`` landmarks 1-4 m either side of lap 2 of the world's true path, uniform in arc length."""
-    from fastslam_lite.vehicle import simulate_truth
+    from fastslam_lite.model.vehicle import simulate_truth
 
     truth = simulate_truth(world, laps=3)
     ref = truth.poses[truth.lap == 2, :2]
@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     info = C.machine_info()
 
-    from fastslam_lite.environments import make_world
+    from fastslam_lite.model.environments import make_world
 
     base_world = make_world(ENVIRONMENT, 25)
     tmp = Path(tempfile.mkdtemp(prefix="fastslam-bench-maps-"))

@@ -85,12 +85,12 @@ def notebook_rows(root: Path, name: str) -> list[dict]:
     """Per configuration: papermill duration, cell durations, filter seconds and the overhead."""
     import nbformat
 
-    from fastslam_lite import experiment
+    from fastslam_lite.experiment import records
 
     rows = []
     for pq in sorted((root / "data" / "runs" / name).glob("*.parquet")):
         nb_path = root / "reports" / name / "runs" / f"{pq.stem}.ipynb"
-        meta = experiment.read_metadata(pq)
+        meta = records.read_metadata(pq)
         row = {"config": pq.stem, "filter_s": meta.get("seconds")}
         if nb_path.is_file():
             nb = nbformat.read(nb_path, as_version=4)

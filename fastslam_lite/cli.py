@@ -2,7 +2,7 @@
 ``status`` (a run set) and ``tum`` (trajectories for evo).
 
 The ``sweep`` flags of the grid (``--environments``, ...) and of optional reports (``--sensitivity``)
-are those of the registered studies (:data:`fastslam_lite.studies.STUDIES`).
+are those of the registered studies (:data:`fastslam_lite.study.studies.STUDIES`).
 
 Bad input is refused before any work with exit status 2 and a message that names the parameter;
 an unknown flag shows the usage of its sub-command.  Ctrl-C ends a command with exit status 130
@@ -19,13 +19,16 @@ import re
 import sys
 from pathlib import Path
 
-from .executors import SCHEDULER_ENV
-from .experiment import ALL_VARIANTS, MISS_MODELS, ConfigError, ExperimentConfig
-from .notebooks import parse_assignments
-from .runsets import STATES, load_plan, make_plan, run_set_names, status
-from .studies import STUDIES, THESIS, get_study, value_text
-from .sweep import run_sweep
-from .world import MapFormatError
+from fastslam_lite.study.executors import SCHEDULER_ENV
+from fastslam_lite.experiment.config import ALL_VARIANTS, MISS_MODELS, ExperimentConfig
+from fastslam_lite.errors import ConfigError
+from fastslam_lite.study.notebooks import parse_assignments
+from fastslam_lite.study.runsets import STATES, load_plan, make_plan, run_set_names, status
+from fastslam_lite.study.studies import STUDIES, get_study
+from fastslam_lite.study.thesis import THESIS
+from fastslam_lite.study.spec import value_text
+from fastslam_lite.study.sweep import run_sweep
+from fastslam_lite.errors import MapFormatError
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -98,8 +101,10 @@ def _add_run(sub):
 
 
 def _cmd_run(args) -> int:
-    from .experiment import check_writable, load_world, run_configuration, write_parquet
-    from .metrics import headline
+    from fastslam_lite.experiment.records import check_writable, write_parquet
+    from fastslam_lite.experiment.config import load_world
+    from fastslam_lite.experiment.run import run_configuration
+    from fastslam_lite.analysis.metrics import headline
 
     if args.seeds < 1:
         raise ConfigError(f"seeds: must be >= 1, got {args.seeds}")
@@ -150,8 +155,8 @@ def _add_tum(sub):
 
 
 def _cmd_tum(args) -> int:
-    from .experiment import read_run
-    from .export import write_tum
+    from fastslam_lite.experiment.records import read_run
+    from fastslam_lite.analysis.export import write_tum
 
     if not Path(args.run).is_file():
         raise ConfigError(f"run: no such file: {args.run!r}")

@@ -1,0 +1,102 @@
+"""TODO docstring (from results)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+import pandas as pd
+from fastslam_lite.experiment import records
+from fastslam_lite.analysis import metrics
+
+
+class RunSetError(ValueError):
+    """A run set that cannot be analysed as it is: corrupt files, duplicates, or mixed versions."""
+
+
+@dataclass
+class RunSet:
+    """The run files of a set: ``files`` (one row per file, with its provenance) and ``headline``
+    (:func:`fastslam_lite.analysis.metrics.headline` of every file, concatenated)."""
+
+    directory: Path
+    files: pd.DataFrame
+    headline: pd.DataFrame
+
+
+def _signature(meta: dict) -> dict:
+    """What must agree between the files of one analysis: the settings (the configuration without
+    its grid coordinates) and the code version.  ``meta`` was read from JSON, so its values compare
+    as stored."""
+    config = {k: v for k, v in (meta.get("config") or {}).items() if k not in ("environment", "landmarks", "miss_rate", "scenario")}
+    return {**config, "code_hash": meta.get("code_hash")}
+
+
+def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
+    """Read every parquet file of a run set, refusing what would make the analysis wrong.
+
+    Refused (:class:`RunSetError`, naming the files): a file that cannot be read (corrupt,
+    truncated, not a run file), two files holding the same run, and files made with different
+    settings or code versions, unless ``allow_mixed``.
+    """
+    directory = Path(directory)
+    paths = sorted(directory.glob("*.parquet"))
+    if not paths:
+        raise RunSetError(f"{directory}: no run files (*.parquet); run `fastslam-lite sweep --name "
+                          f"{directory.name}` first")
+    metas, frames, bad = {}, {}, []
+    for p in paths:
+        try:
+            metas[p] = records.read_metadata(p)
+            frames[p] = pd.read_parquet(p)
+        except Exception as e:  # noqa: BLE001 - every unreadable file is named, none dropped
+            bad.append(f"{p.name} ({type(e).__name__}: {e})")
+    if bad:
+        raise RunSetError(f"{directory}: {len(bad)} run file(s) cannot be read: {'; '.join(bad)}. Delete them "
+                          "and rerun the sweep, which recomputes what is missing")
+    groups = {}
+    for p in paths:
+        groups.setdefault(json.dumps(_signature(metas[p]), sort_keys=True), []).append(p)
+    if len(groups) > 1 and not allow_mixed:
+        ordered = sorted(groups.values(), key=len, reverse=True)
+        ref = _signature(metas[ordered[0][0]])
+        parts = []
+        for files in ordered[1:]:
+            sig = _signature(metas[files[0]])
+            diff = ", ".join(f"{k} = {sig.get(k)!r} (vs {ref.get(k)!r})" for k in sorted(set(sig) | set(ref))
+                             if sig.get(k) != ref.get(k))
+            parts.append(f"{', '.join(f.name for f in files)}: {diff}")
+        raise RunSetError(f"{directory}: the run files were made with different parameters or code versions; "
+                          f"differing from {ordered[0][0].name} and {len(ordered[0]) - 1} other(s): "
+                          f"{'; '.join(parts)}. Recompute them (rerun the sweep) or pass allow_mixed=True "
+                          "(--allow-mixed) to analyse them together")
+    heads = {p: metrics.headline(frames[p]) for p in paths}
+    keys = list(metrics.RUN_KEYS)
+    # A set of changing worlds (the dynamic study) repeats the thesis's keys once per scenario: the
+    # scenario becomes one of the keys (a thesis set, all static, keeps its columns as they were).
+    scenarios = {p: (metas[p]["config"] or {}).get("scenario", "static") for p in paths}
+    if set(scenarios.values()) != {"static"}:
+        heads = {p: h.assign(scenario=scenarios[p]) for p, h in heads.items()}
+        keys.append("scenario")
+    headline = pd.concat(heads.values(), ignore_index=True)
+    owner = pd.concat([pd.Series(p.name, index=pd.MultiIndex.from_frame(h[keys])) for p, h in heads.items()])
+    dup = owner.index.duplicated(keep=False)
+    if dup.any():
+        names = sorted(set(owner[dup]))
+        raise RunSetError(f"{directory}: the files {', '.join(names)} hold the same runs, e.g. "
+                          f"{owner.index[dup][0]}; keep one of each")
+    files = pd.DataFrame([{
+        "file": p.name,
+        "environment": metas[p]["config"].get("environment"),
+        "landmarks": metas[p]["config"].get("landmarks"),
+        "miss_rate": metas[p]["config"].get("miss_rate"),
+        **({"scenario": scenarios[p]} if "scenario" in keys else {}),
+        "seeds": len(metas[p]["config"].get("seeds", ())),
+        "particles": metas[p]["config"].get("particles"),
+        "rows": len(frames[p]),
+        "code_hash": metas[p].get("code_hash"),
+        "git_commit": (metas[p].get("git_commit") or "")[:10],
+        "git_dirty": metas[p].get("git_dirty"),
+    } for p in paths])
+    return RunSet(directory, files, headline)
+

@@ -1,0 +1,185 @@
+"""TODO docstring (from kernel)."""
+
+from __future__ import annotations
+
+import math
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def assignment_cost(cost):
+    """Minimum total cost of assigning every row of ``cost`` (r, s), r <= s, to a distinct column,
+    and the column of each row: the Hungarian method with potentials (shortest augmenting paths,
+    O(r^2 s)); for the small blocks of :func:`map_quality`."""
+    n, m = cost.shape
+    u = np.zeros(n + 1)
+    v = np.zeros(m + 1)
+    p = np.zeros(m + 1, dtype=np.int64)     # p[j]: row (1-based) assigned to column j, 0 none
+    way = np.zeros(m + 1, dtype=np.int64)
+    for i in range(1, n + 1):
+        p[0] = i
+        j0 = 0
+        minv = np.full(m + 1, np.inf)
+        used = np.zeros(m + 1, dtype=np.bool_)
+        while True:
+            used[j0] = True
+            i0, delta, j1 = p[j0], np.inf, 0
+            for j in range(1, m + 1):
+                if not used[j]:
+                    cur = cost[i0 - 1, j - 1] - u[i0] - v[j]
+                    if cur < minv[j]:
+                        minv[j], way[j] = cur, j0
+                    if minv[j] < delta:
+                        delta, j1 = minv[j], j
+            for j in range(m + 1):
+                if used[j]:
+                    u[p[j]] += delta
+                    v[j] -= delta
+                else:
+                    minv[j] -= delta
+            j0 = j1
+            if p[j0] == 0:
+                break
+        while True:
+            j1 = way[j0]
+            p[j0] = p[j1]
+            j0 = j1
+            if j0 == 0:
+                break
+    col = np.full(n, -1, dtype=np.int64)
+    total = 0.0
+    for j in range(1, m + 1):
+        if p[j] > 0:
+            col[p[j] - 1] = j - 1
+            total += cost[p[j] - 1, j - 1]
+    return total, col
+
+
+@njit(cache=True)
+def _root(parent, x):
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@njit(cache=True)
+def gospa_parts(points, truth, order, cutoff):
+    """GOSPA's parts for estimated ``points`` (K, 2) against ``truth`` (M, 2), alpha = 2, order 2:
+    ``(sum of d^2 over the assigned pairs, false, missed)`` (:func:`fastslam_lite.analysis.metrics.gospa`).
+
+    Only pairs closer than c can lower the cost below leaving both unassigned, so the problem splits
+    into the connected components of the "closer than c" graph: a lone pair is assigned at once, a
+    larger component by :func:`assignment_cost` on ``min(d, c)^2``.  ``order`` sorts the true
+    landmarks by x, so that each point meets only those within c in x.
+    """
+    K, T = points.shape[0], truth.shape[0]
+    xs = np.empty(T)
+    for t in range(T):
+        xs[t] = truth[order[t], 0]
+    # Edges (point, landmark, distance) closer than c.
+    cap = 4 * K + 4
+    e_i = np.empty(cap, dtype=np.int64)
+    e_j = np.empty(cap, dtype=np.int64)
+    e_d = np.empty(cap)
+    n_edges = 0
+    deg_i = np.zeros(K, dtype=np.int64)
+    deg_j = np.zeros(T, dtype=np.int64)
+    for i in range(K):
+        t = np.searchsorted(xs, points[i, 0] - cutoff)
+        while t < T and xs[t] < points[i, 0] + cutoff:
+            j = order[t]
+            ex, ey = points[i, 0] - truth[j, 0], points[i, 1] - truth[j, 1]
+            d = math.sqrt(ex * ex + ey * ey)
+            if d < cutoff:
+                if n_edges == cap:
+                    cap *= 2
+                    e_i, e_j, e_d = _grow(e_i, cap), _grow(e_j, cap), _grow(e_d, cap)
+                e_i[n_edges], e_j[n_edges], e_d[n_edges] = i, j, d
+                deg_i[i] += 1
+                deg_j[j] += 1
+                n_edges += 1
+            t += 1
+    loc, pairs = 0.0, 0
+    parent = np.arange(K + T)
+    crowded = False
+    for e in range(n_edges):
+        if deg_i[e_i[e]] == 1 and deg_j[e_j[e]] == 1:  # a lone pair
+            loc += e_d[e] * e_d[e]
+            pairs += 1
+        else:
+            crowded = True
+            ri, rj = _root(parent, e_i[e]), _root(parent, K + e_j[e])
+            if ri != rj:
+                parent[ri] = rj
+    if crowded:
+        root = np.full(K + T, -1, dtype=np.int64)
+        for e in range(n_edges):
+            if not (deg_i[e_i[e]] == 1 and deg_j[e_j[e]] == 1):
+                root[e_i[e]] = _root(parent, e_i[e])
+                root[K + e_j[e]] = _root(parent, K + e_j[e])
+        for r in range(K + T):
+            if root[r] != r:
+                continue
+            rows = np.array([i for i in range(K) if root[i] == r], dtype=np.int64)
+            cols = np.array([j for j in range(T) if root[K + j] == r], dtype=np.int64)
+            dist = np.full((len(rows), len(cols)), cutoff)
+            for e in range(n_edges):
+                if root[e_i[e]] == r:
+                    dist[np.searchsorted(rows, e_i[e]), np.searchsorted(cols, e_j[e])] = e_d[e]
+            cost = dist * dist if len(rows) <= len(cols) else (dist * dist).T.copy()
+            _, col = assignment_cost(cost)
+            for a in range(cost.shape[0]):
+                d = dist[a, col[a]] if len(rows) <= len(cols) else dist[col[a], a]
+                if d < cutoff:
+                    loc += d * d
+                    pairs += 1
+    return loc, K - pairs, T - pairs
+
+
+@njit(cache=True)
+def _grow(a, size):
+    out = np.empty(size, dtype=a.dtype)
+    out[:len(a)] = a
+    return out
+
+
+@njit(cache=True)
+def map_quality(means, exists, origin, unknown, best, alive, truth, truth_order, has_truth, cutoff, spurious, missing,
+                parts, seen_ids):
+    """Map quality of each row's best particle, for evaluation only.
+
+    ``spurious``: entries created by a false detection, entries of a landmark that no longer
+    exists (``alive`` (n_true,) bool: False once it vanished), plus duplicates (an entry of a
+    landmark that the map holds already); ``missing``: existing landmarks without an entry.  An
+    entry's landmark is its id under known association and its ``origin`` under unknown
+    association.  ``parts[b]``: :func:`gospa_parts` of the map against ``truth``, the existing
+    landmarks (NaN without them; ``truth_order`` sorts them by x).  ``seen_ids`` is (n_true,) int
+    scratch.
+    """
+    B, N, M = exists.shape
+    n_true = alive.shape[0]
+    points = np.empty((M, 2))
+    for b in range(B):
+        k = best[b]
+        seen_ids[:] = 0
+        spur = 0
+        n_entries = 0
+        for m in range(M):
+            if not exists[b, k, m]:
+                continue
+            points[n_entries, 0], points[n_entries, 1] = means[b, k, m, 0], means[b, k, m, 1]
+            n_entries += 1
+            o = origin[b, k, m] if unknown[b] else (m if m < n_true else -1)
+            if o < 0 or seen_ids[o] or not alive[o]:
+                spur += 1
+            else:
+                seen_ids[o] = 1
+        spurious[b] = spur
+        missing[b] = np.sum(alive) - np.sum(seen_ids[:len(alive)])
+        if has_truth:
+            parts[b, 0], parts[b, 1], parts[b, 2] = gospa_parts(points[:n_entries], truth, truth_order, cutoff)
+        else:
+            parts[b, 0], parts[b, 1], parts[b, 2] = np.nan, np.nan, np.nan
+

@@ -1,0 +1,115 @@
+"""Sensitivity and ablation: how the methods' results move with their parameters.
+
+Each environment is one batch: ``original`` and every parameter value of the counter and the
+ellipse method (and the ablations of method 2) run side by side on common random numbers, so a
+value's normalised error is paired with the same seed's ``original``.
+
+The documented ranges (defaults below):
+
+- counter threshold on seen / missed: 0.25 ... 4 (the thesis: 1, prune when missed more than seen);
+- ellipse threshold on P[0,0] P[1,1] (m^4): 1e-3 ... 10 (the thesis: 0.5); a fresh landmark's
+  product is about 1e-4 and shrinks with updates, each miss multiplies it by factor^2;
+- ellipse inflation factor per miss: 1.25 ... 4 (the thesis: 2), at the thesis threshold;
+- ablations: inflation without pruning (threshold inf) and pruning without inflation (the bound
+  applied to the covariance the method would have after its consecutive misses, the filter's own
+  covariance left alone; :class:`fastslam_lite.slam.policies.Ellipse`).
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor
+
+import pandas as pd
+
+from fastslam_lite.model.environments import ENVIRONMENTS
+from fastslam_lite.experiment.config import MISS_MODELS, ExperimentConfig, policy_for
+from fastslam_lite.experiment.run import run_configuration
+from fastslam_lite.analysis.metrics import headline
+from fastslam_lite.slam.policies import Counter, Ellipse, Original
+from fastslam_lite.analysis.inference import normalise
+
+COUNTER_THRESHOLDS = (0.25, 0.5, 1.0, 2.0, 4.0)
+ELLIPSE_THRESHOLDS = (1e-3, 1e-2, 0.1, 0.5, 2.0, 10.0)
+ELLIPSE_FACTORS = (1.25, 1.5, 2.0, 3.0, 4.0)
+
+
+def policy_grid(counter_thresholds=COUNTER_THRESHOLDS, ellipse_thresholds=ELLIPSE_THRESHOLDS,
+                ellipse_factors=ELLIPSE_FACTORS, ellipse_factor=2.0, ellipse_threshold=0.5):
+    """The variants of one sensitivity batch.
+
+    Returns
+    -------
+    list of (label, policy, inject_misses, parameter, value)
+        ``parameter`` is ``'reference'``, ``'counter_threshold'``, ``'ellipse_threshold'``,
+        ``'ellipse_factor'`` or ``'ablation'``.
+    """
+    grid = [("original", Original(), True, "reference", math.nan)]
+    grid += [(f"counter t={t:g}", Counter(t), True, "counter_threshold", t) for t in counter_thresholds]
+    grid += [(f"ellipse t={t:g}", Ellipse(ellipse_factor, t), True, "ellipse_threshold", t)
+             for t in ellipse_thresholds]
+    grid += [(f"ellipse f={f:g}", Ellipse(f, ellipse_threshold), True, "ellipse_factor", f) for f in ellipse_factors]
+    grid += [("ellipse-inflate-only", Ellipse(ellipse_factor, math.inf), True, "ablation", 0.0),
+             ("ellipse-prune-only", Ellipse(ellipse_factor, ellipse_threshold, inflate=False), True, "ablation", 1.0)]
+    return grid
+
+
+def _run_one(args):
+    config, grid = args
+    df = run_configuration(config, policies=[g[:3] for g in grid])
+    h = headline(df)
+    meta = pd.DataFrame([{"variant": g[0], "parameter": g[3], "value": g[4]} for g in grid])
+    return h.merge(meta, on="variant", how="left")
+
+
+def _map(jobs, workers):
+    if workers <= 1:
+        return [_run_one(j) for j in jobs]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(_run_one, jobs))
+
+
+def parameter_sweep(environments=ENVIRONMENTS, landmarks=50, miss_rate=0.25, seeds=(0, 1, 2), particles=100,
+                    miss_model="per-pass", workers=1, **grid_kwargs) -> pd.DataFrame:
+    """Headline metrics of every grid variant (:func:`policy_grid`) in each environment.
+
+    Returns
+    -------
+    DataFrame
+        :func:`fastslam_lite.analysis.metrics.headline` rows plus ``parameter``, ``value`` and ``normalised``
+        (last-lap error over the same seed's ``original``).  Independent of ``workers``.
+    """
+    grid = policy_grid(**grid_kwargs)
+    jobs = [(ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=miss_rate, seeds=tuple(seeds),
+                              particles=particles, miss_model=miss_model), grid) for e in environments]
+    return normalise(pd.concat(_map(jobs, workers), ignore_index=True), reference="original")
+
+
+def miss_model_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0.1, 0.25, 0.5), seeds=(0, 1, 2),
+                          particles=100, workers=1) -> pd.DataFrame:
+    """The four study variants under both miss models; headline rows with ``miss_model`` and ``normalised``."""
+    jobs = []
+    for model in MISS_MODELS:
+        for e in environments:
+            for p in miss_rates:
+                cfg = ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=p, seeds=tuple(seeds),
+                                       particles=particles, miss_model=model)
+                jobs.append((cfg, [(v, *policy_for(v, cfg), "variant", math.nan) for v in cfg.variants]))
+    parts = [normalise(part, reference="original").assign(miss_model=cfg.miss_model) for part, (cfg, _) in zip(_map(jobs, workers), jobs)]
+    return pd.concat(parts, ignore_index=True)
+
+
+def summarise(grid: pd.DataFrame) -> pd.DataFrame:
+    """One row per grid variant: median normalised error, the share of runs worse than ``original``,
+    mean final map size and prunes per run."""
+    g = grid.groupby(["parameter", "value", "variant"], dropna=False, sort=True)
+    out = pd.DataFrame({
+        "runs": g["normalised"].size(),
+        "median_normalised": g["normalised"].median(),
+        "share_worse": g["normalised"].apply(lambda r: float((r > 1).mean())),
+        "map_size": g["map_size"].mean(),
+        "pruned": g["pruned"].mean(),
+    }).reset_index()
+    order = {"reference": 0, "counter_threshold": 1, "ellipse_threshold": 2, "ellipse_factor": 3, "ablation": 4}
+    return out.sort_values(["parameter", "value"], key=lambda c: c.map(order) if c.name == "parameter" else c,
+                           ignore_index=True)

@@ -1,0 +1,213 @@
+"""HTML pages: offline (nothing from the network, every image inline), a reader's page without code
+beside the page with code, linked both ways, and a run set's index that links every page.
+
+The page tests render a small notebook whose outputs are built here (a PNG, a table, a markdown
+image from a file); the end-to-end test runs a tiny sweep with its reports and checks every page
+it writes.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+from html.parser import HTMLParser
+from pathlib import Path
+from urllib.parse import unquote, urlparse
+
+import nbformat
+import pytest
+
+from fastslam_lite.study import pages
+from fastslam_lite.study import runsets
+from fastslam_lite.study import sweep
+
+KERNELSPEC = {"name": "python3", "display_name": "Python 3", "language": "python"}
+# A 1x1 PNG.
+PNG = base64.b64encode(bytes.fromhex(
+    "89504e470d0a1a0a0000000d4948445200000001000000010806000000"
+    "1f15c4890000000d49444154789c6360f8cf00000301010018dd8db00000000049454e44ae426082")).decode()
+
+
+class _Page(HTMLParser):
+    """Every external resource, image source, link and code input of a page."""
+
+    def __init__(self):
+        super().__init__()
+        self.scripts, self.stylesheets, self.images, self.links, self.styles = [], [], [], [], []
+        self.inputs = 0
+        self._in_style = False
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "script" and a.get("src") is not None:
+            self.scripts.append(a["src"])
+        if tag == "link" and "stylesheet" in (a.get("rel") or ""):
+            self.stylesheets.append(a.get("href"))
+        if tag in ("img", "source", "iframe", "embed"):
+            self.images.append(a.get("src") or a.get("srcset") or "")
+        if tag == "a" and a.get("href"):
+            self.links.append(a["href"])
+        if tag == "div" and "jp-InputArea-editor" in (a.get("class") or "").split():
+            self.inputs += 1
+        self._in_style = tag == "style"
+
+    def handle_endtag(self, tag):
+        self._in_style = False
+
+    def handle_data(self, data):
+        if self._in_style:
+            self.styles.append(data)
+
+
+def parse(path) -> _Page:
+    page = _Page()
+    page.feed(Path(path).read_text(encoding="utf-8"))
+    return page
+
+
+def offline_problems(path) -> list:
+    """What a page would fetch from elsewhere: scripts and stylesheets with a source, images that
+    are not data URIs, and CSS ``@import`` or ``url()`` of another file."""
+    page = parse(path)
+    problems = [f"script {s}" for s in page.scripts] + [f"stylesheet {s}" for s in page.stylesheets]
+    problems += [f"image {s[:60]}" for s in page.images if not s.startswith("data:")]
+    for css in page.styles:
+        if "@import" in css:
+            problems.append("CSS @import")
+        for part in css.split("url(")[1:]:
+            target = part.split(")", 1)[0].strip("'\" ")
+            if not target.startswith(("data:", "#")):
+                problems.append(f"CSS url({target[:60]})")
+    return problems
+
+
+def _notebook(folder: Path) -> Path:
+    """An 'executed' notebook: parameters, injected parameters, a PNG, a table, a silent cell, a
+    markdown image read from a file beside it."""
+    (folder / "dot.png").write_bytes(base64.b64decode(PNG))
+    nb = nbformat.v4.new_notebook(metadata={"kernelspec": KERNELSPEC})
+    png = nbformat.v4.new_output("display_data", data={"image/png": PNG, "text/plain": "<Figure>"})
+    table = nbformat.v4.new_output("execute_result", data={"text/html": "<table><tr><td>42.5</td></tr></table>",
+                                                           "text/plain": "42.5"}, execution_count=4)
+    nb.cells = [
+        nbformat.v4.new_markdown_cell("# A page\n\nThe narrative. ![a dot](dot.png)"),
+        nbformat.v4.new_code_cell("secret_default = 1  # a default", metadata={"tags": ["parameters"]}),
+        nbformat.v4.new_code_cell('# Parameters\nsecret_default = 2\n', metadata={"tags": ["injected-parameters"]}),
+        nbformat.v4.new_code_cell("import_only = True", execution_count=2),
+        nbformat.v4.new_code_cell("draw_the_figure()", execution_count=3, outputs=[png]),
+        nbformat.v4.new_code_cell("show_the_table()", execution_count=4, outputs=[table]),
+    ]
+    path = folder / "page.ipynb"
+    nbformat.write(nb, path)
+    return path
+
+
+def test_reader_and_code_pages_are_offline_and_linked(tmp_path):
+    nb = _notebook(tmp_path)
+    index = tmp_path / "index.html"
+    written = pages.render_html([nb], index=index)
+    reader, code = tmp_path / "page.html", tmp_path / "page-code.html"
+    assert written == [reader, code]
+    for path in (reader, code):
+        assert offline_problems(path) == [], path.name
+        page = parse(path)
+        # The output PNG and the markdown's image, both inline.
+        assert len(page.images) == 2 and all(s.startswith("data:image/png;base64,") for s in page.images)
+        assert os.path.relpath(index, tmp_path) in page.links
+    text = reader.read_text()
+    assert parse(reader).inputs == 0 and "draw_the_figure" not in text and "secret_default" not in text
+    assert "42.5" in text and "The narrative." in text
+    assert "page-code.html" in parse(reader).links and "page.html" in parse(code).links
+    code_text = code.read_text()
+    assert parse(code).inputs >= 4 and "draw_the_figure" in code_text and "secret_default" in code_text
+    # Current pages are not rendered again; a newer notebook is.
+    assert pages.render_html([nb], index=index) == []
+    os.utime(nb, (reader.stat().st_mtime + 10,) * 2)
+    assert pages.render_html([nb], index=index) == [reader, code]
+
+
+def test_the_offline_check_catches_nbconverts_stock_page(tmp_path):
+    """The check can fail: nbconvert's own lab page loads require.js and MathJax from a CDN."""
+    from nbconvert import HTMLExporter
+
+    body, _ = HTMLExporter().from_filename(str(_notebook(tmp_path)))
+    (tmp_path / "stock.html").write_text(body)
+    problems = offline_problems(tmp_path / "stock.html")
+    assert any("require" in p for p in problems) and any("mathjax" in p.lower() for p in problems)
+    (tmp_path / "img.html").write_text('<img src="https://example.org/a.png"><style>@import "x.css";</style>')
+    assert len(offline_problems(tmp_path / "img.html")) == 2
+
+
+# --------------------------------------------------------------------------- a sweep's pages
+
+
+NAME = "pages"
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pages")
+    plan = runsets.make_plan(name=NAME, root=root, seeds=2, particles=6, overrides={"laps": 2},
+                             grid={"environments": ["1", "2"], "landmarks": [25], "miss_rates": [0.5]})
+    summary = sweep.run_sweep(plan, workers=2, progress=False, log=lambda *a: None)
+    assert summary.exit_code == 0, summary.failed
+    return root, plan, summary
+
+
+def test_every_page_of_a_sweep_is_offline_with_its_images_inline(swept):
+    root, plan, _ = swept
+    htmls = sorted((root / "reports" / NAME).rglob("*.html"))
+    expected = {f"{stem}{suffix}.html" for stem in ("summary", "environments", "e1-l25-p0.5", "e2-l25-p0.5")
+                for suffix in ("", "-code")} | {"index.html"}
+    assert {p.name for p in htmls} == expected
+    for path in htmls:
+        assert offline_problems(path) == [], path
+    # Figure 4 and the forest plot are on the summary page, inline.
+    assert sum(s.startswith("data:image/png;base64,") for s in parse(plan.reports_dir / "summary.html").images) == 2
+
+
+def test_reader_pages_first_code_pages_beside_them(swept):
+    root, plan, _ = swept
+    rep = plan.reports_dir
+    for stem in ("summary", "environments", "runs/e1-l25-p0.5"):
+        reader, code = rep / f"{stem}.html", rep / f"{stem}-code.html"
+        assert parse(reader).inputs == 0 and parse(code).inputs > 0, stem
+        assert Path(stem).name + "-code.html" in parse(reader).links
+        assert Path(stem).name + ".html" in parse(code).links
+        assert os.path.relpath(rep / "index.html", reader.parent) in parse(reader).links
+    # The summary opens with its narrative and figure 4; the provenance table comes last.
+    text = (rep / "summary.html").read_text()
+    assert text.index("Figure 4") < text.index("Table 1") < text.index('<h2 id="Provenance"')
+    assert text.rindex("<h2") == text.index('<h2 id="Provenance"')
+
+
+def test_no_page_shows_a_temporary_or_absolute_path(swept):
+    root, plan, _ = swept
+    for path in plan.reports_dir.rglob("*.html"):
+        text = path.read_text()
+        assert "/fastslam-lite-" not in text, path  # a worker's temporary folder
+        assert str(root) not in text, path
+    for path in plan.reports_dir.rglob("*.ipynb"):  # (papermill's metadata keeps its own paths)
+        cells = json.dumps(nbformat.read(path, as_version=4).cells)
+        assert "/fastslam-lite-" not in cells and str(root) not in cells, path
+    # The configuration notebook names the run file where the sweep stored it.
+    nb = nbformat.read(plan.executed(plan.configurations[0]), as_version=4)
+    injected = next(c for c in nb.cells if "injected-parameters" in c.metadata.get("tags", []))
+    assert 'out = "data/runs/pages/e1-l25-p0.5.parquet"  # as stored by the sweep' in injected.source
+    # The report notebooks get folders relative to the root, where their kernel runs.
+    nb = nbformat.read(plan.reports_dir / "summary.ipynb", as_version=4)
+    injected = next(c for c in nb.cells if "injected-parameters" in c.metadata.get("tags", []))
+    assert 'data_dir = "data/runs"' in injected.source and 'reports_dir = "reports"' in injected.source
+
+
+def test_the_index_links_every_page_figure_and_table(swept):
+    root, plan, summary = swept
+    index = plan.reports_dir / "index.html"
+    assert summary.index == index and offline_problems(index) == []
+    targets = {(index.parent / unquote(urlparse(h).path)).resolve() for h in parse(index).links}
+    assert all(t.is_file() for t in targets), [t for t in targets if not t.is_file()]
+    files = {p.resolve() for p in plan.reports_dir.rglob("*") if p.is_file() and not p.name.startswith(".")}
+    assert files - targets == {index.resolve()}  # every file of the reports but the index itself
+    assert "Start here" in index.read_text() and "summary.html" in index.read_text()
+    assert json.loads((plan.data_dir / "sweep.json").read_text())["name"] == NAME

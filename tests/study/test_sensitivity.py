@@ -1,0 +1,60 @@
+"""Sensitivity batches: each grid value is the same run as the variant run on its own."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fastslam_lite.experiment.config import ExperimentConfig
+from fastslam_lite.experiment.run import run_configuration
+from fastslam_lite.analysis.metrics import headline
+from fastslam_lite.study.sensitivity import miss_model_comparison, parameter_sweep, policy_grid
+
+
+@pytest.fixture(scope="module")
+def sweep():
+    return parameter_sweep(environments=("2",), seeds=(0, 1), particles=15, counter_thresholds=(0.5, 2.0),
+                           ellipse_thresholds=(0.01, 0.5), ellipse_factors=(1.5, 3.0))
+
+
+def test_grid_labels_are_distinct_and_cover_the_ablations():
+    grid = policy_grid()
+    labels = [g[0] for g in grid]
+    assert len(set(labels)) == len(labels)
+    params = {g[3] for g in grid}
+    assert params == {"reference", "counter_threshold", "ellipse_threshold", "ellipse_factor", "ablation"}
+    inflate_only = next(g for g in grid if g[0] == "ellipse-inflate-only")[1]
+    prune_only = next(g for g in grid if g[0] == "ellipse-prune-only")[1]
+    assert inflate_only.threshold == math.inf and prune_only.inflate is False and prune_only.factor == 2.0
+
+
+def test_grid_value_equals_the_same_variant_run_alone(sweep):
+    # ellipse threshold 0.5 with factor 2 is the thesis's method 2: same numbers as the plain variant.
+    alone = headline(run_configuration(ExperimentConfig(environment="2", seeds=(0, 1), particles=15,
+                                                        variants=("original", "ellipse"))))
+    grid = sweep[sweep["variant"] == "ellipse t=0.5"].sort_values("seed")
+    ref = alone[alone["variant"] == "ellipse"].sort_values("seed")
+    np.testing.assert_array_equal(grid["last_lap_error"].to_numpy(), ref["last_lap_error"].to_numpy())
+    orig = alone[alone["variant"] == "original"].sort_values("seed")["last_lap_error"].to_numpy()
+    np.testing.assert_allclose(grid["normalised"].to_numpy(), ref["last_lap_error"].to_numpy() / orig, rtol=1e-12)
+
+
+def test_reference_normalises_to_one_and_workers_do_not_change_results(sweep):
+    assert np.all(sweep.loc[sweep["variant"] == "original", "normalised"] == 1.0)
+    two = parameter_sweep(environments=("2",), seeds=(0, 1), particles=15, counter_thresholds=(0.5, 2.0),
+                          ellipse_thresholds=(0.01, 0.5), ellipse_factors=(1.5, 3.0), workers=2)
+    pd.testing.assert_frame_equal(sweep, two)
+
+
+def test_harsher_thresholds_prune_more(sweep):
+    pruned = sweep.groupby("variant")["pruned"].sum()
+    assert pruned["counter t=2"] >= pruned["counter t=0.5"]
+    assert pruned["ellipse t=0.01"] >= pruned["ellipse t=0.5"]
+    assert pruned["ellipse-inflate-only"] == 0
+
+
+def test_miss_models_are_normalised_within_their_own_model():
+    m = miss_model_comparison(environments=("1",), miss_rates=(0.5,), seeds=(0,), particles=10)
+    assert set(m["miss_model"]) == {"per-pass", "per-observation"}
+    assert np.all(m.loc[m["variant"] == "original", "normalised"] == 1.0)
