@@ -453,6 +453,7 @@ def _run_case(case: dict) -> dict:
     1-particle run first, default on)."""
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     import importlib
+
     from fastslam_lite.experiment.config import ExperimentConfig, estimate_memory, load_world
     from fastslam_lite.experiment.run import run_configuration
     from fastslam_lite.slam import filter as flt

@@ -19,16 +19,15 @@ import re
 import sys
 from pathlib import Path
 
-from fastslam_lite.study.executors import SCHEDULER_ENV
+from fastslam_lite.errors import ConfigError, MapFormatError
 from fastslam_lite.experiment.config import ALL_VARIANTS, MISS_MODELS, ExperimentConfig
-from fastslam_lite.errors import ConfigError
+from fastslam_lite.study.executors import SCHEDULER_ENV
 from fastslam_lite.study.notebooks import parse_assignments
 from fastslam_lite.study.runsets import STATES, load_plan, make_plan, run_set_names, status
-from fastslam_lite.study.studies import STUDIES, get_study
-from fastslam_lite.study.thesis import THESIS
 from fastslam_lite.study.spec import value_text
+from fastslam_lite.study.studies import STUDIES, get_study
 from fastslam_lite.study.sweep import run_sweep
-from fastslam_lite.errors import MapFormatError
+from fastslam_lite.study.thesis import THESIS
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -101,10 +100,10 @@ def _add_run(sub):
 
 
 def _cmd_run(args) -> int:
-    from fastslam_lite.experiment.records import check_writable, write_parquet
-    from fastslam_lite.experiment.config import load_world
-    from fastslam_lite.experiment.run import run_configuration
     from fastslam_lite.analysis.metrics import headline
+    from fastslam_lite.experiment.config import load_world
+    from fastslam_lite.experiment.records import check_writable, write_parquet
+    from fastslam_lite.experiment.run import run_configuration
 
     if args.seeds < 1:
         raise ConfigError(f"seeds: must be >= 1, got {args.seeds}")
@@ -155,8 +154,8 @@ def _add_tum(sub):
 
 
 def _cmd_tum(args) -> int:
-    from fastslam_lite.experiment.records import read_run
     from fastslam_lite.analysis.export import write_tum
+    from fastslam_lite.experiment.records import read_run
 
     if not Path(args.run).is_file():
         raise ConfigError(f"run: no such file: {args.run!r}")

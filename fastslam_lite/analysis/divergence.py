@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from fastslam_lite.analysis.inference import PAIR_KEYS
 
+from fastslam_lite.analysis.inference import PAIR_KEYS
 
 #: Per-step outputs of the filter compared by :func:`first_difference`: the estimate (best
 #: particle), the weighted-mean pose, the effective sample size (which moves with any change of

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import warnings
+
 import numpy as np
 import pandas as pd
 from scipy import stats as _st
-
 
 __all__ = [
     "CONFIG_KEYS",

@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+
 import pandas as pd
-from fastslam_lite.experiment import records
+
 from fastslam_lite.analysis import metrics
+from fastslam_lite.experiment import records
 
 
 class RunSetError(ValueError):

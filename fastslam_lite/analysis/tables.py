@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
+
 import numpy as np
 import pandas as pd
-from fastslam_lite.files import atomic_write_bytes
-import math
-from fastslam_lite.files import atomic_write_text
 
+from fastslam_lite.files import atomic_write_bytes, atomic_write_text
 
 #: Short headers of the report tables, by column name (other names: underscores become spaces).
 SHORT_NAMES = {

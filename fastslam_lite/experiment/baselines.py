@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 from fastslam_lite.model.angles import wrap_angle
-from fastslam_lite.slam.filter import pose_nees
 from fastslam_lite.model.sensor import SensorParams, observe
 from fastslam_lite.model.vehicle import VehicleParams, propagate
+from fastslam_lite.slam.filter import pose_nees
 
 
 def dead_reckoning(start_pose, odometry, obs_step, vehicle: VehicleParams = VehicleParams()):

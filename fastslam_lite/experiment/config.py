@@ -7,15 +7,16 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
+
 import numpy as np
+
+from fastslam_lite.errors import ConfigError
 from fastslam_lite.model.environments import ENVIRONMENTS, make_world
-from fastslam_lite.slam.filter import RESAMPLERS
-from fastslam_lite.slam.policies import Counter, Ellipse, Existence, Original, false_alarm_probability
 from fastslam_lite.model.scenarios import DEFAULT_SEVERITY, SCENARIOS, WORLD_CHANGES
 from fastslam_lite.model.sensor import SensorParams
 from fastslam_lite.model.world import World
-from fastslam_lite.errors import ConfigError
-
+from fastslam_lite.slam.filter import RESAMPLERS
+from fastslam_lite.slam.policies import Counter, Ellipse, Existence, Original, false_alarm_probability
 
 VARIANTS = ("original-nomiss", "original", "counter", "ellipse")
 

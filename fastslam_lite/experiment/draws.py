@@ -4,16 +4,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+
 import numpy as np
 from scipy.stats import poisson
+
+from fastslam_lite.errors import ConfigError
+from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.scenarios import WORLD_CHANGES, WorldChange, draw_world_change
 from fastslam_lite.model.sensor import SensorParams, in_view, observe
 from fastslam_lite.model.vehicle import VehicleParams, odometry, simulate_truth
 from fastslam_lite.model.world import World
-from fastslam_lite.errors import ConfigError
-from fastslam_lite.experiment.config import ExperimentConfig
-
 
 #: Candidate false detections drawn per scan, whatever the clutter rate, so that the positions do not
 #: depend on it; a scan's count exceeds it with probability below 1e-12 for rates up to 40 per scan.

@@ -8,11 +8,12 @@ import os
 import subprocess
 from functools import lru_cache
 from pathlib import Path
-import pandas as pd
-from fastslam_lite import __version__
-from fastslam_lite.files import atomic_target
-from fastslam_lite.errors import ConfigError
 
+import pandas as pd
+
+from fastslam_lite import __version__
+from fastslam_lite.errors import ConfigError
+from fastslam_lite.files import atomic_target
 
 SCHEMA = {
     "environment": "environment name, or the map file's stem",
@@ -61,7 +62,7 @@ SCHEMA = {
 
 
 def _repo_root() -> Path:
-    return Path(__file__).resolve().parents[1]
+    return Path(__file__).resolve().parents[2]
 
 
 @lru_cache(maxsize=1)

@@ -4,19 +4,20 @@ from __future__ import annotations
 
 import dataclasses
 import time
+
 import numpy as np
 import pandas as pd
-from fastslam_lite.model.angles import wrap_angle
-from fastslam_lite.slam.filter import BatchInput, BatchResult, FilterParams, ParticleSet, run_batch
+
+from fastslam_lite.errors import ConfigError
 from fastslam_lite.experiment.baselines import dead_reckoning, localise
+from fastslam_lite.experiment.config import ASSOCIATIONS, ExperimentConfig, check_memory, load_world, policy_for
+from fastslam_lite.experiment.draws import SeedData, _visibility, count_false_detections, seed_data, seed_streams
+from fastslam_lite.experiment.records import SCHEMA
+from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.scenarios import WORLD_CHANGES
 from fastslam_lite.model.sensor import SensorParams
 from fastslam_lite.model.vehicle import VehicleParams
-from fastslam_lite.errors import ConfigError
-from fastslam_lite.experiment.config import ASSOCIATIONS, ExperimentConfig, check_memory, load_world, policy_for
-from fastslam_lite.experiment.draws import SeedData, _visibility, seed_data, seed_streams
-from fastslam_lite.experiment.records import SCHEMA
-from fastslam_lite.experiment.draws import count_false_detections
+from fastslam_lite.slam.filter import BatchInput, BatchResult, FilterParams, ParticleSet, run_batch
 
 
 def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = VehicleParams(),

@@ -34,7 +34,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from fastslam_lite.model.environments import LANDMARK_OFFSETS, MIN_LANDMARK_SPACING, MIN_STEPS_PER_PASS, _SEAM_MARGINS, _runs_per_lap
+from fastslam_lite.model.environments import (
+    _SEAM_MARGINS,
+    LANDMARK_OFFSETS,
+    MIN_LANDMARK_SPACING,
+    MIN_STEPS_PER_PASS,
+    _runs_per_lap,
+)
 from fastslam_lite.model.sensor import SensorParams, in_view
 
 SCENARIOS = ("static", "vanish", "relocate", "clutter", "dropout")

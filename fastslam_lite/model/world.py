@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fastslam_lite.files import atomic_target
 from fastslam_lite.errors import MapFormatError
+from fastslam_lite.files import atomic_target
 
 #: Landmarks farther than this from every waypoint are refused as a probable unit error (m).
 MAX_LANDMARK_DISTANCE = 1000.0

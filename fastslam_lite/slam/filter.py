@@ -37,12 +37,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fastslam_lite.slam import evaluation_kernel
-
-from fastslam_lite.slam import kernel
 from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.sensor import SensorParams, chi2_gate
 from fastslam_lite.model.vehicle import VehicleParams
+from fastslam_lite.slam import evaluation_kernel, kernel
 
 RESAMPLERS = ("stratified", "systematic")
 #: Standard normals drawn per call for the prediction noise (about 32 MB), bounding memory at large N.

@@ -21,10 +21,18 @@ import math
 import numpy as np
 
 from fastslam_lite.model.angles import circular_mean, wrap_angle
-from fastslam_lite.slam.filter import ASSOCIATION_FIELDS, BatchInput, BatchResult, FilterParams, ParticleSet, RECORD_FIELDS, evaluate_step
-from fastslam_lite.slam.policies import Counter, Ellipse, Original
 from fastslam_lite.model.sensor import SensorParams, in_view_offsets
 from fastslam_lite.model.vehicle import VehicleParams, propagate
+from fastslam_lite.slam.filter import (
+    ASSOCIATION_FIELDS,
+    RECORD_FIELDS,
+    BatchInput,
+    BatchResult,
+    FilterParams,
+    ParticleSet,
+    evaluate_step,
+)
+from fastslam_lite.slam.policies import Counter, Ellipse, Original
 
 LOG_2PI = math.log(2.0 * math.pi)
 

@@ -30,9 +30,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-
-from fastslam_lite.slam import kernel
 from fastslam_lite.model.sensor import SensorParams, chi2_gate, in_view
+from fastslam_lite.slam import kernel
 
 
 def _positive_finite(name, value):

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import numpy as np
 import pandas as pd
-from types import MappingProxyType
-from fastslam_lite.experiment.config import REFERENCES
+
+from fastslam_lite.analysis.inference import PAIR_KEYS, cluster_table, holm
+from fastslam_lite.experiment.config import REFERENCES, config_from_parameters
+from fastslam_lite.experiment.run import check_configurations
 from fastslam_lite.model.environments import ENVIRONMENTS
 from fastslam_lite.model.scenarios import SCENARIOS
-from fastslam_lite.analysis.inference import cluster_table, holm
-from fastslam_lite.experiment.config import config_from_parameters
-from fastslam_lite.experiment.run import check_configurations
-from fastslam_lite.study.spec import Axis, CANONICAL_SEEDS, NOTEBOOKS, ReportContext, ReportStep, Study
-from fastslam_lite.analysis.inference import PAIR_KEYS
+from fastslam_lite.study.spec import CANONICAL_SEEDS, NOTEBOOKS, Axis, ReportContext, ReportStep, Study
 
 
 def split_variant(variant: str) -> tuple:

@@ -27,8 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from fastslam_lite.study import notebooks
 from fastslam_lite.files import atomic_write_text
+from fastslam_lite.study import notebooks
 from fastslam_lite.study.spec import OUT_PARAMETER
 
 SCHEDULER_ENV = "FASTSLAM_LITE_SCHEDULER"

@@ -45,13 +45,13 @@ from pathlib import Path
 import pandas as pd
 
 from fastslam_lite import __version__
-from fastslam_lite.experiment import records
 from fastslam_lite.errors import ConfigError
+from fastslam_lite.experiment import records
 from fastslam_lite.files import atomic_write_bytes, atomic_write_text
 from fastslam_lite.study.notebooks import notebook_parameters
 from fastslam_lite.study.spec import OUT_PARAMETER, Study
-from fastslam_lite.study.thesis import THESIS
 from fastslam_lite.study.studies import get_study
+from fastslam_lite.study.thesis import THESIS
 
 STATES = ("done", "missing", "failed", "stale")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")

@@ -22,12 +22,12 @@ from concurrent.futures import ProcessPoolExecutor
 
 import pandas as pd
 
-from fastslam_lite.model.environments import ENVIRONMENTS
+from fastslam_lite.analysis.inference import normalise
+from fastslam_lite.analysis.metrics import headline
 from fastslam_lite.experiment.config import MISS_MODELS, ExperimentConfig, policy_for
 from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.analysis.metrics import headline
+from fastslam_lite.model.environments import ENVIRONMENTS
 from fastslam_lite.slam.policies import Counter, Ellipse, Original
-from fastslam_lite.analysis.inference import normalise
 
 COUNTER_THRESHOLDS = (0.25, 0.5, 1.0, 2.0, 4.0)
 ELLIPSE_THRESHOLDS = (1e-3, 1e-2, 0.1, 0.5, 2.0, 10.0)

@@ -7,7 +7,6 @@ from fastslam_lite.study.dynamic import DYNAMIC
 from fastslam_lite.study.spec import Study
 from fastslam_lite.study.thesis import THESIS
 
-
 #: Every study the command line knows, by name.
 STUDIES: dict[str, Study] = {THESIS.name: THESIS, DYNAMIC.name: DYNAMIC}
 

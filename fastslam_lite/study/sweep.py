@@ -36,13 +36,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fastslam_lite.experiment import records
-from fastslam_lite.study import notebooks
-from fastslam_lite.study import pages
-from fastslam_lite.study.executors import execute_configuration, make_task, open_executor
-from fastslam_lite.slam.filter import warm_up
 from fastslam_lite.errors import ConfigError
+from fastslam_lite.experiment import records
 from fastslam_lite.files import atomic_write_text, remove_leftovers
+from fastslam_lite.slam.filter import warm_up
+from fastslam_lite.study import notebooks, pages
+from fastslam_lite.study.executors import execute_configuration, make_task, open_executor
 from fastslam_lite.study.runsets import SweepPlan, configuration_state, lock, store_result
 from fastslam_lite.study.spec import ReportContext
 

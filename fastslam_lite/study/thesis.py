@@ -3,19 +3,28 @@
 from __future__ import annotations
 
 from pathlib import Path
+from types import MappingProxyType
+
 import numpy as np
 import pandas as pd
 from scipy import stats as _st
-from types import MappingProxyType
-from fastslam_lite.model.environments import DENSITIES, ENVIRONMENTS
-from fastslam_lite.errors import ConfigError
+
 from fastslam_lite.analysis.divergence import first_difference_summary
-from fastslam_lite.analysis.inference import DIVERGENCE, _check_columns, _check_unique, _paired_wide, cluster_table, paired_table
+from fastslam_lite.analysis.inference import (
+    DIVERGENCE,
+    PAIR_KEYS,
+    _check_columns,
+    _check_unique,
+    _paired_wide,
+    cluster_table,
+    paired_table,
+)
 from fastslam_lite.analysis.tables import format_p
+from fastslam_lite.errors import ConfigError
 from fastslam_lite.experiment.config import config_from_parameters
 from fastslam_lite.experiment.run import check_configurations
-from fastslam_lite.study.spec import Axis, CANONICAL_SEEDS, NOTEBOOKS, ReportContext, ReportStep, Study, value_text
-from fastslam_lite.analysis.inference import PAIR_KEYS
+from fastslam_lite.model.environments import DENSITIES, ENVIRONMENTS
+from fastslam_lite.study.spec import CANONICAL_SEEDS, NOTEBOOKS, Axis, ReportContext, ReportStep, Study, value_text
 
 
 def one_seed_protocol(

@@ -4,9 +4,9 @@
 import numpy as np
 import pytest
 
+from fastslam_lite.analysis.export import write_tum
 from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.analysis.export import write_tum
 
 
 @pytest.fixture(scope="module")

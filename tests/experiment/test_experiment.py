@@ -9,14 +9,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from fastslam_lite.analysis.metrics import headline
 from fastslam_lite.experiment import records
-
-from fastslam_lite.experiment.config import load_world
-from fastslam_lite.model.environments import make_world
-from fastslam_lite.experiment.config import ExperimentConfig
+from fastslam_lite.experiment.config import ExperimentConfig, load_world
 from fastslam_lite.experiment.draws import draw_misses
 from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.analysis.metrics import headline
+from fastslam_lite.model.environments import make_world
 from fastslam_lite.model.sensor import SensorParams
 from fastslam_lite.model.vehicle import VehicleParams, motion_model, simulate_truth
 from fastslam_lite.model.world import World

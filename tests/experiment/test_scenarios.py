@@ -10,19 +10,17 @@ import pytest
 from scipy import stats as st
 from scipy.spatial import cKDTree
 
-from fastslam_lite.experiment import draws
-
-from fastslam_lite.experiment.config import estimate_memory, load_world
-from fastslam_lite.model.environments import LANDMARK_OFFSETS, MIN_LANDMARK_SPACING, MIN_STEPS_PER_PASS
-from fastslam_lite.experiment.config import ExperimentConfig
-from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.experiment.draws import seed_data
-from fastslam_lite.slam.filter import ParticleSet
 from fastslam_lite.analysis.metrics import headline
+from fastslam_lite.experiment import draws
+from fastslam_lite.experiment.config import ExperimentConfig, estimate_memory, load_world
+from fastslam_lite.experiment.draws import seed_data
+from fastslam_lite.experiment.run import run_configuration
+from fastslam_lite.model.environments import LANDMARK_OFFSETS, MIN_LANDMARK_SPACING, MIN_STEPS_PER_PASS
 from fastslam_lite.model.scenarios import RELOCATION_DISTANCE, WorldChange, n_changed
 from fastslam_lite.model.sensor import SensorParams, in_view
 from fastslam_lite.model.vehicle import VehicleParams, motion_model, simulate_truth
 from fastslam_lite.model.world import World
+from fastslam_lite.slam.filter import ParticleSet
 
 METHODS = ("original", "counter", "ellipse", "existence")
 

@@ -12,14 +12,24 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from fastslam_lite.experiment import records
-
-from fastslam_lite.experiment.config import ALL_VARIANTS, check_memory, estimate_memory, load_world
-from fastslam_lite.experiment.config import config_from_parameters
 from fastslam_lite.cli import main
-from fastslam_lite.experiment.draws import CLUTTER_POOL, count_false_detections, draw_clutter, draw_detections, seed_streams
 from fastslam_lite.errors import ConfigError
-from fastslam_lite.experiment.config import ExperimentConfig
+from fastslam_lite.experiment import records
+from fastslam_lite.experiment.config import (
+    ALL_VARIANTS,
+    ExperimentConfig,
+    check_memory,
+    config_from_parameters,
+    estimate_memory,
+    load_world,
+)
+from fastslam_lite.experiment.draws import (
+    CLUTTER_POOL,
+    count_false_detections,
+    draw_clutter,
+    draw_detections,
+    seed_streams,
+)
 from fastslam_lite.experiment.run import run_configuration
 from fastslam_lite.model.sensor import SensorParams
 

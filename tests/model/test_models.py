@@ -6,8 +6,23 @@ import numpy as np
 import pytest
 
 from fastslam_lite.model.angles import wrap_angle
-from fastslam_lite.model.sensor import SensorParams, in_view, inverse_observe, jacobian_inverse, jacobian_landmark, jacobian_pose, observe
-from fastslam_lite.model.vehicle import VehicleParams, jacobian_motion, motion_model, propagate, simulate_truth, steer_towards
+from fastslam_lite.model.sensor import (
+    SensorParams,
+    in_view,
+    inverse_observe,
+    jacobian_inverse,
+    jacobian_landmark,
+    jacobian_pose,
+    observe,
+)
+from fastslam_lite.model.vehicle import (
+    VehicleParams,
+    jacobian_motion,
+    motion_model,
+    propagate,
+    simulate_truth,
+    steer_towards,
+)
 from fastslam_lite.model.world import World
 
 

@@ -8,12 +8,13 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy.stats import chi2, multivariate_normal
-from fastslam_lite.slam import kernel
+
 from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.slam.filter import FilterParams, ParticleSet, drift_rates, run_batch
 from fastslam_lite.model.sensor import SensorParams, jacobian_landmark, jacobian_pose, observe
 from fastslam_lite.model.vehicle import VehicleParams, propagate
+from fastslam_lite.slam import kernel
+from fastslam_lite.slam.filter import FilterParams, ParticleSet, drift_rates, run_batch
 
 SENSOR = SensorParams()
 R = SENSOR.R

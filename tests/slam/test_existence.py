@@ -7,11 +7,20 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from fastslam_lite.analysis.metrics import headline
 from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.analysis.metrics import headline
-from fastslam_lite.slam.policies import MODEL_PD_CAP, MODEL_PFA_FLOOR, Counter, Existence, Original, existence_increments, false_alarm_probability, logit
 from fastslam_lite.model.sensor import SensorParams
+from fastslam_lite.slam.policies import (
+    MODEL_PD_CAP,
+    MODEL_PFA_FLOOR,
+    Counter,
+    Existence,
+    Original,
+    existence_increments,
+    false_alarm_probability,
+    logit,
+)
 
 POSE = ["x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "map_size", "map_rmse", "pruned",
         "pruned_streak", "missed", "expected", "updates", "checks", "neff", "resampled"]

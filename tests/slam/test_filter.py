@@ -6,10 +6,20 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fastslam_lite.slam.filter import ParticleSet
-from fastslam_lite.slam.oracle import ekf_update, expected_candidates, initialise_landmark, log_normalise, neff, observation_step, resample_rows, stratified_resample, systematic_resample
-from fastslam_lite.slam.policies import Counter, Ellipse, Original, expected
 from fastslam_lite.model.sensor import SensorParams, jacobian_inverse, jacobian_landmark, observe
+from fastslam_lite.slam.filter import ParticleSet
+from fastslam_lite.slam.oracle import (
+    ekf_update,
+    expected_candidates,
+    initialise_landmark,
+    log_normalise,
+    neff,
+    observation_step,
+    resample_rows,
+    stratified_resample,
+    systematic_resample,
+)
+from fastslam_lite.slam.policies import Counter, Ellipse, Original, expected
 
 R = SensorParams().R
 

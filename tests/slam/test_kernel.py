@@ -17,15 +17,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from fastslam_lite.slam import filter as flt
-from fastslam_lite.slam import kernel
-from fastslam_lite.slam import oracle
-from fastslam_lite.model.angles import wrap_angle
+
 from fastslam_lite.experiment.config import ABLATIONS, VARIANTS, ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
+from fastslam_lite.model.angles import wrap_angle
+from fastslam_lite.model.sensor import SensorParams
+from fastslam_lite.slam import filter as flt
+from fastslam_lite.slam import kernel, oracle
 from fastslam_lite.slam.filter import BatchInput, FilterParams, run_batch
 from fastslam_lite.slam.policies import Counter, Ellipse, Original
-from fastslam_lite.model.sensor import SensorParams
 
 #: The variants the numpy oracle knows (the thesis study and the ablations of method 2).
 ORACLE_VARIANTS = VARIANTS + ABLATIONS

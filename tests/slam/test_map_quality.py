@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from fastslam_lite.slam import evaluation_kernel
-from fastslam_lite.model.angles import wrap_angle
-from fastslam_lite.slam.filter import ParticleSet, pose_nees
 from fastslam_lite.analysis.metrics import gospa
+from fastslam_lite.model.angles import wrap_angle
+from fastslam_lite.slam import evaluation_kernel
+from fastslam_lite.slam.filter import ParticleSet, pose_nees
 
 
 def brute_gospa(X, Y, c=1.0):

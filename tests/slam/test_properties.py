@@ -16,14 +16,14 @@ import pytest
 from hypothesis import event, example, given, settings
 from hypothesis import strategies as st
 
-from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.experiment.config import ALL_VARIANTS, MISS_MODELS, ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.slam.filter import RESAMPLERS, FilterParams, ParticleSet
-from fastslam_lite.slam.oracle import initialise_landmark, log_normalise, neff, observation_step, predict, resample_due
-from fastslam_lite.slam.policies import Counter, Ellipse, Original
+from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.sensor import SensorParams, in_view, observe
 from fastslam_lite.model.vehicle import VehicleParams
+from fastslam_lite.slam.filter import RESAMPLERS, FilterParams, ParticleSet
+from fastslam_lite.slam.oracle import initialise_landmark, log_normalise, neff, observation_step, predict, resample_due
+from fastslam_lite.slam.policies import Counter, Ellipse, Original, expected
 
 SENSOR = SensorParams()
 VEHICLE = VehicleParams()
@@ -127,7 +127,7 @@ def test_random_observation_sequences_keep_every_invariant(seed, n_particles, n_
             z = random_z(rng, (B, M))
 
         exists0, covs0 = ps.exists.copy(), ps.covs.copy()
-        expect = policies.expected(ps.poses, ps.means, ps.exists, SENSOR)           # brute force (B, N, M)
+        expect = expected(ps.poses, ps.means, ps.exists, SENSOR)           # brute force (B, N, M)
         out = observation_step(ps, detected, z, policies, SENSOR)
         missed = expect & ~detected[:, None, :]
         for name in ("updates", "missed", "pruned"):

@@ -9,9 +9,7 @@ import pandas as pd
 import papermill as pm
 
 from fastslam_lite.experiment import records
-
-from fastslam_lite.experiment.config import ExperimentConfig, VARIANTS
-
+from fastslam_lite.experiment.config import VARIANTS, ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
 
 NOTEBOOK = Path(__file__).resolve().parents[2] / "notebooks" / "10_configuration.ipynb"

@@ -17,14 +17,10 @@ import papermill as pm
 import pytest
 from scipy import stats as st
 
+from fastslam_lite.analysis import metrics, tables
 from fastslam_lite.experiment import records
-
-from fastslam_lite.experiment.config import VARIANTS
-from fastslam_lite.analysis import metrics
-from fastslam_lite.study import notebooks
-from fastslam_lite.analysis import tables
-from fastslam_lite.study import thesis
-from fastslam_lite.experiment.config import config_from_parameters
+from fastslam_lite.experiment.config import VARIANTS, config_from_parameters
+from fastslam_lite.study import notebooks, thesis
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[2] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
@@ -203,7 +199,7 @@ def test_sensitivity_notebook_writes_what_the_package_computes(tmp_path):
 
 
 def test_notebooks_read_run_sets_through_results_not_sweep():
-    """The aggregate reads its set with results.load_run_set; sweep keeps no re-export for it."""
+    """The aggregate reads its set with runfiles.load_run_set; sweep keeps no re-export for it."""
     from fastslam_lite.study import sweep
 
     assert not hasattr(sweep, "load_run_set")
@@ -213,7 +209,7 @@ def test_notebooks_read_run_sets_through_results_not_sweep():
                     if isinstance(node, ast.ImportFrom) and node.module == "fastslam_lite" for alias in node.names}
         assert "sweep" not in imported, path.name
     source = "\n".join(c.source for c in nbformat.read(NOTEBOOK_DIR / "20_aggregate.ipynb", as_version=4).cells)
-    assert "results.load_run_set(" in source
+    assert "runfiles.load_run_set(" in source
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)

@@ -18,9 +18,7 @@ from urllib.parse import unquote, urlparse
 import nbformat
 import pytest
 
-from fastslam_lite.study import pages
-from fastslam_lite.study import runsets
-from fastslam_lite.study import sweep
+from fastslam_lite.study import pages, runsets, sweep
 
 KERNELSPEC = {"name": "python3", "display_name": "Python 3", "language": "python"}
 # A 1x1 PNG.

@@ -6,9 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from fastslam_lite.analysis.metrics import headline
 from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.analysis.metrics import headline
 from fastslam_lite.study.sensitivity import miss_model_comparison, parameter_sweep, policy_grid
 
 

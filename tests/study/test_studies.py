@@ -17,12 +17,10 @@ import pandas as pd
 import pytest
 
 from fastslam_lite import cli
+from fastslam_lite.errors import ConfigError
 from fastslam_lite.experiment import records
 from fastslam_lite.experiment.config import ExperimentConfig
-from fastslam_lite.study import runsets
-from fastslam_lite.study import spec
-from fastslam_lite.study import studies
-from fastslam_lite.errors import ConfigError
+from fastslam_lite.study import runsets, spec, studies, thesis
 
 KERNELSPEC = {"name": "python3", "display_name": "Python 3", "language": "python"}
 
@@ -74,11 +72,11 @@ def _tiny_study(folder) -> spec.Study:
 
 
 def test_the_thesis_is_one_value_of_the_registry(tmp_path):
-    thesis = studies.get_study("thesis")
-    assert thesis is thesis.THESIS is studies.STUDIES["thesis"]
-    assert [a.key for a in thesis.axes] == ["environments", "landmarks", "miss_rates"]
-    assert thesis.managed_parameters == ("environment", "landmarks", "miss_rate", "out")
-    assert [(s.name, s.page, s.optional) for s in thesis.reports] == [
+    registered = studies.get_study("thesis")
+    assert registered is thesis.THESIS is studies.STUDIES["thesis"]
+    assert [a.key for a in registered.axes] == ["environments", "landmarks", "miss_rates"]
+    assert registered.managed_parameters == ("environment", "landmarks", "miss_rate", "out")
+    assert [(s.name, s.page, s.optional) for s in registered.reports] == [
         ("environments", "environments", False), ("aggregate", "summary", False), ("sensitivity", "sensitivity", True)]
     plan = runsets.make_plan(root=tmp_path, grid={"environments": ["2"]})
     assert plan.name == "thesis" and plan.settings["seeds"] == spec.CANONICAL_SEEDS

@@ -22,16 +22,11 @@ import pandas as pd
 import pytest
 
 from fastslam_lite import cli
-from fastslam_lite.study import executors
-from fastslam_lite.experiment import records
-from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.study import notebooks
 from fastslam_lite.analysis import runfiles
-from fastslam_lite.study import runsets
-from fastslam_lite.study import spec
-from fastslam_lite.study import thesis
+from fastslam_lite.experiment import records
 from fastslam_lite.experiment.config import config_from_parameters
-from fastslam_lite.study import sweep
+from fastslam_lite.experiment.run import run_configuration
+from fastslam_lite.study import executors, notebooks, runsets, spec, sweep, thesis
 
 NAME = "tiny"
 GRID = {"environments": ["1", "2"], "landmarks": [25], "miss_rates": [0.5]}

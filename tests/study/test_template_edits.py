@@ -16,10 +16,8 @@ import nbformat
 import pytest
 
 from fastslam_lite import cli
-from fastslam_lite.study import runsets
-from fastslam_lite.study import thesis
-from fastslam_lite.study import sweep
 from fastslam_lite.errors import ConfigError
+from fastslam_lite.study import runsets, sweep, thesis
 from fastslam_lite.study.notebooks import parameters_cell
 
 pytestmark = pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
