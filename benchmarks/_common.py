@@ -430,7 +430,7 @@ def _measure(engine, configs, cpu, timer=None, digests=None) -> dict:
             wall += time.perf_counter() - t0
             filt += df.attrs["seconds"]
             steps = int(df["step"].max())
-            rows += len(cfg.seeds) * len(cfg.variants)
+            rows += cfg.seeds * len(cfg.variants)
             updates += int(result.records["updates"].sum())
             observed += int(result.records["observed"].sum())
             checks += int(result.records["checks"].sum())
@@ -460,15 +460,19 @@ def _run_case(case: dict) -> dict:
 
     fields = {k: case[k] for k in ("environment", "landmarks", "miss_rate", "seeds", "particles", "variants",
                                    "laps", "map_path") if k in case}
-    fields["seeds"] = tuple(fields.get("seeds", (0,)))
+    # A case lists its seeds; they are consecutive (a configuration runs first_seed .. first_seed + seeds - 1).
+    seeds = tuple(fields.get("seeds", (0,)))
+    if seeds != tuple(range(seeds[0], seeds[0] + len(seeds))):
+        raise ValueError(f"seeds: a case's seeds must be consecutive, got {seeds}")
+    fields["seeds"], fields["first_seed"] = len(seeds), seeds[0]
     fields["variants"] = tuple(fields["variants"])
     full = ExperimentConfig(**fields)
     mode = case.get("groups", "batch")
     if mode == "batch":
         configs = [full]
     elif mode == "run":
-        configs = [ExperimentConfig(**{**fields, "variants": (v,), "seeds": (s,)})
-                   for v in full.variants for s in full.seeds]
+        configs = [ExperimentConfig(**{**fields, "variants": (v,), "seeds": 1, "first_seed": s})
+                   for v in full.variants for s in full.seed_list]
     else:
         raise ValueError(f"groups: {mode!r}")
     phases = case.get("phases", "none")
@@ -496,7 +500,7 @@ def _run_case(case: dict) -> dict:
         # One untimed 1-particle run first: builds the world, simulates and caches the true path and
         # takes numpy's first-call costs, which a process pays once whatever it then runs.
         t0 = time.perf_counter()
-        run_configuration(ExperimentConfig(**{**fields, "particles": 1, "seeds": fields["seeds"][:1],
+        run_configuration(ExperimentConfig(**{**fields, "particles": 1, "seeds": 1,
                                                     "variants": fields["variants"][:1]}))
         warmup_s = time.perf_counter() - t0
     import_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

@@ -41,7 +41,7 @@ def main() -> int:
         steps = None
         for _ in range(args.repeats):
             for mode in times:
-                config = ExperimentConfig(environment="5", landmarks=50, miss_rate=0.25, seeds=(0,), particles=n,
+                config = ExperimentConfig(environment="5", landmarks=50, miss_rate=0.25, seeds=1, particles=n,
                                           variants=METHODS, association=mode)
                 df = run_configuration(config)
                 times[mode].append(df.attrs["seconds"])

@@ -20,10 +20,11 @@ import sys
 from pathlib import Path
 
 from fastslam_lite.errors import ConfigError, MapFormatError
-from fastslam_lite.experiment.config import ALL_VARIANTS, MISS_MODELS, ExperimentConfig
+from fastslam_lite.experiment import parameters
+from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.study.executors import SCHEDULER_ENV
 from fastslam_lite.study.notebooks import parse_assignments
-from fastslam_lite.study.runsets import STATES, load_plan, make_plan, run_set_names, status
+from fastslam_lite.study.runsets import STATES, load_plan, make_plan, move_aside, run_set_names, status
 from fastslam_lite.study.spec import value_text
 from fastslam_lite.study.studies import STUDIES, get_study
 from fastslam_lite.study.sweep import run_sweep
@@ -35,64 +36,24 @@ EXIT_INTERRUPTED = 130
 EXIT_BROKEN_PIPE = 141
 
 
-def _csv_list(text):
-    return tuple(v.strip() for v in text.split(",") if v.strip())
-
-
 class _DefaultsHelp(argparse.ArgumentDefaultsHelpFormatter):
-    """Every option's help ends with its default, except options without one (None) or required."""
+    """Every option's help ends with its default ("none" for None), except required options."""
 
     def _get_help_string(self, action):
-        if action.default is None or action.required:
+        if action.required or not action.option_strings or action.dest == "help":
             return action.help
+        if action.default is None:
+            return f"{action.help} (default: none)"
         return super()._get_help_string(action)
 
 
 def _add_run(sub):
     p = sub.add_parser("run", help="run all variants of one configuration and write a parquet file",
-                       description="Run every requested variant of one (environment, density, miss rate) "
-                                   "with common random numbers; write one tidy parquet file.",
+                       description="Run every requested variant of one configuration with common random numbers; "
+                                   "write one tidy parquet file. Every option is a parameter of the configuration "
+                                   "notebook (docs/parameters.md).",
                        formatter_class=_DefaultsHelp)
-    p.add_argument("--environment", default="5", help="study environment 1..6")
-    p.add_argument("--landmarks", type=int, default=50, help="landmark density: 25, 50 or 75")
-    p.add_argument("--miss-rate", type=float, default=0.25, help="miss probability p in [0, 1]")
-    p.add_argument("--seed", type=int, default=0, help="first seed")
-    p.add_argument("--seeds", type=int, default=1, help="number of consecutive seeds from --seed")
-    p.add_argument("--particles", type=int, default=100, help="particles per run")
-    # A string default goes through type=, so the help shows it as the user would type it.
-    p.add_argument("--variants", type=_csv_list, default="original-nomiss,original,counter,ellipse",
-                   help=f"comma-separated, from: {', '.join(ALL_VARIANTS)}")
-    p.add_argument("--counter-threshold", type=float, default=1.0, help="method 1: prune when seen/missed < this")
-    p.add_argument("--ellipse-factor", type=float, default=2.0, help="method 2: covariance factor per miss")
-    p.add_argument("--ellipse-threshold", type=float, default=0.5, help="method 2: prune when P00*P11 > this")
-    p.add_argument("--miss-model", default="per-pass", help=f"one of: {', '.join(MISS_MODELS)}")
-    p.add_argument("--laps", type=int, default=3, help="laps to drive, >= 2")
-    p.add_argument("--detection-probability", type=float, default=1.0,
-                   help="sensor: Pd in (0, 1], each landmark in view detected with this probability")
-    p.add_argument("--clutter-rate", type=float, default=0.0,
-                   help="sensor: false detections per scan (Poisson mean, >= 0), uniform over the field of view")
-    p.add_argument("--association", default="known", help="data association: known (ids), unknown "
-                   "(per-particle maximum likelihood in a chi^2 gate) or both (every variant with each)")
-    p.add_argument("--gate-probability", type=float, default=0.99,
-                   help="unknown association: chi^2 gate probability in (0, 1) (0.99: d^2 <= 9.21)")
-    p.add_argument("--gate-drift", type=float, default=1.0,
-                   help="unknown association: factor on the dead-reckoning drift since a landmark was last seen "
-                        "that its gate allows for (0: none)")
-    p.add_argument("--new-landmark-likelihood", type=float, default=None,
-                   help="p0 > 0, the weight factor of a new landmark (default: 1 known, the gate's edge unknown)")
-    for name, what in (("initial", "log odds of a new landmark"), ("hit", "log-odds step of a detection"),
-                       ("miss", "log-odds step of a miss"), ("prune", "prune below these log odds")):
-        p.add_argument(f"--existence-{name}", type=float, default=None,
-                       help=f"method 3: {what} (default: from the sensor model)")
-    p.add_argument("--existence-clamp", type=float, default=None, help="method 3: upper bound of the log odds (none by default)")
-    p.add_argument("--scenario", default="static", help="the world: static, vanish, relocate (after lap 1), "
-                   "clutter or dropout (all laps)")
-    p.add_argument("--severity", type=float, default=None, help="the scenario's q, clutter rate or Pd "
-                   "(default 0.3, 0.3, 0.5, 0.8)")
-    p.add_argument("--references", type=_csv_list, default="", help="comma-separated runs for context: "
-                   "unchanged, true-map, dead-reckoning (default: none)")
-    p.add_argument("--map", dest="map_path", default=None,
-                   help="your own kind,x,y map CSV instead of --environment (default: none)")
+    parameters.add_options(p, ExperimentConfig)
     p.add_argument("--out", required=True, help="output file, ending in .parquet (required)")
     p.set_defaults(func=_cmd_run, parser=p,
                    interrupted="interrupted; run does not resume (it writes its file only once every "
@@ -105,22 +66,7 @@ def _cmd_run(args) -> int:
     from fastslam_lite.experiment.records import check_writable, write_parquet
     from fastslam_lite.experiment.run import run_configuration
 
-    if args.seeds < 1:
-        raise ConfigError(f"seeds: must be >= 1, got {args.seeds}")
-    if args.seed < 0:
-        raise ConfigError(f"seed: must be >= 0, got {args.seed}")
-    config = ExperimentConfig(
-        environment=args.environment, landmarks=args.landmarks, miss_rate=args.miss_rate,
-        seeds=tuple(range(args.seed, args.seed + args.seeds)), particles=args.particles,
-        variants=args.variants, counter_threshold=args.counter_threshold, ellipse_factor=args.ellipse_factor,
-        ellipse_threshold=args.ellipse_threshold, miss_model=args.miss_model, laps=args.laps,
-        map_path=args.map_path, detection_probability=args.detection_probability, clutter_rate=args.clutter_rate,
-        association=args.association, gate_probability=args.gate_probability, gate_drift=args.gate_drift,
-        new_landmark_likelihood=args.new_landmark_likelihood, existence_initial=args.existence_initial,
-        existence_hit=args.existence_hit, existence_miss=args.existence_miss, existence_prune=args.existence_prune,
-        existence_clamp=args.existence_clamp, scenario=args.scenario, severity=args.severity,
-        references=args.references,
-    )
+    config = parameters.from_options(ExperimentConfig, args)
     if not Path(args.out).is_dir() and Path(args.out).suffix.lower() != ".parquet":
         raise ConfigError(f"out: --out {args.out!r} must end in .parquet; run writes only parquet files "
                           "(read one with pandas.read_parquet, or export trajectories with `fastslam-lite tum`)")
@@ -128,16 +74,19 @@ def _cmd_run(args) -> int:
     load_world(config)  # a malformed map is refused here, before any work
     df = run_configuration(config)
     write_parquet(df, out)
-    table = headline(df).pivot_table(index="seed", columns="variant", values="last_lap_error")
-    table = table[list(config.labels)]
+    head = headline(df)
+    runs = list(dict.fromkeys(zip(head["variant"], head["association"])))
+    columns = ["association", "variant"] if len(config.associations) > 1 else "variant"
+    order = runs if len(config.associations) > 1 else [v for v, _ in runs]
+    table = head.pivot_table(index="seed", columns=columns, values="last_lap_error")[order]
     print(f"last-lap mean position error (m): environment {config.label}, {int(df['landmarks'].iloc[0])} landmarks, "
           f"p = {config.miss_rate}, scenario {config.scenario}, N = {config.particles}; filter {df.attrs['seconds']:.2f} s")
     print(table.to_string(float_format=lambda v: f"{v:.3f}"))
-    per_variant = headline(df).groupby("variant", sort=False)[
+    per_run = head.groupby(["association", "variant"], sort=False)[
         ["last_lap_error", "association_accuracy", "spurious", "missing", "last_lap_gospa", "pruned"]].mean()
     print(f"per variant, mean over seeds ({config.association} association; spurious, missing: final best map; "
           "GOSPA: last lap, m):")
-    print(per_variant.loc[list(config.labels)].to_string(float_format=lambda v: f"{v:.3f}"))
+    print(per_run.loc[[(a, v) for v, a in runs]].to_string(float_format=lambda v: f"{v:.3f}"))
     print(f"wrote {out} ({len(df)} rows)")
     return 0
 
@@ -237,6 +186,9 @@ def _add_sweep(sub):
     p.add_argument("--scheduler", default=None, metavar="local|tcp://HOST:PORT",
                    help=f"'local' (a Dask LocalCluster) or tcp://HOST:PORT of a Dask scheduler; default: "
                         f"${SCHEDULER_ENV} if set, else a local process pool")
+    p.add_argument("--fresh", action="store_true",
+                   help="start the run set afresh: move its existing files aside (to NAME.moved-<date> under "
+                        "data/runs/ and reports/) instead of refusing a set with other parameters")
     p.add_argument("--allow-mixed", action="store_true",
                    help="let the aggregate analyse run files of different parameters or code versions")
     p.add_argument("--no-reports", action="store_true",
@@ -261,7 +213,10 @@ def _cmd_sweep(args) -> int:
         raise ConfigError(f"workers: must be >= 1, got {args.workers}")
     plan = make_plan(study, name=args.name, root=args.root, seeds=args.seeds, particles=args.particles,
                      overrides=parse_assignments(args.overrides), notebook=args.notebook,
-                     grid={key: getattr(args, f"axis_{key}") for key in _grid_axes()})
+                     grid={key: getattr(args, f"axis_{key}") for key in _grid_axes()}, fresh=args.fresh)
+    if args.fresh:
+        for folder in move_aside(plan):
+            print(f"moved the old set aside: {folder}", flush=True)
     if plan.notebook_changes:
         print(f"fastslam-lite sweep: warning: {plan.notebook_note()}", file=sys.stderr, flush=True)
     asked = [name for name in _optional_reports() if getattr(args, f"report_{name}")]

@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-#: Columns that identify one run.
-RUN_KEYS = ["environment", "landmarks", "miss_rate", "seed", "variant"]
+#: Columns that identify one run: a configuration, a seed, a variant and its data association.
+RUN_KEYS = ["environment", "landmarks", "miss_rate", "seed", "variant", "association"]
 
 
 def headline(df: pd.DataFrame) -> pd.DataFrame:
@@ -106,14 +106,19 @@ def prune_onset(df: pd.DataFrame, reference: str = "original") -> pd.DataFrame:
     pose = df[["x_est", "y_est", "heading_est"]].to_numpy()
     pruned_col, time_col = df["pruned"].to_numpy() > 0, df["time"].to_numpy()
     runs = _run_rows(df)
-    ref = {key[:4]: pose[rows] for key, rows in runs.items() if key[4] == reference}
+    v = RUN_KEYS.index("variant")
+
+    def paired(key):  # the run of the same configuration, seed and association
+        return key[:v] + key[v + 1:]
+
+    ref = {paired(key): pose[rows] for key, rows in runs.items() if key[v] == reference}
     rows_out = {}
     for key, rows in runs.items():
         pruned = pruned_col[rows]
         first = int(np.argmax(pruned)) if pruned.any() else len(rows)
-        other = ref.get(key[:4])
+        other = ref.get(paired(key))
         same = np.nan
-        if key[4] != reference and other is not None and len(other) == len(rows):
+        if key[v] != reference and other is not None and len(other) == len(rows):
             same = bool(np.array_equal(pose[rows][:first], other[:first]))
         rows_out[key] = {"first_prune_time": time_col[rows][first] if pruned.any() else np.nan,
                          "identical_before_prune": same}

@@ -59,8 +59,7 @@ FIGURE4_VARIANTS = ("original-nomiss", "counter", "ellipse")
 
 
 def _colour(variant):
-    # "counter/unknown" takes its method's colour.
-    return VARIANT_COLOURS.get(variant, VARIANT_COLOURS.get(variant.split("/")[0], "#9467bd"))
+    return VARIANT_COLOURS.get(variant, "#9467bd")
 
 
 def start_pose(world):
@@ -153,8 +152,19 @@ def lap_boundaries(df):
     return first.iloc[1:].to_numpy()
 
 
-def error_over_time(df, seed=None, variants=None, value="position_error", ax=None):
-    """Thesis figure 3: a variant's position error over time for one seed, lap boundaries dashed.
+def runs_of(df) -> list:
+    """The ``(variant, association)`` runs of a tidy table, in order of appearance."""
+    return list(dict.fromkeys(zip(df["variant"], df["association"])))
+
+
+def run_label(variant: str, association: str, runs) -> str:
+    """How a run is named in a legend: its variant, with its association when ``runs`` hold several."""
+    several = len({a for _, a in runs if a in ("known", "unknown")}) > 1
+    return f"{variant} ({association})" if several and association in ("known", "unknown") else variant
+
+
+def error_over_time(df, seed=None, runs=None, value="position_error", ax=None):
+    """Thesis figure 3: each run's position error over time for one seed, lap boundaries dashed.
 
     Parameters
     ----------
@@ -162,13 +172,13 @@ def error_over_time(df, seed=None, variants=None, value="position_error", ax=Non
         Tidy per-step table of one configuration.
     seed : int, optional
         Seed to draw; default the first seed in ``df``.
-    variants : sequence of str, optional
-        Variants to draw, in order; default all in ``df`` in order of appearance.
+    runs : sequence of (variant, association), optional
+        Runs to draw, in order; default all in ``df`` in order of appearance (:func:`runs_of`).
     value : str
         Column to draw (``position_error`` or ``heading_error``, ...).
     """
     seed = int(df["seed"].iloc[0]) if seed is None else seed
-    variants = list(pd.unique(df["variant"])) if variants is None else list(variants)
+    runs = runs_of(df) if runs is None else list(runs)
     run = df[df["seed"] == seed]
     if run.empty:
         raise ValueError(f"seed: no rows for seed {seed}; available: {sorted(pd.unique(df['seed']))}")
@@ -176,9 +186,9 @@ def error_over_time(df, seed=None, variants=None, value="position_error", ax=Non
         fig, ax = plt.subplots(figsize=(10, 4), layout="constrained")
     else:
         fig = ax.figure
-    for variant in variants:
-        r = run[run["variant"] == variant]
-        ax.plot(r["time"], r[value], lw=1.0, color=_colour(variant), label=variant)
+    for variant, association in runs:
+        r = run[(run["variant"] == variant) & (run["association"] == association)]
+        ax.plot(r["time"], r[value], lw=1.0, color=_colour(variant), label=run_label(variant, association, runs))
     for t in lap_boundaries(run):
         ax.axvline(t, color="0.3", ls="--", lw=0.8)
     top = ax.get_ylim()[1]
@@ -194,17 +204,19 @@ def error_over_time(df, seed=None, variants=None, value="position_error", ax=Non
     return fig
 
 
-def final_map(result, config, seed, variant):
-    """Final map of run (seed, variant): what its highest-weight particle holds, and what was pruned.
+def final_map(result, config, seed, variant, association=None):
+    """Final map of one run: what its highest-weight particle holds, and what was pruned.
 
     Parameters
     ----------
     result : fastslam_lite.slam.filter.BatchResult
         From ``run_configuration(config, return_result=True)``; its rows are seed-major,
-        ``b = seed_index * len(config.row_labels) + label_index`` (the references have no map).
+        ``b = seed_index * len(config.runs) + run_index`` (the references have no map).
     config : ExperimentConfig
     seed : int
     variant : str
+    association : str, optional
+        ``known`` or ``unknown``; default the configuration's first mode.
 
     Returns
     -------
@@ -213,12 +225,14 @@ def final_map(result, config, seed, variant):
         (its mean there, NaN when not kept) and ``pruned`` (prunes of that landmark in the run,
         summed over particles).
     """
-    seeds, variants = list(config.seeds), list(config.row_labels)
+    seeds, runs = list(config.seed_list), list(config.runs)
+    association = config.associations[0] if association is None else association
     if seed not in seeds:
         raise ValueError(f"seed: {seed!r} is not in the configuration's seeds {seeds}")
-    if variant not in variants:
-        raise ValueError(f"variant: {variant!r} is not in the configuration's variants {variants}")
-    b = seeds.index(seed) * len(variants) + variants.index(variant)
+    if (variant, association) not in runs:
+        raise ValueError(f"variant: {variant!r} with {association} association is not in the configuration's "
+                         f"runs {runs}")
+    b = seeds.index(seed) * len(runs) + runs.index((variant, association))
     best = int(result.best[b])
     kept = np.asarray(result.final.exists[b, best], dtype=bool)
     means = np.where(kept[:, None], result.final.means[b, best], np.nan)
@@ -235,23 +249,24 @@ def final_map(result, config, seed, variant):
     })
 
 
-def map_figure(world, df, result, config, seed=None, variants=None, panel_size=5.0):
-    """True landmarks and paths beside each variant's final map, one panel per variant.
+def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
+    """True landmarks and paths beside each run's final map, one panel per run.
 
     Each panel shows the true path (grey), the estimated path of the run (the variant's colour),
     the true landmarks (black +), the best particle's kept landmark means (dots, false detections'
     landmarks included) and the true positions of landmarks pruned at least once in the run (red
-    rings, larger for more prunes).
+    rings, larger for more prunes).  ``runs``: ``(variant, association)`` pairs, default every
+    filter run of the configuration (``config.runs``).
     """
-    seed = config.seeds[0] if seed is None else seed
-    variants = list(config.row_labels) if variants is None else list(variants)
-    ncols = min(len(variants), 2)
-    nrows = math.ceil(len(variants) / ncols)
+    seed = config.first_seed if seed is None else seed
+    runs = list(config.runs) if runs is None else list(runs)
+    ncols = min(len(runs), 2)
+    nrows = math.ceil(len(runs) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size * ncols, panel_size * nrows), squeeze=False,
                              layout="constrained")
-    for ax, variant in zip(axes.flat, variants):
-        run = df[(df["seed"] == seed) & (df["variant"] == variant)]
-        fm = final_map(result, config, seed, variant)
+    for ax, (variant, association) in zip(axes.flat, runs):
+        run = df[(df["seed"] == seed) & (df["variant"] == variant) & (df["association"] == association)]
+        fm = final_map(result, config, seed, variant, association)
         ax.plot(run["x_true"], run["y_true"], "-", color="0.6", lw=0.8, label="true path")
         ax.plot(run["x_est"], run["y_est"], "-", color=_colour(variant), lw=0.8, label="estimated path")
         ax.plot(world.landmarks[:, 0], world.landmarks[:, 1], "k+", ms=6, label="true landmarks")
@@ -264,11 +279,11 @@ def map_figure(world, df, result, config, seed=None, variants=None, panel_size=5
             ax.scatter(world.landmarks[pr["landmark"], 0], world.landmarks[pr["landmark"], 1], s=size,
                        facecolors="none", edgecolors="red", lw=0.8, label=f"pruned at least once ({len(pr)})")
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_title(f"{variant}, seed {seed}")
+        ax.set_title(f"{run_label(variant, association, runs)}, seed {seed}")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.legend(loc="best", fontsize=7, frameon=False)
-    for ax in list(axes.flat)[len(variants):]:
+    for ax in list(axes.flat)[len(runs):]:
         ax.set_visible(False)
     return fig
 

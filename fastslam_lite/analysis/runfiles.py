@@ -93,7 +93,7 @@ def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
         "landmarks": metas[p]["config"].get("landmarks"),
         "miss_rate": metas[p]["config"].get("miss_rate"),
         **({"scenario": scenarios[p]} if "scenario" in keys else {}),
-        "seeds": len(metas[p]["config"].get("seeds", ())),
+        "seeds": metas[p]["config"].get("seeds"),
         "particles": metas[p]["config"].get("particles"),
         "rows": len(frames[p]),
         "code_hash": metas[p].get("code_hash"),

@@ -137,7 +137,7 @@ def count_false_detections(config: ExperimentConfig, world: World, vehicle: Vehi
     sensor = SensorParams(every=config.sensor_every)
     n_scans = len(_visibility(world, config.laps, vehicle, sensor)[1])
     return max(int(_clutter_counts(np.random.default_rng(seed_streams(s)["clutter"]).random(n_scans),
-                                   rate).sum()) for s in config.seeds)
+                                   rate).sum()) for s in config.seed_list)
 
 
 @lru_cache(maxsize=32)

@@ -20,8 +20,10 @@ SCHEMA = {
     "landmarks": "landmark density (number of landmarks in the world)",
     "miss_rate": "miss probability p in laps 2+",
     "seed": "seed of the run",
-    "variant": "original-nomiss, original, counter, ellipse (or an ablation, existence); with association "
-               "'both' suffixed /known or /unknown; a reference: unchanged, true-map, dead-reckoning",
+    "variant": "original-nomiss, original, counter, ellipse (or an ablation, existence); a reference: unchanged, "
+               "true-map, dead-reckoning",
+    "association": "the filter's data association: known (ids), unknown (per-particle maximum likelihood); "
+                   "none for dead reckoning",
     "step": "control step after which the observation step happened",
     "time": "seconds since the start",
     "lap": "1-based lap of the true vehicle",

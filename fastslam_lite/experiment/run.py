@@ -10,7 +10,7 @@ import pandas as pd
 
 from fastslam_lite.errors import ConfigError
 from fastslam_lite.experiment.baselines import dead_reckoning, localise
-from fastslam_lite.experiment.config import ASSOCIATIONS, ExperimentConfig, check_memory, load_world, policy_for
+from fastslam_lite.experiment.config import ExperimentConfig, check_memory, load_world, policy_for
 from fastslam_lite.experiment.draws import SeedData, _visibility, count_false_detections, seed_data, seed_streams
 from fastslam_lite.experiment.records import SCHEMA
 from fastslam_lite.model.angles import wrap_angle
@@ -58,22 +58,21 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     """
     if policies is None:
         policies = [(v, *policy_for(v, config)) for v in config.variants]
-    modes = ASSOCIATIONS if config.association == "both" else (config.association,)
-    # One row per (variant, association mode); with both modes the label names the mode.
-    rows = [(f"{label}/{mode}" if len(modes) > 1 else label, policy, inject, mode)
-            for mode in modes for label, policy, inject in policies]
-    labels = [label for label, _, _, _ in rows]
+    labels = [label for label, _, _ in policies]
     if len(set(labels)) != len(labels):
         raise ConfigError(f"variants: labels must be distinct, got {labels}")
+    modes = config.associations
+    # One row per (association mode, variant), association-major as ``config.runs``.
+    rows = [(label, policy, inject, mode) for mode in modes for label, policy, inject in policies]
     world = load_world(config)
     sensor = SensorParams(every=config.sensor_every)
     fparams = FilterParams(n_particles=config.particles, resampler=config.resampler,
                            gate_probability=config.gate_probability, gate_drift=float(config.gate_drift))
     truth, obs_step, visible, z_true = _visibility(world, config.laps, vehicle, sensor)
     obs_lap = truth.lap[obs_step]
-    M, S, V = world.n_landmarks, len(config.seeds), len(rows)
+    M, S, V = world.n_landmarks, config.seeds, len(rows)
 
-    data = [seed_data(config, seed, world, truth, obs_step, visible, z_true, vehicle, sensor) for seed in config.seeds]
+    data = [seed_data(config, seed, world, truth, obs_step, visible, z_true, vehicle, sensor) for seed in config.seed_list]
     C = max(len(d.clutter.scan) for d in data)
     check_memory(config, M, len(policies), n_false=C)
     detected = [_detected(d, rows, M, C) for d in data]   # per seed, (J, V, M + C)
@@ -104,7 +103,8 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     detected = np.concatenate(detected, axis=1)
     clutter_counts = np.stack([d.clutter.counts for d in data], axis=1)
     visible_rows = np.stack([d.visible for d in data], axis=1)
-    df = _tidy(config, labels, truth, obs_step, obs_lap, result, visible_rows, detected, clutter_counts, vehicle)
+    df = _tidy(config, [(label, mode) for label, _, _, mode in rows], truth, obs_step, obs_lap, result,
+               visible_rows, detected, clutter_counts, vehicle)
     if config.references:
         df = pd.concat([df, *_reference_runs(config, data, truth, obs_step, obs_lap, vehicle, sensor, engine)],
                        ignore_index=True)
@@ -160,6 +160,8 @@ def _pose_table(config, label, data, truth, obs_step, obs_lap, est, detected, ve
         "miss_rate": np.full(n, float(config.miss_rate)),
         "seed": np.repeat([d.seed for d in data], J),
         "variant": np.full(n, label, dtype=object),
+        # True-map localisation knows each detection's landmark; dead reckoning uses no detection.
+        "association": np.full(n, "none" if label == "dead-reckoning" else "known", dtype=object),
         "step": np.tile(obs_step, S),
         "time": np.tile(obs_step * vehicle.dt, S),
         "lap": np.tile(obs_lap, S),
@@ -270,9 +272,9 @@ def time_variants(config: ExperimentConfig, repeats: int = 3) -> pd.DataFrame:
     run's ``updates`` and ``checks`` counts, to weigh the thesis's claim that pruning saves work.
     """
     rows = []
-    for seed in config.seeds:
+    for seed in config.seed_list:
         for v in config.variants:
-            single = dataclasses.replace(config, seeds=(seed,), variants=(v,))
+            single = dataclasses.replace(config, seeds=1, first_seed=seed, variants=(v,))
             runs = [run_configuration(single) for _ in range(repeats)]
             rows.append({"variant": v, "seed": seed,
                          "seconds": float(np.median([r.attrs["seconds"] for r in runs])),
@@ -280,20 +282,22 @@ def time_variants(config: ExperimentConfig, repeats: int = 3) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, clutter_counts, vehicle):
-    """The per-step records as one table; ``visible`` (J, S, M) covers the true landmarks only (per
-    seed, whose world may change), ``detected`` (J, B, M + C) every id, ``clutter_counts`` (J, S)
-    the false detections per seed."""
+def _tidy(config, rows, truth, obs_step, obs_lap, result, visible, detected, clutter_counts, vehicle):
+    """The per-step records as one table; ``rows`` the ``(variant, association)`` of each seed's
+    filter rows, ``visible`` (J, S, M) covers the true landmarks only (per seed, whose world may
+    change), ``detected`` (J, B, M + C) every id, ``clutter_counts`` (J, S) the false detections per
+    seed."""
     rec = result.records
     J, B = rec["neff"].shape
-    S, V = len(config.seeds), len(labels)
+    S, V = config.seeds, len(rows)
     true = truth.poses[obs_step]
     cols = {
         "environment": np.full(J * B, config.label, dtype=object),
         "landmarks": np.full(J * B, visible.shape[2]),
         "miss_rate": np.full(J * B, float(config.miss_rate)),
-        "seed": np.tile(np.repeat(np.asarray(config.seeds), V), J),
-        "variant": np.tile(np.tile(np.asarray(labels, dtype=object), S), J),
+        "seed": np.tile(np.repeat(np.asarray(config.seed_list), V), J),
+        "variant": np.tile(np.tile(np.asarray([v for v, _ in rows], dtype=object), S), J),
+        "association": np.tile(np.tile(np.asarray([a for _, a in rows], dtype=object), S), J),
         "step": np.repeat(obs_step, B),
         "time": np.repeat(obs_step * vehicle.dt, B),
         "lap": np.repeat(obs_lap, B),
@@ -324,10 +328,10 @@ def _tidy(config, labels, truth, obs_step, obs_lap, result, visible, detected, c
         cols[name] = rec[name].ravel()
     cols["scenario"] = np.full(J * B, config.scenario, dtype=object)
     df = pd.DataFrame(cols)
-    # (variant, seed, step) order reads best.
-    df["variant"] = pd.Categorical(df["variant"], categories=labels)
-    df = df.sort_values(["variant", "seed", "step"], kind="stable").reset_index(drop=True)
-    df["variant"] = df["variant"].astype(str)
+    # (row, seed, step) order reads best, the rows as the configuration lists them.
+    order = np.argsort(np.tile(np.tile(np.arange(V), S), J) * (S * J) + np.repeat(np.arange(J), B)
+                       + np.tile(np.repeat(np.arange(S), V), J) * J, kind="stable")
+    df = df.iloc[order].reset_index(drop=True)
     return df
 
 

@@ -8,42 +8,28 @@ import numpy as np
 import pandas as pd
 
 from fastslam_lite.analysis.inference import PAIR_KEYS, cluster_table, holm
-from fastslam_lite.experiment.config import REFERENCES, config_from_parameters
+from fastslam_lite.experiment.config import REFERENCES, ExperimentConfig
+from fastslam_lite.experiment.parameters import neutral_values
 from fastslam_lite.experiment.run import check_configurations
 from fastslam_lite.model.environments import ENVIRONMENTS
 from fastslam_lite.model.scenarios import SCENARIOS
 from fastslam_lite.study.spec import CANONICAL_SEEDS, NOTEBOOKS, Axis, ReportContext, ReportStep, Study
 
 
-def split_variant(variant: str) -> tuple:
-    """``'counter/unknown'`` -> ``('counter', 'unknown')``; a label without a mode -> ``(label, 'known')``
-    for a method of the thesis's filter, ``(label, '-')`` for a reference."""
-    if "/" in variant:
-        method, mode = variant.split("/", 1)
-        return method, mode
-    return variant, "-" if variant in ("unchanged", "true-map", "dead-reckoning") else "known"
-
-
-def _with_modes(df):
-    """``df`` with the columns ``method`` and ``association`` of each row's variant (:func:`split_variant`)."""
-    parts = df["variant"].map(split_variant)
-    return df.assign(method=[m for m, _ in parts], association=[a for _, a in parts])
-
-
 def paired_frame(df, value, reference="original", by="scenario", kind="ratio"):
     """Each run's ``value`` against ``reference`` with the same association, in the same run (same
     ``by`` value, configuration and seed): ``kind='ratio'`` (method / reference) or
     ``'difference'`` (method - reference).  One row per (run, method) with columns ``by``,
-    ``association``, ``method``, the run keys and ``value`` (the ratio or difference); the
-    reference itself and the references of :func:`split_variant` are left out."""
-    keys = [by, *PAIR_KEYS]
-    frame = _with_modes(df)
-    frame = frame[frame["association"] != "-"]
-    ref = frame[frame["method"] == reference].set_index(keys + ["association"])[value]
-    met = frame[frame["method"] != reference].set_index(keys + ["association"])
+    ``association``, ``method`` (the variant), the run keys and ``value`` (the ratio or difference);
+    the reference itself and the runs for context (:data:`~fastslam_lite.experiment.config.REFERENCES`)
+    are left out."""
+    keys = [by, *PAIR_KEYS, "association"]
+    frame = df[~df["variant"].isin(REFERENCES)]
+    ref = frame[frame["variant"] == reference].set_index(keys)[value]
+    met = frame[frame["variant"] != reference].set_index(keys)
     base = ref.reindex(met.index).to_numpy(dtype=float)
     x = met[value].to_numpy(dtype=float)
-    out = met[["method"]].copy()
+    out = met[["variant"]].rename(columns={"variant": "method"})
     out[value] = x / base if kind == "ratio" else x - base
     return out.reset_index()
 
@@ -54,8 +40,8 @@ def helps_table(df, methods=("counter", "ellipse", "existence"), reference="orig
     """When does negative information help?  Each method against ``reference`` with the same
     association, per ``by`` value (scenario) and association mode, for each metric.
 
-    Rows come from :func:`cluster_table` on the ``by`` value's runs (variants ``method/mode``
-    against ``reference/mode``): the geometric-mean ratio of the configurations' seed means, its
+    Rows come from :func:`cluster_table` on the ``by`` value's runs of one association mode (each
+    method against ``reference`` with that mode): the geometric-mean ratio of the configurations' seed means, its
     two-stage cluster-bootstrap interval (layouts, then seeds within them) and the t-test of the
     layouts' log ratios.  Each metric is one family: its p-values are Holm-corrected over every
     (scenario, association, method) row, and the verdict is ``helps`` (ratio below 1) or ``hurts``
@@ -70,10 +56,9 @@ def helps_table(df, methods=("counter", "ellipse", "existence"), reference="orig
         ``gm_ci_low``, ``gm_ci_high``, ``median_ratio``, ``share_worse``, ``log_t_p``, ``holm_p``,
         ``verdict``.
     """
-    # One association mode at a time, its rows labelled by their method alone.
-    frame = _with_modes(df)
-    frame["variant"] = frame["method"]
-    modes = sorted(set(frame["association"]) - {"-"})
+    # One association mode at a time.
+    frame = df[~df["variant"].isin(REFERENCES)]
+    modes = sorted(set(frame["association"]))
     rows = []
     seeds = np.random.SeedSequence(rng)
     for value in values:
@@ -127,7 +112,8 @@ DYNAMIC = Study(
     name="dynamic",
     notebook=NOTEBOOKS / "10_configuration.ipynb",
     axes=DYNAMIC_AXES,
-    configure=config_from_parameters,
+    configure=ExperimentConfig.from_parameters,
+    neutral=MappingProxyType(neutral_values(ExperimentConfig)),
     defaults=MappingProxyType({"seeds": CANONICAL_SEEDS, "miss_rate": 0.0, "association": "both",
                                "variants": list(DYNAMIC_METHODS),
                                "references": list(REFERENCES)}),

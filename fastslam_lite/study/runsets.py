@@ -224,7 +224,7 @@ def _grid(study: Study, given: dict) -> dict:
 
 
 def make_plan(study: Study = THESIS, name=None, root=".", seeds=None, particles=None, overrides=None, grid=None,
-              notebook=None) -> SweepPlan:
+              notebook=None, fresh=False) -> SweepPlan:
     """Validate a sweep request completely and return its plan; writes nothing.
 
     Parameters
@@ -246,6 +246,9 @@ def make_plan(study: Study = THESIS, name=None, root=".", seeds=None, particles=
         given, or given as None, takes the study's default values.
     notebook : path, optional
         Another configuration notebook for the study (default ``study.notebook``).
+    fresh : bool
+        Plan a new set even if one of this name exists with other parameters (the sweep then moves
+        the old one aside, :func:`move_aside`); without it such a set is refused.
 
     Raises
     ------
@@ -296,12 +299,19 @@ def make_plan(study: Study = THESIS, name=None, root=".", seeds=None, particles=
         study.check([c.config for c in configurations])
     _check_writable_root(root)
     plan = SweepPlan(name, root, study, settings, grid, configurations, notebook, changes)
-    _check_same_set(plan)
+    if not fresh:
+        _check_same_set(plan)
     return plan
 
 
 def _check_same_set(plan: SweepPlan):
-    """An existing set may be resumed, never redefined: refuse another study, other settings or another grid."""
+    """An existing set may be resumed, never redefined: refuse another study, other settings or another grid.
+
+    A setting the set's ``sweep.json`` lacks is no difference when its value now is the parameter's
+    neutral one (the value with which the code behaves as before the parameter existed,
+    ``Study.neutral``): a set made before an upgrade that added it stays the same set, and its
+    configurations show as stale (another code version) and are rerun.
+    """
     path = plan.record_path
     if not path.is_file():
         return
@@ -310,21 +320,42 @@ def _check_same_set(plan: SweepPlan):
     except (OSError, ValueError) as e:
         raise ConfigError(f"name: {plan.name!r}: cannot read {path} ({e})") from None
     new = plan.record()
+    fresh = (f"choose a new --name (e.g. --name {plan.name}-2), or start the set afresh with --fresh (which moves "
+             f"the old set's files aside, to {plan.name}{MOVED}<date>)")
     if old.get("study", THESIS.name) != new["study"]:
         raise ConfigError(f"name: the run set {plan.name!r} belongs to the study {old.get('study', THESIS.name)!r}, "
-                          f"not {new['study']!r}; choose a new --name")
+                          f"not {new['study']!r}; {fresh}")
+    neutral = _jsonable(dict(plan.study.neutral))
     diffs = []
     for part in ("settings", "grid"):
         a, b = old.get(part, {}), new[part]
         for key in sorted(set(a) | set(b)):
+            if part == "settings" and key not in a and key in neutral and b.get(key) == neutral[key]:
+                continue
             if a.get(key, "<absent>") != b.get(key, "<absent>"):
                 diffs.append(f"{key} = {b.get(key, '<absent>')!r} (the set has {a.get(key, '<absent>')!r})")
     if diffs:
         note = plan.notebook_note()
         raise ConfigError(f"name: the run set {plan.name!r} exists with other parameters: {'; '.join(diffs)}. "
-                          f"A set is never redefined; choose a new --name (e.g. --name {plan.name}-2), "
-                          "or rerun with the set's own parameters to resume it"
+                          f"A set is never redefined; {fresh}; or rerun with the set's own parameters to resume it"
                           + (f". The other parameters may come from the notebook: {note}" if note else ""))
+
+
+#: What a set moved aside by ``--fresh`` is renamed to: ``NAME.moved-YYYYmmdd-HHMMSS``.
+MOVED = ".moved-"
+
+
+def move_aside(plan: SweepPlan) -> list:
+    """Start the set afresh: rename its data and reports folders to ``NAME.moved-<date>`` (nothing is
+    deleted), so that the next sweep of the name begins a new set.  Returns the folders moved."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    moved = []
+    for folder in (plan.data_dir, plan.reports_dir):
+        if folder.exists():
+            target = folder.with_name(f"{folder.name}{MOVED}{stamp}")
+            folder.rename(target)
+            moved.append(target)
+    return moved
 
 
 def run_set_names(root=".") -> list:

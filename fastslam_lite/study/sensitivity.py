@@ -69,9 +69,10 @@ def _map(jobs, workers):
         return list(pool.map(_run_one, jobs))
 
 
-def parameter_sweep(environments=ENVIRONMENTS, landmarks=50, miss_rate=0.25, seeds=(0, 1, 2), particles=100,
+def parameter_sweep(environments=ENVIRONMENTS, landmarks=50, miss_rate=0.25, seeds=3, particles=100,
                     miss_model="per-pass", workers=1, **grid_kwargs) -> pd.DataFrame:
-    """Headline metrics of every grid variant (:func:`policy_grid`) in each environment.
+    """Headline metrics of every grid variant (:func:`policy_grid`) in each environment, seeds
+    ``0 .. seeds - 1``.
 
     Returns
     -------
@@ -80,19 +81,19 @@ def parameter_sweep(environments=ENVIRONMENTS, landmarks=50, miss_rate=0.25, see
         (last-lap error over the same seed's ``original``).  Independent of ``workers``.
     """
     grid = policy_grid(**grid_kwargs)
-    jobs = [(ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=miss_rate, seeds=tuple(seeds),
+    jobs = [(ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=miss_rate, seeds=seeds,
                               particles=particles, miss_model=miss_model), grid) for e in environments]
     return normalise(pd.concat(_map(jobs, workers), ignore_index=True), reference="original")
 
 
-def miss_model_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0.1, 0.25, 0.5), seeds=(0, 1, 2),
+def miss_model_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0.1, 0.25, 0.5), seeds=3,
                           particles=100, workers=1) -> pd.DataFrame:
     """The four study variants under both miss models; headline rows with ``miss_model`` and ``normalised``."""
     jobs = []
     for model in MISS_MODELS:
         for e in environments:
             for p in miss_rates:
-                cfg = ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=p, seeds=tuple(seeds),
+                cfg = ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=p, seeds=seeds,
                                        particles=particles, miss_model=model)
                 jobs.append((cfg, [(v, *policy_for(v, cfg), "variant", math.nan) for v in cfg.variants]))
     parts = [normalise(part, reference="original").assign(miss_model=cfg.miss_model) for part, (cfg, _) in zip(_map(jobs, workers), jobs)]

@@ -124,7 +124,10 @@ class Study:
         The notebook's parameters -> the configuration the notebook builds from them, an object
         with ``to_dict()`` whose value the notebook's run table stores as its ``config`` (that is
         how a finished configuration is recognised); refuses bad values with
-        :class:`~fastslam_lite.experiment.ConfigError`.
+        :class:`~fastslam_lite.errors.ConfigError`.
+    neutral : mapping
+        The neutral value of each notebook parameter (:func:`fastslam_lite.experiment.parameters.neutral_values`):
+        a run set recorded before a parameter existed is the same set when its value now is neutral.
     defaults : mapping
         Settings that the sweep gives the notebook unless the user does (the canonical seed count).
     reports : tuple of ReportStep
@@ -144,6 +147,7 @@ class Study:
     notebook: Path
     axes: tuple
     configure: Callable[[dict], Any]
+    neutral: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     defaults: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     reports: tuple = ()
     front_page: str | None = None

@@ -21,7 +21,8 @@ from fastslam_lite.analysis.inference import (
 )
 from fastslam_lite.analysis.tables import format_p
 from fastslam_lite.errors import ConfigError
-from fastslam_lite.experiment.config import config_from_parameters
+from fastslam_lite.experiment.config import ExperimentConfig
+from fastslam_lite.experiment.parameters import neutral_values
 from fastslam_lite.experiment.run import check_configurations
 from fastslam_lite.model.environments import DENSITIES, ENVIRONMENTS
 from fastslam_lite.study.spec import CANONICAL_SEEDS, NOTEBOOKS, Axis, ReportContext, ReportStep, Study, value_text
@@ -324,7 +325,8 @@ THESIS = Study(
     name="thesis",
     notebook=NOTEBOOKS / "10_configuration.ipynb",
     axes=THESIS_AXES,
-    configure=config_from_parameters,
+    configure=ExperimentConfig.from_parameters,
+    neutral=MappingProxyType(neutral_values(ExperimentConfig)),
     defaults=MappingProxyType({"seeds": CANONICAL_SEEDS}),
     reports=(
         ReportStep("environments", NOTEBOOKS / "00_environments.ipynb", "environments", _environments_parameters),

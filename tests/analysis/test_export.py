@@ -11,7 +11,7 @@ from fastslam_lite.experiment.run import run_configuration
 
 @pytest.fixture(scope="module")
 def run():
-    return run_configuration(ExperimentConfig(seeds=(0,), particles=10, laps=2, variants=("original", "ellipse")))
+    return run_configuration(ExperimentConfig(seeds=1, particles=10, laps=2, variants=("original", "ellipse")))
 
 
 def test_tum_files_hold_the_run_poses(run, tmp_path):

@@ -18,13 +18,14 @@ BAD = [
     ({"miss_rate": -0.01}, "miss_rate: must be >= 0.0"),
     ({"miss_rate": math.nan}, "miss_rate: must be finite"),
     ({"miss_rate": "0.2"}, "miss_rate: must be a number"),
-    ({"seeds": ()}, "seeds: at least one seed"),
-    ({"seeds": (-1,)}, "seeds: must be >= 0"),
-    ({"seeds": (1, 1)}, "seeds: must be distinct"),
-    ({"seeds": (0.5,)}, "seeds: must be an integer"),
+    ({"seeds": 0}, "seeds: must be >= 1"),
+    ({"seeds": (1, 2)}, "seeds: must be an integer"),
+    ({"seeds": 1.5}, "seeds: must be an integer"),
+    ({"first_seed": -1}, "first_seed: must be >= 0"),
+    ({"first_seed": 0.5}, "first_seed: must be an integer"),
     ({"particles": 0}, "particles: must be >= 1"),
     ({"particles": 2.5}, "particles: must be an integer"),
-    ({"variants": ()}, "variants: at least one"),
+    ({"variants": ()}, "variants: at least one is needed"),
     ({"variants": ("original", "fancy")}, "variants: unknown 'fancy'"),
     ({"variants": ("original", "original")}, "variants: must be distinct"),
     ({"counter_threshold": 0.0}, "counter_threshold: must be > 0.0"),
@@ -48,6 +49,9 @@ BAD = [
     ({"association": "sometimes"}, "association: unknown 'sometimes'"),
     ({"references": ("oracle",)}, "references: unknown 'oracle'"),
     ({"references": "true-map"}, "references: must be a list"),
+    ({"gate_probability": 1.0}, "gate_probability: must be < 1.0"),
+    ({"new_landmark_likelihood": 0.0}, "new_landmark_likelihood: must be > 0.0"),
+    ({"particles": None}, "particles: must be given"),
     ({"references": ("true-map", "true-map")}, "references: must be distinct"),
 ]
 
@@ -60,7 +64,7 @@ def test_bad_parameter_is_refused_by_name(kwargs, message):
 
 
 def test_a_batch_too_large_for_memory_is_refused_with_the_estimate():
-    config = ExperimentConfig(particles=10**8, seeds=tuple(range(10)))
+    config = ExperimentConfig(particles=10**8, seeds=10)
     with pytest.raises(ConfigError, match=r"particles: .* need about [0-9.]+ GiB"):
         run_configuration(config)
 

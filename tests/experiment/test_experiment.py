@@ -25,13 +25,13 @@ POSE_COLS = ["x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean"
 @pytest.fixture(scope="module")
 def default_runs():
     """Environment 5, 50 landmarks, p = 0.25, 3 seeds, all four variants."""
-    return run_configuration(ExperimentConfig(seeds=(0, 1, 2)))
+    return run_configuration(ExperimentConfig(seeds=3))
 
 
 def test_zero_motion_noise_gives_the_exact_truth():
     # Odometry and prediction noise off (sensor noise on): every particle drives the true path.
     still = VehicleParams(sigma_speed=0.0, sigma_steer=0.0)
-    df = run_configuration(ExperimentConfig(seeds=(4,), particles=20), vehicle=still)
+    df = run_configuration(ExperimentConfig(seeds=1, first_seed=4, particles=20), vehicle=still)
     assert df["position_error"].max() < 1e-9
     assert df["heading_error"].abs().max() < 1e-9
 
@@ -60,7 +60,7 @@ def test_fastslam_beats_dead_reckoning_clearly():
     # with an earlier layout of the prediction draws); with the weight factor removed (a broken
     # weighting step) they were 1.04-2.14, mean 1.64. The bounds below sit between the two.
     laps = 8
-    cfg = ExperimentConfig(seeds=tuple(range(10)), variants=("original-nomiss",), miss_rate=0.0, laps=laps)
+    cfg = ExperimentConfig(seeds=10, variants=("original-nomiss",), miss_rate=0.0, laps=laps)
     df = run_configuration(cfg)
     slam = df.groupby("seed")["position_error"].mean()
     world = make_world("5", 50)
@@ -72,7 +72,7 @@ def test_fastslam_beats_dead_reckoning_clearly():
 
 
 def test_no_nan_in_a_ten_lap_run():
-    df = run_configuration(ExperimentConfig(seeds=(3,), particles=50, laps=10, miss_rate=0.5))
+    df = run_configuration(ExperimentConfig(seeds=1, first_seed=3, particles=50, laps=10, miss_rate=0.5))
     numeric = df.select_dtypes("number")
     assert not numeric.drop(columns=["map_rmse", "nees"]).isna().any().any()
     # map_rmse is undefined (NaN) exactly while the best particle's map is empty.
@@ -103,7 +103,7 @@ def test_counter_is_bit_identical_to_original_until_its_first_prune(default_runs
 
 
 def test_counter_that_never_prunes_is_identical_over_the_whole_run():
-    cfg = ExperimentConfig(seeds=(1,), variants=("original", "counter"), counter_threshold=1e-9)
+    cfg = ExperimentConfig(seeds=1, first_seed=1, variants=("original", "counter"), counter_threshold=1e-9)
     df = run_configuration(cfg)
     a = df[df.variant == "original"].drop(columns="variant").reset_index(drop=True)
     b = df[df.variant == "counter"].drop(columns="variant").reset_index(drop=True)
@@ -181,7 +181,7 @@ def test_no_random_draw_depends_on_the_map(monkeypatch):
         log = []
         real = np.random.default_rng
         monkeypatch.setattr(np.random, "default_rng", lambda seed=None: _Recorder(real(seed), log))
-        df = run_configuration(ExperimentConfig(seeds=(2,), variants=(variant,), counter_threshold=threshold,
+        df = run_configuration(ExperimentConfig(seeds=1, first_seed=2, variants=(variant,), counter_threshold=threshold,
                                                 particles=30))
         monkeypatch.undo()
         return df, log
@@ -206,18 +206,18 @@ def test_extra_landmarks_far_away_change_nothing(tmp_path):
     w2 = tmp_path / "b.csv"
     World(base.waypoints, base.landmarks).to_csv(w1)
     World(base.waypoints, np.vstack([base.landmarks, far])).to_csv(w2)
-    r1 = run_configuration(ExperimentConfig(map_path=str(w1), seeds=(5,), particles=30))
-    r2 = run_configuration(ExperimentConfig(map_path=str(w2), seeds=(5,), particles=30))
+    r1 = run_configuration(ExperimentConfig(map_path=str(w1), seeds=1, first_seed=5, particles=30))
+    r2 = run_configuration(ExperimentConfig(map_path=str(w2), seeds=1, first_seed=5, particles=30))
     cols = POSE_COLS + ["position_error", "map_size", "pruned", "neff"]
     pd.testing.assert_frame_equal(r1[cols], r2[cols], check_exact=True)
 
 
 def test_batched_run_equals_one_run_at_a_time():
-    cfg = ExperimentConfig(seeds=(0, 7), particles=40)
+    cfg = ExperimentConfig(seeds=2, particles=40)
     batched = run_configuration(cfg)
-    for seed in cfg.seeds:
+    for seed in cfg.seed_list:
         for v in cfg.variants:
-            single = run_configuration(ExperimentConfig(seeds=(seed,), variants=(v,), particles=40))
+            single = run_configuration(ExperimentConfig(seeds=1, first_seed=seed, variants=(v,), particles=40))
             part = batched[(batched.seed == seed) & (batched.variant == v)].reset_index(drop=True)
             pd.testing.assert_frame_equal(part, single, check_exact=True)
 
@@ -231,7 +231,7 @@ def test_same_seed_is_bit_identical_in_two_processes(tmp_path):
         subprocess.run(cmd, check=True, capture_output=True)
         outs.append(pd.read_parquet(out))
     pd.testing.assert_frame_equal(outs[0], outs[1], check_exact=True)
-    other = run_configuration(ExperimentConfig(environment="3", landmarks=25, miss_rate=0.5, seeds=(12,),
+    other = run_configuration(ExperimentConfig(environment="3", landmarks=25, miss_rate=0.5, seeds=1, first_seed=12,
                                                particles=30))
     assert not np.array_equal(outs[0]["x_est"].to_numpy(), other["x_est"].to_numpy())
 
@@ -241,7 +241,7 @@ def test_parquet_carries_schema_and_provenance(tmp_path, default_runs):
     df, meta = records.read_run(path)
     assert set(records.SCHEMA) <= set(df.columns)
     assert len(df) == len(default_runs) and df["variant"].nunique() == 4
-    assert meta["config"]["seeds"] == [0, 1, 2] and meta["config"]["miss_rate"] == 0.25
+    assert meta["config"]["seeds"] == 3 and meta["config"]["first_seed"] == 0 and meta["config"]["miss_rate"] == 0.25
     assert meta["package_version"] and len(meta["code_hash"]) == 16 and meta["lock_sha256"]
     assert "git_commit" in meta and "git_dirty" in meta
     assert not list(tmp_path.glob(".*tmp*"))

@@ -26,7 +26,7 @@ METHODS = ("original", "counter", "ellipse", "existence")
 
 
 def _seed_world(scenario, seed=3, environment="3", landmarks=75, severity=None):
-    config = ExperimentConfig(environment=environment, landmarks=landmarks, miss_rate=0.0, seeds=(seed,),
+    config = ExperimentConfig(environment=environment, landmarks=landmarks, miss_rate=0.0, seeds=1, first_seed=seed,
                               scenario=scenario, severity=severity)
     world = load_world(config)
     sensor = SensorParams()
@@ -94,7 +94,7 @@ def test_a_lower_severity_changes_a_subset_of_the_landmarks():
 def test_clutter_and_dropout_scenarios_are_the_sensor_parameters():
     """The clutter scenario at rate 0.5 is the static world with clutter_rate 0.5; dropout at 0.8 is
     detection_probability 0.8 (the same draws, so the same numbers)."""
-    base = dict(environment="2", landmarks=25, miss_rate=0.0, seeds=(1,), particles=20, variants=("original", "counter"))
+    base = dict(environment="2", landmarks=25, miss_rate=0.0, seeds=1, first_seed=1, particles=20, variants=("original", "counter"))
     pairs = [(ExperimentConfig(**base, scenario="clutter"), ExperimentConfig(**base, clutter_rate=0.5)),
              (ExperimentConfig(**base, scenario="dropout"), ExperimentConfig(**base, detection_probability=0.8))]
     for scenario, sensor in pairs:
@@ -104,7 +104,7 @@ def test_clutter_and_dropout_scenarios_are_the_sensor_parameters():
 
 
 def test_both_association_modes_and_references_leave_every_run_as_it_is_alone():
-    base = dict(environment="4", landmarks=25, miss_rate=0.0, seeds=(0, 1), particles=30, variants=METHODS,
+    base = dict(environment="4", landmarks=25, miss_rate=0.0, seeds=2, particles=30, variants=METHODS,
                 scenario="relocate")
     both = run_configuration(ExperimentConfig(**base, association="both",
                                               references=("unchanged", "true-map", "dead-reckoning")))
@@ -112,8 +112,7 @@ def test_both_association_modes_and_references_leave_every_run_as_it_is_alone():
                                                          variants=("original",)))
     for mode in ("known", "unknown"):
         alone = run_configuration(ExperimentConfig(**base, association=mode))
-        part = both[both["variant"].str.endswith(f"/{mode}")].reset_index(drop=True)
-        part["variant"] = part["variant"].str.replace(f"/{mode}", "", regex=False)
+        part = both[(both["association"] == mode) & both["variant"].isin(METHODS)].reset_index(drop=True)
         # The references' NaN map columns make the counts float in the combined table.
         pd.testing.assert_frame_equal(part, alone, check_exact=True, check_dtype=False)
     unchanged = both[both["variant"] == "unchanged"].reset_index(drop=True)
@@ -127,7 +126,7 @@ def test_both_association_modes_and_references_leave_every_run_as_it_is_alone():
 def test_both_association_modes_with_batches_of_one_row_combine_their_particle_sets():
     # One seed and one variant: each association mode is a batch of one row, whose (1, N, M, ...)
     # arrays must not be taken for the (1, 1, 1, ...) placeholders of a batch that has no such rows.
-    base = dict(environment="2", landmarks=25, miss_rate=0.0, seeds=(3,), particles=20, variants=("original",))
+    base = dict(environment="2", landmarks=25, miss_rate=0.0, seeds=1, first_seed=3, particles=20, variants=("original",))
     df, result = run_configuration(ExperimentConfig(**base, association="both"), return_result=True)
     known, unknown = (run_configuration(ExperimentConfig(**base, association=m), return_result=True)
                       for m in ("known", "unknown"))
@@ -139,16 +138,16 @@ def test_both_association_modes_with_batches_of_one_row_combine_their_particle_s
     assert np.array_equal(result.final.origin[1], unknown[1].final.origin[0])
     assert np.array_equal(result.final.sighting[1], unknown[1].final.sighting[0])
     assert not result.final.sighting[0].any()     # known association's row has none: zeros
-    assert df.variant.unique().tolist() == ["original/known", "original/unknown"]
+    assert list(dict.fromkeys(zip(df.variant, df.association))) == [("original", "known"), ("original", "unknown")]
 
 
 def test_dead_reckoning_is_the_odometry_integrated_step_by_step():
-    config = ExperimentConfig(environment="6", landmarks=25, miss_rate=0.0, seeds=(2, 5), variants=("original",),
+    config = ExperimentConfig(environment="6", landmarks=25, miss_rate=0.0, seeds=2, first_seed=2, variants=("original",),
                               references=("dead-reckoning",))
     df = run_configuration(config)
     veh, sen = VehicleParams(), SensorParams()
     truth = simulate_truth(load_world(config), config.laps, veh)
-    for seed in config.seeds:
+    for seed in config.seed_list:
         # The protocol's stream layout: SeedSequence(seed) -> world -> odometry (its first child).
         odo_ss = np.random.SeedSequence(seed).spawn(2)[0].spawn(1)[0]
         odo = truth.controls + np.random.default_rng(odo_ss).standard_normal((truth.n_steps, 2)) * [
@@ -168,7 +167,7 @@ def test_dead_reckoning_is_the_odometry_integrated_step_by_step():
 def test_localisation_with_the_true_map_is_never_worse_than_slam_on_average():
     """Over 10 seeds of a relocate world (known association), the paired differences of last-lap
     error true-map - original have a one-sided 99 % upper confidence bound below 0."""
-    config = ExperimentConfig(environment="1", landmarks=25, miss_rate=0.0, seeds=tuple(range(10)),
+    config = ExperimentConfig(environment="1", landmarks=25, miss_rate=0.0, seeds=10,
                               variants=("original",), scenario="relocate", references=("true-map",))
     head = headline(run_configuration(config)).pivot_table(index="seed", columns="variant", values="last_lap_error")
     diff = head["true-map"] - head["original"]
@@ -188,7 +187,7 @@ def test_a_relocated_landmark_makes_original_jump_and_a_pruning_method_does_not(
     base = load_world(ExperimentConfig(environment="1", landmarks=75))
     world = World(base.waypoints, base.landmarks[::6], name="sparse")
     world.to_csv(tmp_path / "sparse.csv")
-    config = ExperimentConfig(map_path=str(tmp_path / "sparse.csv"), miss_rate=0.0, seeds=tuple(range(10)),
+    config = ExperimentConfig(map_path=str(tmp_path / "sparse.csv"), miss_rate=0.0, seeds=10,
                               variants=("original", "counter"), counter_threshold=2.0, scenario="relocate")
     truth, obs_step, visible, _ = draws._visibility(world, config.laps, VehicleParams(), SensorParams())
     lap = truth.lap[obs_step]
@@ -215,7 +214,7 @@ def test_a_relocated_landmark_makes_original_jump_and_a_pruning_method_does_not(
 
     before = moved[(moved["lap"] == 2) & (moved["step"] < obs_step[start])]
     assert before[before["variant"] == "original"]["pruned"].sum() == 0
-    assert before[before["variant"] == "counter"]["pruned"].sum() >= 100 * len(config.seeds) // 2
+    assert before[before["variant"] == "counter"]["pruned"].sum() >= 100 * config.seeds // 2
     jump, kept = excess("original"), excess("counter")
     # Original: a rise above the unchanged world (one-sided 99 % lower confidence bound above 0).
     low = jump.mean() - st.t.ppf(0.99, len(jump) - 1) * jump.std(ddof=1) / math.sqrt(len(jump))
@@ -224,7 +223,7 @@ def test_a_relocated_landmark_makes_original_jump_and_a_pruning_method_does_not(
 
 
 def test_the_memory_check_counts_the_clutter_scenarios_ids_and_unknown_associations_slots():
-    base = dict(environment="2", landmarks=25, seeds=(0, 1))
+    base = dict(environment="2", landmarks=25, seeds=2)
     world = load_world(ExperimentConfig(**base))
     scenario = draws.count_false_detections(ExperimentConfig(**base, scenario="clutter"), world)
     assert scenario == draws.count_false_detections(ExperimentConfig(**base, clutter_rate=0.5), world) > 0
@@ -236,4 +235,4 @@ def test_the_memory_check_counts_the_clutter_scenarios_ids_and_unknown_associati
         per_slot = sum(a.nbytes for a in (ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.origin,
                                           ps.last_seen, ps.sighting) if a.shape[:3] == (1, 1, n_slots)) / n_slots
         config = ExperimentConfig(**base)
-        assert estimate == 3 * len(config.seeds) * len(config.variants) * config.particles * n_slots * per_slot
+        assert estimate == 3 * config.seeds * len(config.variants) * config.particles * n_slots * per_slot

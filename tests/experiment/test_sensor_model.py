@@ -19,7 +19,6 @@ from fastslam_lite.experiment.config import (
     ALL_VARIANTS,
     ExperimentConfig,
     check_memory,
-    config_from_parameters,
     estimate_memory,
     load_world,
 )
@@ -152,7 +151,7 @@ def test_sensor_dropouts_in_a_run_match_pd():
     # original-nomiss has no injected misses: every true landmark in view it does not observe is a
     # sensor dropout, so dropped / (observed + dropped) estimates 1 - Pd.
     pd_ = 0.8
-    df = run_configuration(ExperimentConfig(seeds=(0, 1, 2), particles=5, variants=("original-nomiss",),
+    df = run_configuration(ExperimentConfig(seeds=3, particles=5, variants=("original-nomiss",),
                                             detection_probability=pd_))
     dropped, in_view = int(df["dropped"].sum()), int((df["dropped"] + df["observed"]).sum())
     share = dropped / in_view
@@ -190,7 +189,7 @@ def test_clutter_is_nested_across_the_rate():
 
 def test_nesting_holds_in_runs():
     def run(**kw):
-        df = run_configuration(ExperimentConfig(seeds=(4,), particles=5, variants=("original-nomiss",), **kw))
+        df = run_configuration(ExperimentConfig(seeds=1, first_seed=4, particles=5, variants=("original-nomiss",), **kw))
         return df.set_index("step")
     a, b = run(detection_probability=0.9), run(detection_probability=0.8)
     assert np.all(a["dropped"] <= b["dropped"]) and a["dropped"].sum() < b["dropped"].sum()
@@ -201,7 +200,7 @@ def test_nesting_holds_in_runs():
 @pytest.fixture(scope="module")
 def cluttered():
     """Environment 5, 50 landmarks, Pd = 0.85, lambda = 0.5, two seeds, the four variants."""
-    config = ExperimentConfig(seeds=(0, 1), particles=20, detection_probability=0.85, clutter_rate=0.5)
+    config = ExperimentConfig(seeds=2, particles=20, detection_probability=0.85, clutter_rate=0.5)
     df, result = run_configuration(config, return_result=True)
     return config, df, result
 
@@ -218,7 +217,7 @@ def test_every_variant_of_a_seed_sees_the_same_clutter_and_dropouts(cluttered):
         np.testing.assert_array_equal(nomiss["clutter"], ref["clutter"])
         assert np.all(nomiss["dropped"] <= ref["dropped"]) and nomiss["dropped"].sum() > 0
     # Without injected misses every variant drops exactly the sensor's dropouts.
-    no_p = run_configuration(ExperimentConfig(seeds=(0,), particles=5, miss_rate=0.0, detection_probability=0.85,
+    no_p = run_configuration(ExperimentConfig(seeds=1, particles=5, miss_rate=0.0, detection_probability=0.85,
                                               clutter_rate=0.5))
     cols = ["step", "dropped", "clutter"]
     ref = no_p[no_p.variant == "original"][cols].reset_index(drop=True)
@@ -233,8 +232,8 @@ def test_every_variant_of_a_seed_sees_the_same_clutter_and_dropouts(cluttered):
 def test_batched_run_with_clutter_equals_one_seed_at_a_time(cluttered):
     # The batch has as many clutter ids as its busiest seed; a seed's unused ids change nothing.
     config, df, result = cluttered
-    for seed in config.seeds:
-        single = run_configuration(ExperimentConfig(seeds=(seed,), particles=20, detection_probability=0.85,
+    for seed in config.seed_list:
+        single = run_configuration(ExperimentConfig(seeds=1, first_seed=seed, particles=20, detection_probability=0.85,
                                                     clutter_rate=0.5))
         pd.testing.assert_frame_equal(df[df.seed == seed].reset_index(drop=True), single, check_exact=True)
 
@@ -252,8 +251,8 @@ def test_a_false_detection_becomes_a_landmark_of_its_own(cluttered):
     assert set(df["landmarks"]) == {M}
     # original never prunes: its map grows by exactly the clutter seen so far, against the same run
     # without clutter (the true detections are the same draws).
-    clean = run_configuration(ExperimentConfig(seeds=(0, 1), particles=20, detection_probability=0.85))
-    for seed in config.seeds:
+    clean = run_configuration(ExperimentConfig(seeds=2, particles=20, detection_probability=0.85))
+    for seed in config.seed_list:
         for v in ("original", "original-nomiss"):
             with_c = df[(df.seed == seed) & (df.variant == v)].reset_index(drop=True)
             without = clean[(clean.seed == seed) & (clean.variant == v)].reset_index(drop=True)
@@ -288,18 +287,18 @@ def test_counter_equals_original_until_its_first_prune_with_clutter(cluttered):
 
 
 def test_memory_estimate_counts_the_false_detection_ids():
-    config = ExperimentConfig(seeds=(0,), clutter_rate=0.5)
+    config = ExperimentConfig(seeds=1, clutter_rate=0.5)
     assert estimate_memory(config, 50, n_false=300) == 350 / 50 * estimate_memory(config, 50)
     with pytest.raises(ConfigError, match=r"particles: .*50 landmarks \+ 10000000 false detections.*clutter_rate"):
         check_memory(config, 50, n_false=10_000_000)
-    assert count_false_detections(ExperimentConfig(seeds=(0,)), load_world(config)) == 0
+    assert count_false_detections(ExperimentConfig(seeds=1), load_world(config)) == 0
 
 
 # --------------------------------------------------------------------------- the neutral setting
 
 
 def test_defaults_equal_the_neutral_values_set_explicitly():
-    base = dict(environment="3", landmarks=75, miss_rate=0.5, seeds=(2, 5), particles=25,
+    base = dict(environment="3", landmarks=75, miss_rate=0.5, seeds=2, first_seed=2, particles=25,
                 variants=ALL_VARIANTS, miss_model="per-observation")
     implicit = run_configuration(ExperimentConfig(**base))
     explicit = run_configuration(ExperimentConfig(**base, detection_probability=1.0, clutter_rate=0.0))
@@ -312,7 +311,7 @@ def test_defaults_equal_the_neutral_values_set_explicitly():
 
 
 def test_the_parameters_reach_the_metadata_and_the_sweeps_mapping(tmp_path):
-    config = ExperimentConfig(seeds=(0,), particles=5, variants=("original",), laps=2, detection_probability=0.9,
+    config = ExperimentConfig(seeds=1, particles=5, variants=("original",), laps=2, detection_probability=0.9,
                               clutter_rate=0.25)
     assert config.to_dict()["detection_probability"] == 0.9 and config.to_dict()["clutter_rate"] == 0.25
     path = records.write_parquet(run_configuration(config), tmp_path / "r.parquet")
@@ -321,9 +320,9 @@ def test_the_parameters_reach_the_metadata_and_the_sweeps_mapping(tmp_path):
     params = {"environment": "5", "landmarks": 50, "miss_rate": 0.25, "seeds": 1, "first_seed": 0, "particles": 5,
               "variants": ["original"], "counter_threshold": 1.0, "ellipse_factor": 2.0, "ellipse_threshold": 0.5,
               "miss_model": "per-pass", "laps": 2, "map_path": None}
-    assert config_from_parameters({**params, "detection_probability": 0.9, "clutter_rate": 0.25}) == config
+    assert ExperimentConfig.from_parameters({**params, "detection_probability": 0.9, "clutter_rate": 0.25}) == config
     # A notebook copied before the parameters existed builds the defaults.
-    old = config_from_parameters(params)
+    old = ExperimentConfig.from_parameters(params)
     assert old.detection_probability == 1.0 and old.clutter_rate == 0.0
 
 

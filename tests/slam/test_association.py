@@ -125,7 +125,7 @@ def _run(config, unknown=True):
 
 @pytest.mark.slow
 def test_counter_equals_original_before_its_first_prune_under_unknown_association():
-    config = ExperimentConfig(environment="3", landmarks=25, miss_rate=0.5, seeds=(1,), variants=("original", "counter"))
+    config = ExperimentConfig(environment="3", landmarks=25, miss_rate=0.5, seeds=1, first_seed=1, variants=("original", "counter"))
     df, _ = _run(config)
     a, b = (df[df.variant == v].reset_index(drop=True) for v in ("original", "counter"))
     first = int(np.argmax(b["pruned"].to_numpy() > 0))
@@ -148,7 +148,7 @@ def test_unknown_association_on_the_six_environments_is_right_99_percent_and_cos
     correct = total = 0
     err = {"known": 0.0, "unknown": 0.0}
     for environment in "123456":
-        config = ExperimentConfig(environment=environment, landmarks=50, miss_rate=0.0, seeds=tuple(range(10)),
+        config = ExperimentConfig(environment=environment, landmarks=50, miss_rate=0.0, seeds=10,
                                   variants=("original",), association="both")
         df = run_configuration(config)
         unknown = df[df.variant == "original/unknown"]
@@ -333,7 +333,7 @@ def test_maps_that_grow_as_they_fill_give_the_numbers_of_maps_allocated_in_full(
     # Unknown association allocates map slots as its maps fill (ParticleSet.grown); from one slot,
     # from the default, or from the full three per true landmark plus one per false detection,
     # every number and every final map is the same.
-    config = ExperimentConfig(environment="3", landmarks=25, miss_rate=0.5, seeds=(0,), particles=20,
+    config = ExperimentConfig(environment="3", landmarks=25, miss_rate=0.5, seeds=1, particles=20,
                               variants=("original", "counter", "existence"), association="unknown", clutter_rate=0.5)
     runs = {}
     for capacity in (1, None, 10 ** 6):

@@ -30,7 +30,7 @@ POSE = ["x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "ma
 def test_existence_with_unit_steps_makes_the_counters_decisions(environment, miss_model):
     # l = 1 + hits - misses = seen - missed, pruned when < 0: the counter's seen / missed < 1.
     config = ExperimentConfig(environment=environment, landmarks=50, miss_rate=0.5, miss_model=miss_model,
-                              seeds=(0, 1))
+                              seeds=2)
     df = run_configuration(config, policies=[("counter", Counter(1.0), True),
                                              ("existence", Existence(1.0, 1.0, -1.0, 0.0), True)])
     a, b = (df[df.variant == v].reset_index(drop=True) for v in ("counter", "existence"))
@@ -40,7 +40,7 @@ def test_existence_with_unit_steps_makes_the_counters_decisions(environment, mis
 
 
 def test_existence_prunes_missed_landmarks_and_matches_original_until_then():
-    config = ExperimentConfig(environment="5", landmarks=50, miss_rate=0.5, seeds=(3,))
+    config = ExperimentConfig(environment="5", landmarks=50, miss_rate=0.5, seeds=1, first_seed=3)
     df = run_configuration(config, policies=[("original", Original(), True), ("existence", Existence(), True)])
     head = headline(df).set_index("variant")
     assert head.loc["existence", "pruned"] > 0 and head.loc["original", "pruned"] == 0

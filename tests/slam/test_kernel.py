@@ -228,7 +228,7 @@ def test_kernels_load_from_the_on_disk_cache_in_a_fresh_process(tmp_path):
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
     code = ("import time; t = time.perf_counter(); from fastslam_lite.slam.filter import warm_up; warm_up(); "
             "from fastslam_lite.experiment.config import ExperimentConfig; from fastslam_lite.experiment.run import run_configuration; "
-            "df = run_configuration(ExperimentConfig(seeds=(0,), variants=('ellipse',), laps=2)); "
+            "df = run_configuration(ExperimentConfig(seeds=1, variants=('ellipse',), laps=2)); "
             "print(time.perf_counter() - t, df['x_est'].sum().hex())")
     first = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
     assert first.returncode == 0, first.stderr

@@ -326,23 +326,24 @@ def assert_run_table_is_finite(df: pd.DataFrame, particles: int, n_landmarks: in
     particles=st.integers(1, 20),
     variants=st.lists(st.sampled_from(ALL_VARIANTS), min_size=1, max_size=len(ALL_VARIANTS), unique=True),
     resampler=st.sampled_from(RESAMPLERS),
-    seeds=st.lists(st.integers(0, 1000), min_size=1, max_size=2, unique=True),
+    first_seed=st.integers(0, 1000),
+    seeds=st.integers(1, 2),
 )
 @example(environment="6", landmarks=75, miss_rate=1.0, counter_threshold=10.0, ellipse_factor=8.0,
          ellipse_threshold=1e-300, miss_model="per-observation", particles=1, variants=list(ALL_VARIANTS),
-         resampler="systematic", seeds=[0])
+         resampler="systematic", first_seed=0, seeds=1)
 def test_any_valid_configuration_runs_without_nan(environment, landmarks, miss_rate, counter_threshold,
                                                   ellipse_factor, ellipse_threshold, miss_model, particles,
-                                                  variants, resampler, seeds):
+                                                  variants, resampler, first_seed, seeds):
     # Guards: a combination of valid parameters that raises, or that leaves NaN/inf in the run table
     # (issue 7, "property tests that any combination of valid parameters runs without error or NaN").
     config = ExperimentConfig(environment=environment, landmarks=landmarks, miss_rate=miss_rate,
-                              seeds=tuple(seeds), particles=particles, variants=tuple(variants),
+                              seeds=seeds, first_seed=first_seed, particles=particles, variants=tuple(variants),
                               counter_threshold=counter_threshold, ellipse_factor=ellipse_factor,
                               ellipse_threshold=ellipse_threshold, miss_model=miss_model, laps=2,
                               resampler=resampler)
     df = run_configuration(config)
-    assert len(df) > 0 and set(df["variant"]) == set(variants) and set(df["seed"]) == set(seeds)
+    assert len(df) > 0 and set(df["variant"]) == set(variants) and set(df["seed"]) == set(config.seed_list)
     assert_run_table_is_finite(df, particles, landmarks)
 
 
@@ -353,7 +354,7 @@ def test_any_valid_configuration_runs_without_nan(environment, landmarks, miss_r
 def test_long_run_ends_with_finite_numbers_everywhere():
     # Guards: slow drift to NaN/inf (weights, poses, covariances under repeated inflation and
     # resampling) over 20 laps with 1,000 particles: the issue's "long run" criterion.  ~12-17 s.
-    config = ExperimentConfig(environment="1", landmarks=25, miss_rate=0.5, seeds=(0,), particles=1000,
+    config = ExperimentConfig(environment="1", landmarks=25, miss_rate=0.5, seeds=1, particles=1000,
                               variants=("original", "counter", "ellipse"), laps=20)
     df, result = run_configuration(config, return_result=True)
     assert df["lap"].max() == 20

@@ -56,7 +56,7 @@ def test_the_suggested_threshold_changes_the_result_and_0_3_does_not():
     assert "try 0.05" in line
     runs = {}
     for t in (0.5, 0.3, 0.05):
-        config = ExperimentConfig(environment="5", landmarks=50, miss_rate=0.25, seeds=(0,),
+        config = ExperimentConfig(environment="5", landmarks=50, miss_rate=0.25, seeds=1,
                                              variants=("ellipse",), ellipse_threshold=t)
         df = run_configuration(config)
         runs[t] = (df["position_error"].to_numpy(), int(df["pruned"].sum()))

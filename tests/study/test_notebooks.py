@@ -19,7 +19,7 @@ from scipy import stats as st
 
 from fastslam_lite.analysis import metrics, tables
 from fastslam_lite.experiment import records
-from fastslam_lite.experiment.config import VARIANTS, config_from_parameters
+from fastslam_lite.experiment.config import VARIANTS, ExperimentConfig
 from fastslam_lite.study import notebooks, thesis
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[2] / "notebooks"
@@ -83,7 +83,7 @@ def test_starts_with_a_title_and_defines_nothing(path):
 
 def test_configuration_defaults_are_a_valid_config():
     params = notebooks.notebook_parameters(NOTEBOOK_DIR / "10_configuration.ipynb")
-    config = config_from_parameters(params)
+    config = ExperimentConfig.from_parameters({k: v for k, v in params.items() if k != "out"})
     assert config.variants == VARIANTS
     assert set(thesis.THESIS.managed_parameters) <= set(params)
 
@@ -115,8 +115,8 @@ def test_configuration_notebook_writes_its_run_file(executed):
         assert (df["environment"] == env).all() and (df["landmarks"] == 25).all()
         assert np.isfinite(df["position_error"]).all()
         # The notebook builds the same configuration as the sweep's validation does.
-        expected = config_from_parameters({**notebooks.notebook_parameters(NOTEBOOK_DIR / "10_configuration.ipynb"),
-                                                   **params[env]})
+        given = {**notebooks.notebook_parameters(NOTEBOOK_DIR / "10_configuration.ipynb"), **params[env]}
+        expected = ExperimentConfig.from_parameters({k: v for k, v in given.items() if k != "out"})
         assert meta["config"] == json.loads(json.dumps(expected.to_dict()))
         assert meta["code_hash"] == records.code_hash()
         # Two figures (error over time, maps) and the last-lap table of 2 seeds x 4 variants.
@@ -191,7 +191,7 @@ def test_sensitivity_notebook_writes_what_the_package_computes(tmp_path):
         assert (tmp_path / "rep" / "tables" / f"{name}.md").is_file()
     table = pd.read_csv(tmp_path / "rep" / "tables" / "sensitivity.csv")
     direct = sensitivity.summarise(sensitivity.parameter_sweep(
-        environments=("3",), seeds=(0,), particles=6, counter_thresholds=(0.5, 2.0),
+        environments=("3",), seeds=1, particles=6, counter_thresholds=(0.5, 2.0),
         ellipse_thresholds=(0.01, 0.5), ellipse_factors=(1.5, 3.0)))
     merged = table.merge(direct, on="variant", suffixes=("_nb", "_direct"))
     assert len(merged) == len(direct) == 1 + 2 + 2 + 2 + 2

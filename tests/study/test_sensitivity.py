@@ -14,7 +14,7 @@ from fastslam_lite.study.sensitivity import miss_model_comparison, parameter_swe
 
 @pytest.fixture(scope="module")
 def sweep():
-    return parameter_sweep(environments=("2",), seeds=(0, 1), particles=15, counter_thresholds=(0.5, 2.0),
+    return parameter_sweep(environments=("2",), seeds=2, particles=15, counter_thresholds=(0.5, 2.0),
                            ellipse_thresholds=(0.01, 0.5), ellipse_factors=(1.5, 3.0))
 
 
@@ -31,7 +31,7 @@ def test_grid_labels_are_distinct_and_cover_the_ablations():
 
 def test_grid_value_equals_the_same_variant_run_alone(sweep):
     # ellipse threshold 0.5 with factor 2 is the thesis's method 2: same numbers as the plain variant.
-    alone = headline(run_configuration(ExperimentConfig(environment="2", seeds=(0, 1), particles=15,
+    alone = headline(run_configuration(ExperimentConfig(environment="2", seeds=2, particles=15,
                                                         variants=("original", "ellipse"))))
     grid = sweep[sweep["variant"] == "ellipse t=0.5"].sort_values("seed")
     ref = alone[alone["variant"] == "ellipse"].sort_values("seed")
@@ -42,7 +42,7 @@ def test_grid_value_equals_the_same_variant_run_alone(sweep):
 
 def test_reference_normalises_to_one_and_workers_do_not_change_results(sweep):
     assert np.all(sweep.loc[sweep["variant"] == "original", "normalised"] == 1.0)
-    two = parameter_sweep(environments=("2",), seeds=(0, 1), particles=15, counter_thresholds=(0.5, 2.0),
+    two = parameter_sweep(environments=("2",), seeds=2, particles=15, counter_thresholds=(0.5, 2.0),
                           ellipse_thresholds=(0.01, 0.5), ellipse_factors=(1.5, 3.0), workers=2)
     pd.testing.assert_frame_equal(sweep, two)
 
@@ -55,6 +55,6 @@ def test_harsher_thresholds_prune_more(sweep):
 
 
 def test_miss_models_are_normalised_within_their_own_model():
-    m = miss_model_comparison(environments=("1",), miss_rates=(0.5,), seeds=(0,), particles=10)
+    m = miss_model_comparison(environments=("1",), miss_rates=(0.5,), seeds=1, particles=10)
     assert set(m["miss_model"]) == {"per-pass", "per-observation"}
     assert np.all(m.loc[m["variant"] == "original", "normalised"] == 1.0)

@@ -37,7 +37,7 @@ def _notebook(path, parameters: str, code: str):
 
 def _tiny_config(p: dict) -> ExperimentConfig:
     """What the tiny configuration notebook builds from its parameters (the study's ``configure``)."""
-    return ExperimentConfig(environment=p["world"], landmarks=25, miss_rate=p["drop"], seeds=(0,),
+    return ExperimentConfig(environment=p["world"], landmarks=25, miss_rate=p["drop"], seeds=1,
                             particles=p["particles"], variants=("original", "counter"), laps=2)
 
 
@@ -48,7 +48,7 @@ def _tiny_study(folder) -> spec.Study:
         "from fastslam_lite.experiment import records\n"
         "from fastslam_lite.experiment.config import ExperimentConfig\n"
         "from fastslam_lite.experiment.run import run_configuration\n"
-        "config = ExperimentConfig(environment=world, landmarks=25, miss_rate=drop, seeds=(0,),\n"
+        "config = ExperimentConfig(environment=world, landmarks=25, miss_rate=drop, seeds=1,\n"
         "                                     particles=particles, variants=('original', 'counter'), laps=2)\n"
         "records.write_parquet(run_configuration(config), out)")
     report = _notebook(

@@ -24,7 +24,7 @@ import pytest
 from fastslam_lite import cli
 from fastslam_lite.analysis import runfiles
 from fastslam_lite.experiment import records
-from fastslam_lite.experiment.config import config_from_parameters
+from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
 from fastslam_lite.study import executors, notebooks, runsets, spec, sweep, thesis
 
@@ -80,7 +80,7 @@ def test_layout_and_summary(tiny):
     assert not [f for f in _files(root) if ".tmp" in f], "temporary files left behind"
     # The executed notebook ran the configuration the sweep asked for, and says so.
     meta = records.read_metadata(data / "e2-l25-p0.5.parquet")
-    assert meta["config"]["environment"] == "2" and meta["config"]["seeds"] == [0, 1]
+    assert meta["config"]["environment"] == "2" and meta["config"]["seeds"] == 2 and meta["config"]["first_seed"] == 0
     assert meta["config"]["particles"] == 6 and meta["config"]["laps"] == 2
     nb = nbformat.read(rep / "runs" / "e2-l25-p0.5.ipynb", as_version=4)
     assert any("injected-parameters" in c.metadata.get("tags", []) for c in nb.cells)
@@ -223,7 +223,7 @@ def _fake_notebook_run(failures):
         calls.append(parameters["environment"])
         if len(calls) <= failures:
             raise RuntimeError("Kernel didn't respond in 120 seconds")
-        df = run_configuration(config_from_parameters(parameters))
+        df = run_configuration(ExperimentConfig.from_parameters({k: v for k, v in parameters.items() if k != "out"}))
         records.write_parquet(df, parameters["out"])
         nbformat.write(nbformat.v4.new_notebook(), output_path)
 

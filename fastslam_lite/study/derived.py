@@ -1,0 +1,73 @@
+"""The files made from the parameter declarations: the configuration notebook's parameters cell and
+``docs/parameters.md``.  ``make parameters`` (``python -m fastslam_lite.study.derived``) rewrites both;
+a test fails while either differs from what the declaration makes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from fastslam_lite.experiment import parameters
+from fastslam_lite.experiment.config import ExperimentConfig
+from fastslam_lite.files import atomic_write_text
+from fastslam_lite.study.spec import NOTEBOOKS, OUT_PARAMETER
+
+REPOSITORY = NOTEBOOKS.parent
+CONFIGURATION_NOTEBOOK = NOTEBOOKS / "10_configuration.ipynb"
+PARAMETERS_DOC = REPOSITORY / "docs" / "parameters.md"
+#: The configuration notebook's one parameter that is not the configuration's: where it writes.
+OUT_LINE = {OUT_PARAMETER: (None, "output parquet file; None: ../data/runs/lab/ named after the configuration "
+                                  "(never overwritten by another one)")}
+
+DOC_HEAD = """# Parameters
+
+Every parameter of a configuration, as `fastslam_lite/experiment/config.py` declares it: the
+configuration notebook's parameters cell (`notebooks/10_configuration.ipynb`), the options of
+`fastslam-lite run` (`--name-with-dashes`) and the names `fastslam-lite sweep --set NAME=VALUE`
+takes. This page is made from the declaration (`make parameters`); a test fails when they differ.
+The columns marked in the declaration (`environment`, `landmarks`, `miss_rate`, `scenario`,
+`association`) are also columns of every run table; all of them are in each run file's metadata
+(`docs/run-records.md`).
+
+"""
+
+
+def configuration_cell() -> str:
+    """The configuration notebook's parameters cell, as the declaration makes it."""
+    return parameters.notebook_cell(ExperimentConfig, OUT_LINE)
+
+
+def parameters_doc() -> str:
+    """``docs/parameters.md`` as the declaration makes it."""
+    return DOC_HEAD + parameters.markdown_table(ExperimentConfig)
+
+
+def write_configuration_cell(notebook: Path = CONFIGURATION_NOTEBOOK) -> bool:
+    """Replace the notebook's parameters cell by :func:`configuration_cell`; True if it changed.
+
+    The file is edited as JSON, keeping the repository's layout (one-space indents, sources as lists
+    of lines, no outputs)."""
+    nb = json.loads(notebook.read_text())
+    cells = [c for c in nb["cells"] if "parameters" in c.get("metadata", {}).get("tags", [])]
+    if len(cells) != 1:
+        raise ValueError(f"{notebook.name}: needs exactly one cell tagged 'parameters', found {len(cells)}")
+    source = configuration_cell()
+    if "".join(cells[0]["source"]) == source:
+        return False
+    cells[0]["source"] = source.splitlines(keepends=True)
+    atomic_write_text(notebook, json.dumps(nb, indent=1, ensure_ascii=False) + "\n")
+    return True
+
+
+def main() -> None:
+    changed = write_configuration_cell()
+    doc = parameters_doc()
+    if not PARAMETERS_DOC.is_file() or PARAMETERS_DOC.read_text() != doc:
+        atomic_write_text(PARAMETERS_DOC, doc)
+        changed = True
+    print("rewrote the parameters cell and docs/parameters.md" if changed else "both are current")
+
+
+if __name__ == "__main__":
+    main()
