@@ -10,3 +10,8 @@ class ConfigError(ValueError):
 
 class MapFormatError(ValueError):
     """A map file that does not follow the ``kind,x,y`` format; the message names file and line."""
+
+
+class DatasetError(ConfigError):
+    """A data set folder or file that cannot be read as documented (missing file, wrong columns, time
+    order) or a loader parameter outside what is allowed; the message names the file or parameter."""
