@@ -475,6 +475,9 @@ def test_calibration_recovers_command_noise_and_lag(synthetic):
     n = cal.speed_noise.n_inliers
     assert sigma_within(cal.speed_noise.sigma, SIGMA_V_STEP / math.sqrt(steps), n)
     assert sigma_within(cal.turn_rate_noise.sigma, SIGMA_W_STEP / math.sqrt(steps), n)
+    # The noise is zero-mean: no bias beyond four standard errors.
+    assert abs(cal.speed_noise.bias) <= 4 * cal.speed_noise.sigma / math.sqrt(n)
+    assert abs(cal.turn_rate_noise.bias) <= 4 * cal.turn_rate_noise.sigma / math.sqrt(n)
     table = cal.command_noise_by_window
     for row in table.itertuples():
         assert sigma_within(row.sigma_w, SIGMA_W_STEP * math.sqrt(0.01 / row.window), row.n)

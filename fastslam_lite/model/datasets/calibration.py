@@ -6,9 +6,11 @@ For a recording with truth (MRCLAM: Vicon poses of the robot and the landmarks):
   detection of a known landmark; a detection is an outlier when either residual lies more than
   ``outlier_cut`` robust standard deviations (``1.4826 MAD``) from the median (misread barcodes,
   Vicon glitches); bias and standard deviation are those of the inliers;
-* **command noise** - the commanded ``(v, w)`` averaged over windows of ``command_window`` seconds
-  against the velocities of the Vicon track over the same windows, after the lag that minimises
-  the mean squared turn-rate residual (a grid search);
+* **command lag** - the shift of the commands that minimises the mean squared turn-rate residual
+  over short windows (``lag_window``, a grid search), on top of the recording's ``command_lag``;
+* **command noise** - the commanded ``(v, w)`` averaged over windows of ``command_window`` seconds,
+  shifted by that lag, against the Vicon track's mean velocities over the same windows (same
+  median/MAD cut), and the same for a list of window lengths (the noise is not white);
 * **field of view** - quantiles of the inliers' measured bearings and ranges;
 * **detection probability** - for every camera image and every landmark inside the field of view
   from the Vicon pose: detected or not, binned by (range, bearing), with Clopper-Pearson intervals.
