@@ -110,6 +110,10 @@ def victoria_park_numbers(folder, rule: GpsRule = GpsRule()) -> dict:
         "invalid_first_after_gap": int((~valid & gap_before).sum()),
         "invalid_unchecked": int((~valid & (check.neighbours < rule.min_fixes)).sum()),
         "gps_gaps_over_1s": int((np.diff(t) > 1.0).sum()), "longest_gps_gap_s": float(np.diff(t).max()),
+        "invalid_over_10m": int((~valid & (check.residual > 10.0)).sum()),
+        "invalid_runs": int(np.sum(np.diff(np.r_[0, (~valid).astype(int)]) == 1)),
+        "longest_invalid_run_fixes": int(max((len(r) for r in np.split(~valid, np.flatnonzero(np.diff(valid)) + 1)
+                                              if r.size and r[0]), default=0)),
         "largest_excluded_residual_m": float(check.residual[~valid].max()) if (~valid).any() else 0.0,
         "median_valid_residual_m": float(np.median(check.residual[valid])),
         "p99_valid_residual_m": float(np.quantile(check.residual[valid], 0.99)),
