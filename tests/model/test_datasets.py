@@ -5,7 +5,6 @@ import lzma
 import math
 
 import numpy as np
-import pandas as pd
 import pytest
 from scipy import integrate, stats
 
@@ -16,7 +15,7 @@ from fastslam_lite.model.datasets.calibration import (
     CalibrationSettings, DetectionTable, calibrate, proportion_interval, robust_noise)
 from fastslam_lite.model.datasets.gps import GpsRule, check_gps, rigid_fit
 from fastslam_lite.model.datasets.motion import (
-    AckermannParams, ackermann, between, compose, dead_reckoning, dead_reckoning_from, segment_poses, unicycle)
+    ackermann, between, compose, dead_reckoning, dead_reckoning_from, segment_poses, unicycle)
 from fastslam_lite.model.datasets.mrclam import load_mrclam
 from fastslam_lite.model.datasets.recording import Recording
 from fastslam_lite.model.datasets.victoria_park import load_victoria_park

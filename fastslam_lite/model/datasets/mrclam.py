@@ -27,7 +27,7 @@ from fastslam_lite.errors import DatasetError
 from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.datasets.recording import Recording
 from fastslam_lite.model.datasets.segments import tile_segments
-from fastslam_lite.model.datasets.tables import find_table, read_log, read_table
+from fastslam_lite.model.datasets.tables import find_table, first_of_each_time, read_log, read_table
 
 #: Subjects up to this number are robots, the rest landmarks (the data set's convention).
 LAST_ROBOT_SUBJECT = 5
@@ -102,14 +102,14 @@ def load_mrclam(folder, robot: int, other_robots: str = "drop", unknown_barcodes
         raise DatasetError(f"command_lag: must be a finite number of seconds, got {command_lag!r}")
     subject_of = barcode_subjects(folder)
     robots = sorted(s for s in subject_of.values() if s <= LAST_ROBOT_SUBJECT)
-    if robot not in robots:
+    if isinstance(robot, bool) or robot not in robots:
         raise DatasetError(f"robot: expected one of {robots} (the robots in Barcodes), got {robot!r}")
     landmark_ids, landmarks = _landmark_truth(folder, subject_of)
 
     odometry = read_log(folder, f"Robot{robot}_Odometry", 3)
     vicon = read_log(folder, f"Robot{robot}_Groundtruth", 4)
     # A repeated Vicon timestamp carries no new time: keep its first sample.
-    vicon = vicon[np.r_[True, np.diff(vicon[:, 0]) > 0]]
+    vicon = first_of_each_time(vicon)
     images = read_log(folder, f"Robot{robot}_Measurement", 4)
 
     command_time = odometry[:, 0] + command_lag
@@ -182,7 +182,6 @@ def _landmark_truth(folder, subject_of):
                            f"subject(s) {missing.tolist()} listed in Barcodes")
     order = np.searchsorted(subjects, ids, sorter=np.argsort(subjects))
     return ids, table[np.argsort(subjects)[order], 1:3]
-
 
 
 def _dataset_name(folder):

@@ -205,6 +205,8 @@ class Recording:
             _same_length("gps_time", self.gps_time, "gps_valid", self.gps_valid)
             if len(self.gps_time):
                 _strictly_increasing("gps_time", self.gps_time)
+                if self.gps_time[0] < -BOUNDARY_TOLERANCE or self.gps_time[-1] > self.duration + BOUNDARY_TOLERANCE:
+                    raise DatasetError(f"gps_time: fixes must lie in [0, duration = {self.duration}] s")
 
     # --- derived quantities -----------------------------------------------------------------------
 

@@ -100,3 +100,10 @@ def read_log(folder, stem: str, columns: int) -> np.ndarray:
     table = read_table(folder, stem, columns)
     check_time_order(str(find_table(folder, stem)), table[:, 0])
     return table
+
+
+def first_of_each_time(table: np.ndarray) -> np.ndarray:
+    """The rows of a time-ordered ``table`` (N, m) whose time differs from the previous row's."""
+    keep = np.ones(len(table), dtype=bool)
+    keep[1:] = np.diff(table[:, 0]) > 0
+    return table[keep]

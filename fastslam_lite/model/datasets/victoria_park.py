@@ -25,7 +25,7 @@ from fastslam_lite.model.datasets.gps import GpsRule, check_gps, rigid_fit
 from fastslam_lite.model.datasets.motion import AckermannParams, dead_reckoning
 from fastslam_lite.model.datasets.recording import Recording
 from fastslam_lite.model.datasets.segments import tile_segments
-from fastslam_lite.model.datasets.tables import read_log
+from fastslam_lite.model.datasets.tables import first_of_each_time, read_log
 
 #: Usable ranges (m): published FastSLAM-family set-ups use 5-70 m (the trees' extraction is
 #: unreliable closer than a few metres; beyond 70 m the laser returns few points per trunk).
@@ -84,7 +84,7 @@ def load_victoria_park(folder, max_range: float = MAX_RANGE, min_range: float = 
     first = np.searchsorted(inputs[:, 0], t0, side="right") - 1
     segments = tile_segments(inputs[first:, 0] - t0, inputs[first:, 1:], scan_time, t_end - t0)
     fixes = gps[(gps[:, 0] >= t0) & (gps[:, 0] <= t_end)]
-    fixes = fixes[np.r_[True, np.diff(fixes[:, 0]) > 0]]
+    fixes = first_of_each_time(fixes)
 
     fields = dict(
         name="Victoria Park", motion_model="ackermann", t0=float(t0),
