@@ -7,7 +7,7 @@ NAME   ?= thesis
 SEEDS  ?= 10
 WORKERS ?= 2
 
-.PHONY: test reproduce reproduce-dynamic reproduce-all lab lock bench bench-study clean-venv
+.PHONY: test reproduce reproduce-dynamic reproduce-all lab lock bench bench-study parameters clean-venv
 
 # The venv is rebuilt whenever environment.lock or pyproject.toml is newer than it.
 $(STAMP): environment.lock pyproject.toml
@@ -35,6 +35,11 @@ reproduce-all: reproduce reproduce-dynamic
 # JupyterLab refuses to start as root (a container's usual user) unless told --allow-root.
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks/$(if $(filter 0,$(shell id -u)), --allow-root)
+
+# The files made from the declarations: the configuration notebook's parameters cell,
+# docs/parameters.md and docs/run-records.md (a test fails while they differ).
+parameters: $(STAMP)
+	$(BIN)/python -m fastslam_lite.study.derived
 
 # Timings go to benchmarks/results.md (about 8 minutes; bench-study runs the whole study, minutes more).
 bench: $(STAMP)

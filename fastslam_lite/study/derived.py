@@ -1,6 +1,8 @@
-"""The files made from the parameter declarations: the configuration notebook's parameters cell and
-``docs/parameters.md``.  ``make parameters`` (``python -m fastslam_lite.study.derived``) rewrites both;
-a test fails while either differs from what the declaration makes.
+"""The files made from declarations: the configuration notebook's parameters cell and
+``docs/parameters.md`` (from :class:`~fastslam_lite.experiment.config.ExperimentConfig`), and
+``docs/run-records.md`` (from :data:`~fastslam_lite.experiment.records.SCHEMA`).  ``make parameters``
+(``python -m fastslam_lite.study.derived``) rewrites them; a test fails while one differs from what its
+declaration makes.
 """
 
 from __future__ import annotations
@@ -10,12 +12,14 @@ from pathlib import Path
 
 from fastslam_lite.experiment import parameters
 from fastslam_lite.experiment.config import ExperimentConfig
+from fastslam_lite.experiment.records import METADATA_KEY, SCHEMA
 from fastslam_lite.files import atomic_write_text
 from fastslam_lite.study.spec import NOTEBOOKS, OUT_PARAMETER
 
 REPOSITORY = NOTEBOOKS.parent
 CONFIGURATION_NOTEBOOK = NOTEBOOKS / "10_configuration.ipynb"
 PARAMETERS_DOC = REPOSITORY / "docs" / "parameters.md"
+RUN_RECORDS_DOC = REPOSITORY / "docs" / "run-records.md"
 #: The configuration notebook's one parameter that is not the configuration's: where it writes.
 OUT_LINE = {OUT_PARAMETER: (None, "output parquet file; None: ../data/runs/lab/ named after the configuration "
                                   "(never overwritten by another one)")}
@@ -43,6 +47,24 @@ def parameters_doc() -> str:
     return DOC_HEAD + parameters.markdown_table(ExperimentConfig)
 
 
+def run_records_doc() -> str:
+    """``docs/run-records.md``: the run file's metadata and one row per column of the schema."""
+    head = f"""# Run records
+
+One parquet file per configuration, one row per (variant, association, seed, observation step): what
+`fastslam-lite run` writes and every sweep stores under `data/runs/<set>/`. Read one with
+`pandas.read_parquet`, its metadata with `fastslam_lite.experiment.records.read_run`. The metadata
+(key `{METADATA_KEY.decode()}`) holds every parameter of the configuration (`docs/parameters.md`), the
+filter's wall time, the package version, a hash of the package source (`code_hash`, every subpackage),
+the git commit and whether the tree was dirty, and the SHA-256 of `environment.lock`. This page is
+made from `fastslam_lite/experiment/records.py` (`make parameters`).
+
+| column | meaning |
+| --- | --- |
+"""
+    return head + "".join(f"| `{column}` | {meaning} |\n" for column, meaning in SCHEMA.items())
+
+
 def write_configuration_cell(notebook: Path = CONFIGURATION_NOTEBOOK) -> bool:
     """Replace the notebook's parameters cell by :func:`configuration_cell`; True if it changed.
 
@@ -61,12 +83,12 @@ def write_configuration_cell(notebook: Path = CONFIGURATION_NOTEBOOK) -> bool:
 
 
 def main() -> None:
-    changed = write_configuration_cell()
-    doc = parameters_doc()
-    if not PARAMETERS_DOC.is_file() or PARAMETERS_DOC.read_text() != doc:
-        atomic_write_text(PARAMETERS_DOC, doc)
-        changed = True
-    print("rewrote the parameters cell and docs/parameters.md" if changed else "both are current")
+    changed = [CONFIGURATION_NOTEBOOK.name] if write_configuration_cell() else []
+    for path, text in ((PARAMETERS_DOC, parameters_doc()), (RUN_RECORDS_DOC, run_records_doc())):
+        if not path.is_file() or path.read_text() != text:
+            atomic_write_text(path, text)
+            changed.append(path.name)
+    print(f"rewrote {', '.join(changed)}" if changed else "every derived file is current")
 
 
 if __name__ == "__main__":

@@ -257,9 +257,3 @@ def test_headline_metric_is_the_last_lap_mean(default_runs):
     assert len(h) == 12
 
 
-def test_readme_documents_every_schema_column():
-    from pathlib import Path
-
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    for column, meaning in records.SCHEMA.items():
-        assert f"| `{column}` | {meaning} |" in readme, column
