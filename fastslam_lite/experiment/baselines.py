@@ -16,7 +16,7 @@ import numpy as np
 from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.sensor import SensorParams, observe
 from fastslam_lite.model.vehicle import VehicleParams, propagate
-from fastslam_lite.slam.filter import pose_nees
+from fastslam_lite.slam.evaluation import cloud_covariance, nees
 
 
 def dead_reckoning(start_pose, odometry, obs_step, vehicle: VehicleParams = VehicleParams()):
@@ -80,7 +80,7 @@ def localise(start_pose, odometry, obs_step, z, detected, landmarks, truth_poses
     dict of (J, S) ndarrays
         ``x_est, y_est, heading_est`` (best particle), ``x_mean, y_mean, heading_mean`` (weighted
         mean, circular heading), ``neff``, ``resampled`` and the cloud's ``nees``
-        (:func:`fastslam_lite.slam.filter.pose_nees`).
+        (:func:`fastslam_lite.slam.evaluation.nees`).
     """
     S, N = odometry.shape[0], n_particles
     J = len(obs_step)
@@ -115,7 +115,8 @@ def localise(start_pose, odometry, obs_step, z, detected, landmarks, truth_poses
         heading = np.arctan2((w * np.sin(poses[..., 2])).sum(1), (w * np.cos(poses[..., 2])).sum(1))
         out["x_mean"][j], out["y_mean"][j], out["heading_mean"][j] = mean_xy[:, 0], mean_xy[:, 1], heading
         out["neff"][j] = 1.0 / (w ** 2).sum(axis=1)
-        out["nees"][j] = pose_nees(poses, w, mean_xy, heading, truth_poses[j])
+        mean = np.concatenate([mean_xy, heading[:, None]], axis=1)
+        out["nees"][j] = nees(cloud_covariance(poses, w, mean), mean, truth_poses[j])
         for s in np.flatnonzero(out["neff"][j] < neff_fraction * N):
             u = (np.arange(N) + rngs[s].random(N)) / N
             a = np.minimum(np.searchsorted(np.cumsum(w[s]), u), N - 1)

@@ -17,7 +17,7 @@ from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.scenarios import WORLD_CHANGES
 from fastslam_lite.model.sensor import SensorParams
 from fastslam_lite.model.vehicle import VehicleParams
-from fastslam_lite.slam.filter import BatchInput, BatchResult, FilterParams, ParticleSet, run_batch
+from fastslam_lite.slam.filter import BatchInput, FilterParams, concatenate_results, run_batch
 
 
 def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = VehicleParams(),
@@ -98,7 +98,7 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
             results.append(engine(inp, motion_rngs, resample_rngs, vehicle, sensor, fparams, **truth_kw))
             seconds += time.perf_counter() - tic
             order.extend(s * V + v for s in seeds for v in subset)
-    result = results[0] if len(results) == 1 else _concat_results(results, np.argsort(order))
+    result = results[0] if len(results) == 1 else concatenate_results(results, np.argsort(order))
 
     detected = np.concatenate(detected, axis=1)
     clutter_counts = np.stack([d.clutter.counts for d in data], axis=1)
@@ -229,40 +229,6 @@ def _batch_input(chunk, rows, detected, truth, obs_step, obs_lap, M, C, config):
     motion = [np.random.default_rng(st["motion"]) for st in streams]
     resample = [np.random.default_rng(st["resample"]) for st in streams for _ in rows]
     return inp, motion, resample
-
-
-def _concat_results(results, rows):
-    """One :class:`BatchResult` of batches run apart: their rows concatenated, then taken in the
-    order ``rows`` (indices into the concatenation).  A smaller map (known association's) is padded
-    with empty slots to the largest, and a field that a batch did not need (its (1, 1, 1)
-    placeholder) with zeros."""
-    sizes = [r.records["neff"].shape[1] for r in results]
-    slots = max(r.final.exists.shape[2] for r in results)
-    n = results[0].final.exists.shape[1]
-    final = {}
-    for f in dataclasses.fields(ParticleSet):
-        parts = [np.asarray(getattr(r.final, f.name)) for r in results]
-        # Every batch has the fields without a (B, N, M, ...) shape; the others are, where a batch
-        # did not need them, a (1, 1, 1, ...) placeholder (told apart by (B, N), which a batch of
-        # one row of one particle shares with it).
-        axis = ParticleSet.slot_axis(f.name)
-        placeholder = [axis == 2 and p.shape[:2] != (b, n) for p, b in zip(parts, sizes)]
-        if all(placeholder):
-            final[f.name] = parts[0]
-            continue
-        fixed = []
-        for p, b, empty in zip(parts, sizes, placeholder):
-            if empty:
-                p = np.zeros((b, n, slots) + p.shape[3:], dtype=p.dtype)
-            elif axis is not None and p.shape[axis] < slots:
-                pad = list(p.shape)
-                pad[axis] = slots - p.shape[axis]
-                p = np.concatenate([p, np.zeros(pad, dtype=p.dtype)], axis=axis)
-            fixed.append(p)
-        final[f.name] = np.concatenate(fixed)[rows]
-    records = {k: np.concatenate([r.records[k] for r in results], axis=1)[:, rows] for k in results[0].records}
-    return BatchResult(records=records, pruned_ids=np.concatenate([r.pruned_ids for r in results])[rows],
-                       final=ParticleSet(**final), best=np.concatenate([r.best for r in results])[rows])
 
 
 def time_variants(config: ExperimentConfig, repeats: int = 3) -> pd.DataFrame:

@@ -1,4 +1,8 @@
-"""TODO docstring (from kernel)."""
+"""Evaluation-only kernels: the map of the best particle against the true map (GOSPA and its parts,
+spurious and missing entries), run on the snapshots the filter kernel takes (:mod:`fastslam_lite.slam.evaluation`).
+
+Kept apart from :mod:`fastslam_lite.slam.kernel`: nothing here is called by the filter, and nothing here
+calls it (numba caches each function against its own file only)."""
 
 from __future__ import annotations
 
@@ -147,40 +151,60 @@ def _grow(a, size):
 
 
 @njit(cache=True)
-def map_quality(means, exists, origin, unknown, best, alive, truth, truth_order, has_truth, cutoff, spurious, missing,
-                parts, seen_ids):
-    """Map quality of each row's best particle, for evaluation only.
+def map_quality(snapshot_means, snapshot_exists, snapshot_origin, change_of, alive, present, n_present, present_order,
+                has_truth, cutoff, spurious, missing, parts):
+    """Map quality of the best particle's map in each snapshot, for evaluation only.
 
-    ``spurious``: entries created by a false detection, entries of a landmark that no longer
-    exists (``alive`` (n_true,) bool: False once it vanished), plus duplicates (an entry of a
-    landmark that the map holds already); ``missing``: existing landmarks without an entry.  An
-    entry's landmark is its id under known association and its ``origin`` under unknown
-    association.  ``parts[b]``: :func:`gospa_parts` of the map against ``truth``, the existing
-    landmarks (NaN without them; ``truth_order`` sorts them by x).  ``seen_ids`` is (n_true,) int
-    scratch.
+    ``spurious``: entries created by a false detection (origin -1), entries of a landmark that no
+    longer exists, plus duplicates (an entry of a landmark that the map holds already); ``missing``:
+    existing landmarks without an entry.  ``parts``: :func:`gospa_parts` of the map against the
+    existing landmarks (NaN without truth).
+
+    Parameters
+    ----------
+    snapshot_means, snapshot_exists, snapshot_origin : (S, V, M, 2), (S, V, M), (S, V, M)
+        The best particle's map of each row in each snapshot; origin the true id of each entry's
+        landmark (-1 for a false detection).
+    change_of : (S,) int
+        Which state of the world each snapshot belongs to.
+    alive : (C, n_true) bool
+        Which true landmarks exist in each state.
+    present, n_present, present_order : (C, n_true, 2), (C,), (C, n_true)
+        The existing landmarks' positions (the first ``n_present``) and their order by x.
+    spurious, missing : (S, V) written
+    parts : (S, V, 3) written
     """
-    B, N, M = exists.shape
-    n_true = alive.shape[0]
+    S, V, M = snapshot_exists.shape
+    n_true = alive.shape[1]
     points = np.empty((M, 2))
-    for b in range(B):
-        k = best[b]
-        seen_ids[:] = 0
-        spur = 0
-        n_entries = 0
-        for m in range(M):
-            if not exists[b, k, m]:
-                continue
-            points[n_entries, 0], points[n_entries, 1] = means[b, k, m, 0], means[b, k, m, 1]
-            n_entries += 1
-            o = origin[b, k, m] if unknown[b] else (m if m < n_true else -1)
-            if o < 0 or seen_ids[o] or not alive[o]:
-                spur += 1
+    seen_ids = np.zeros(max(n_true, 1), dtype=np.int64)
+    for i in range(S):
+        c = change_of[i]
+        n_alive = 0
+        for t in range(n_true):
+            n_alive += alive[c, t]
+        for v in range(V):
+            seen_ids[:] = 0
+            spur = 0
+            n_entries = 0
+            for m in range(M):
+                if not snapshot_exists[i, v, m]:
+                    continue
+                points[n_entries, 0], points[n_entries, 1] = snapshot_means[i, v, m, 0], snapshot_means[i, v, m, 1]
+                n_entries += 1
+                o = snapshot_origin[i, v, m]
+                if o < 0 or seen_ids[o] or not alive[c, o]:
+                    spur += 1
+                else:
+                    seen_ids[o] = 1
+            spurious[i, v] = spur
+            found = 0
+            for t in range(n_true):
+                found += seen_ids[t]
+            missing[i, v] = n_alive - found
+            if has_truth:
+                k = n_present[c]
+                parts[i, v, 0], parts[i, v, 1], parts[i, v, 2] = gospa_parts(
+                    points[:n_entries], present[c, :k], present_order[c, :k], cutoff)
             else:
-                seen_ids[o] = 1
-        spurious[b] = spur
-        missing[b] = np.sum(alive) - np.sum(seen_ids[:len(alive)])
-        if has_truth:
-            parts[b, 0], parts[b, 1], parts[b, 2] = gospa_parts(points[:n_entries], truth, truth_order, cutoff)
-        else:
-            parts[b, 0], parts[b, 1], parts[b, 2] = np.nan, np.nan, np.nan
-
+                parts[i, v, 0], parts[i, v, 1], parts[i, v, 2] = np.nan, np.nan, np.nan

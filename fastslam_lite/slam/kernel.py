@@ -1,4 +1,37 @@
-"""TODO docstring (from kernel)."""
+"""The compiled filter: one numba kernel runs a group of runs through every observation step.
+
+:func:`run_group` advances the V rows of one odometry group (the variants of one seed, which share
+its odometry and prediction noise) through the observation steps, and for each step and row, in the
+order of the protocol (``docs/protocol.md``)::
+
+    predict            the step's control steps, noise drawn here from the group's numpy Generator
+    expected set       the map before the update, tested exactly only on the candidates of a bound
+    update             known association: weight and EKF-update each detected id, or start it;
+                       unknown association: per-particle maximum likelihood (:func:`associate_row`)
+    misses             expected and not detected: count, then the row's policy may inflate or prune
+    weights            log-sum-exp normalisation, Neff
+    estimate           best particle, weighted mean pose and circular mean heading, the cloud's
+                       covariance, the best map's RMSE and a snapshot of it (for the evaluation)
+    resample           stratified or systematic when Neff < neff_fraction * N (from the given lap),
+                       the uniforms drawn here from the row's Generator; map sizes
+
+A row is finished with one step before the next row starts it, so that its arrays stay in the
+cache.  The kernel returns early, at the step it has not done, when a map could outgrow its slots
+(unknown association); the caller grows the arrays and calls it again from there.
+
+Bit for bit: every expression is evaluated in the order of the vectorised-numpy oracle
+(:mod:`fastslam_lite.slam.oracle`) - no ``fastmath``, sums of K control steps and of the weights in
+numpy's pairwise order (:func:`pairwise_sum`), the weighted means in ``einsum``'s order - and the
+transcendental functions (``exp``, ``log``, ``atan2``, ``sin``, ``cos``) are the C library's, as the
+oracle's (:mod:`fastslam_lite.slam.libm`).  The Generators' streams are numpy's own.
+
+All compiled code of the filter lives in this one module on purpose: numba's on-disk cache
+(``cache=True``) is invalidated by changes to the file of the function compiled, not to the files of
+the functions it calls.  The evaluation of the snapshots (GOSPA, spurious and missing entries) runs
+after the kernel, in :mod:`fastslam_lite.slam.evaluation_kernel`.
+
+State and inputs are the named tuples of :mod:`fastslam_lite.slam.state`; shapes there.
+"""
 
 from __future__ import annotations
 
@@ -7,25 +40,35 @@ import math
 import numpy as np
 from numba import njit
 
+from fastslam_lite.slam.state import (
+    COUNTER,
+    COUNTER_THRESHOLD,
+    ELLIPSE,
+    ELLIPSE_FACTOR,
+    ELLIPSE_INFLATES,
+    ELLIPSE_THRESHOLD,
+    EXISTENCE,
+    EXISTENCE_CLAMP,
+    EXISTENCE_HIT,
+    EXISTENCE_INITIAL,
+    EXISTENCE_MISS,
+    EXISTENCE_PRUNE,
+)
+
 LOG_2PI = math.log(2.0 * math.pi)
-
-
 TWO_PI = 2.0 * math.pi
 
-
-#: Policy codes (``negative.Policy.code``) and the length of a policy's parameter vector.
-ORIGINAL, COUNTER, ELLIPSE, EXISTENCE = 0, 1, 2, 3
-
-
-N_PARAMETERS = 5
-
-
-#: Columns of the per-row counts a step returns (``counts[b, COUNT_...]``).
-(COUNT_OBSERVED, COUNT_UPDATES, COUNT_EXPECTED, COUNT_CHECKS, COUNT_MISSED, COUNT_PRUNED,
- COUNT_PRUNED_STREAK, COUNT_TRUE_DETECTIONS, COUNT_CORRECT, COUNT_OVERFLOW) = range(10)
+#: Columns of ``Scratch.geo``: the geometry of one map entry near a detection (unknown association).
+#: From :func:`landmark_geometry`: range, Jacobian ``[[a, b], [c, d]]``, ``H P`` and ``S``; then the
+#: pose's term ``H_x Sigma H_x^T``; once the entry is *opened* for a pair: the predicted bearing,
+#: the inverse of the gate covariance ``S + H_x Sigma H_x^T``, ``S^-1`` and ``log det S``.
+(GEO_R, GEO_A, GEO_B, GEO_C, GEO_D, GEO_HP00, GEO_HP01, GEO_HP10, GEO_HP11, GEO_S00, GEO_S01, GEO_S11,
+ GEO_X00, GEO_X01, GEO_X11, GEO_BEARING, GEO_G00, GEO_G01, GEO_G11, GEO_I00, GEO_I01, GEO_I11,
+ GEO_LOGDET) = range(23)
+N_GEO = 23
 
 
-N_COUNTS = 10
+# --------------------------------------------------------------------------- arithmetic in numpy's order
 
 
 @njit(cache=True)
@@ -132,44 +175,6 @@ def inverse_symmetric(p, s, t):
 
 
 @njit(cache=True)
-def predict_row(poses, b, odometry, g, start, K, noise, off, sigma_v, sigma_g, dt, wheelbase, work):
-    """Sample the K control steps of every particle of row ``b`` (bicycle model, Bailey's noise).
-
-    Particle n moves at step k with ``V = odometry[g, start + k, 0] + sigma_v * e_V`` and
-    ``G = odometry[g, start + k, 1] + sigma_g * e_G``, the standard normals ``e`` taken from
-    ``noise[g, off:]`` laid out as numpy's ``(2, N, K)`` block.  With ``s_k = V_k dt``::
-
-        phi_k = phi_0 + sum_{i<k} s_i sin(G_i) / B
-        x'    = x + sum_k s_k cos(phi_k + G_k),   y' = y + sum_k s_k sin(phi_k + G_k)
-        phi'  = wrap(phi_0 + sum_k s_k sin(G_k) / B)
-
-    ``work`` is scratch of at least 2 K doubles.
-    """
-    N = poses.shape[1]
-    NK = N * K
-    for n in range(N):
-        x0, y0, phi0 = poses[b, n, 0], poses[b, n, 1], poses[b, n, 2]
-        dphi = 0.0
-        for k in range(K):
-            speed = odometry[g, start + k, 0] + sigma_v * noise[g, off + n * K + k]
-            steer = odometry[g, start + k, 1] + sigma_g * noise[g, off + NK + n * K + k]
-            step = speed * dt
-            if k == 0:
-                before = phi0 + 0.0
-            else:
-                before = phi0 + dphi
-            a = before + steer
-            work[k] = step * math.cos(a)
-            work[K + k] = step * math.sin(a)
-            turn = step * math.sin(steer) / wheelbase
-            # numpy's cumsum starts from the first term, not from 0.0 + it (which differs for -0.0).
-            dphi = turn if k == 0 else dphi + turn
-        poses[b, n, 0] = x0 + pairwise_sum(work, 0, K)
-        poses[b, n, 1] = y0 + pairwise_sum(work, K, K)
-        poses[b, n, 2] = wrap(phi0 + dphi)
-
-
-@njit(cache=True)
 def in_view(dx, dy, cos_h, sin_h, max_range, cos_fov, half_disc):
     """Landmark at offset ``(dx, dy)`` within ``max_range`` and inside the field of view.
 
@@ -183,256 +188,6 @@ def in_view(dx, dy, cos_h, sin_h, max_range, cos_fov, half_disc):
     if half_disc:
         return along > 0.0
     return along > math.sqrt(q) * cos_fov
-
-
-@njit(cache=True)
-def expect_row(poses, means, exists, anchor, spread, b, max_range, cos_fov, half_disc, expect, cand, counts, trig):
-    """Expected set of row ``b`` from its map before the update, tested exactly only on candidates.
-
-    A landmark m is a candidate when ``|anchor_m - centre| - spread_m - radius <= max_range``
-    (``centre`` the particles' mean position, ``radius`` their largest distance from it): by the
-    triangle inequality no particle can expect any other.  Sets ``cand[b, m]`` and
-    ``expect[b, n, m]`` (False off the candidates) and counts the expected entries and the map
-    entries tested exactly.  ``trig`` (N, 2) is scratch for each particle's heading cosine and sine,
-    computed once per step rather than once per candidate.
-    """
-    N, M = exists.shape[1], exists.shape[2]
-    for n in range(N):
-        trig[n, 0] = math.cos(poses[b, n, 2])
-        trig[n, 1] = math.sin(poses[b, n, 2])
-    cx, cy = poses[b, 0, 0], poses[b, 0, 1]
-    for n in range(1, N):
-        cx += poses[b, n, 0]
-        cy += poses[b, n, 1]
-    cx /= N
-    cy /= N
-    r2 = 0.0
-    for n in range(N):
-        ex, ey = poses[b, n, 0] - cx, poses[b, n, 1] - cy
-        r2 = max(r2, ex * ex + ey * ey)
-    radius = math.sqrt(r2)
-    expected = 0
-    checks = 0
-    for m in range(M):
-        gx, gy = anchor[b, m, 0] - cx, anchor[b, m, 1] - cy
-        cand[b, m] = math.sqrt(gx * gx + gy * gy) - spread[b, m] - radius <= max_range
-        if not cand[b, m]:
-            continue
-        for n in range(N):
-            seen = False
-            if exists[b, n, m]:
-                checks += 1
-                seen = in_view(means[b, n, m, 0] - poses[b, n, 0], means[b, n, m, 1] - poses[b, n, 1],
-                               trig[n, 0], trig[n, 1], max_range, cos_fov, half_disc)
-            expect[b, n, m] = seen
-            expected += seen
-    counts[b, COUNT_EXPECTED] = expected
-    counts[b, COUNT_CHECKS] = checks
-
-
-@njit(cache=True)
-def landmark_geometry(poses, means, covs, b, n, m, R):
-    """The observation geometry of landmark m for particle (b, n), shared by the update and the
-    association: the offset ``(dx, dy)``, the range ``r``, the Jacobian ``H = [[a, b], [c, d]]``
-    (``sensor.jacobian_landmark``), ``H P`` and ``S = H P H^T + R`` (its three entries), each in
-    the numpy filter's order of operations.
-
-    Returns ``dx, dy, r, a, b, c, d, hp00, hp01, hp10, hp11, s00, s01, s11``.
-    """
-    ddx = means[b, n, m, 0] - poses[b, n, 0]
-    ddy = means[b, n, m, 1] - poses[b, n, 1]
-    q = ddx * ddx + ddy * ddy
-    r = math.sqrt(q)
-    a, bb, c, d = ddx / r, ddy / r, -ddy / q, ddx / q
-    p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
-    hp00, hp01 = a * p + bb * s, a * s + bb * t
-    hp10, hp11 = c * p + d * s, c * s + d * t
-    s00 = hp00 * a + hp01 * bb + R[0, 0]
-    s01 = hp00 * c + hp01 * d
-    s11 = hp10 * c + hp11 * d + R[1, 1]
-    return ddx, ddy, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11
-
-
-@njit(cache=True)
-def prior_geometry(poses, means, covs, exists, b, m, R, k, dx, dy, det, scale):
-    """Prior offset ``(dx, dy)`` and innovation covariance ``S = H P H^T + R`` (as its scaled
-    determinant and scale) of landmark m for every particle of row b that holds it: the inputs of
-    the numpy ``arctan2`` and ``log`` that the update needs.  Entries of particles that do not hold
-    the landmark are set to harmless values."""
-    N = poses.shape[1]
-    for n in range(N):
-        if not exists[b, n, m]:
-            dx[k, n], dy[k, n], det[k, n], scale[k, n] = 1.0, 0.0, 1.0, 1.0
-            continue
-        ddx, ddy, _, _, _, _, _, _, _, _, _, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
-        _, _, _, det_n, sc = inverse_symmetric(s00, s01, s11)
-        dx[k, n], dy[k, n], det[k, n], scale[k, n] = ddx, ddy, det_n, sc
-
-
-@njit(cache=True)
-def predict_and_expect(poses, odometry, group, start, K, noise, off, sigma_v, sigma_g, dt, wheelbase,
-                       means, covs, exists, anchor, spread, detected, max_range, cos_fov, half_disc, R,
-                       expect, cand, pair_row, pair_id, dx, dy, det, scale, counts, work, trig, unknown):
-    """Phase 1 of an observation step for every row: prediction, expected set, prior geometry.
-
-    Parameters
-    ----------
-    poses : (B, N, 3) ndarray, updated in place
-    odometry : (G, T, 2) ndarray
-    group : (B,) int ndarray
-        Odometry and noise group of each row.
-    start, K : int
-        The step's control steps are ``start .. start + K - 1``.
-    noise : (G, L) ndarray
-        Standard normals; this step's ``(2, N, K)`` block starts at column ``off``.
-    detected : (B, M) bool ndarray
-        Landmarks each row observes now.
-    expect, cand : (B, N, M), (B, M) bool ndarrays, written
-    pair_row, pair_id : (B M,) int ndarrays, written
-        The observed (row, landmark) pairs of the rows with known association, row-major (numpy's
-        ``nonzero`` order).
-    unknown : (B,) bool ndarray
-        Rows with unknown data association: their observations are associated per particle in
-        phase 2 (:func:`associate_row`), not paired by id here.
-    dx, dy, det, scale : (B M, N) ndarrays, written
-        :func:`prior_geometry` of each pair.
-    counts : (B, N_COUNTS) ndarray, written
-    work, trig : (2 K,), (N, 2) ndarrays
-        Scratch.
-
-    Returns
-    -------
-    int
-        The number of observed pairs.
-    """
-    B, M = detected.shape
-    counts[:] = 0.0
-    n_pairs = 0
-    M = min(M, exists.shape[2])
-    for b in range(B):
-        predict_row(poses, b, odometry, group[b], start, K, noise, off, sigma_v, sigma_g, dt, wheelbase, work)
-        expect_row(poses, means, exists, anchor, spread, b, max_range, cos_fov, half_disc, expect, cand, counts,
-                   trig)
-        for m in range(M):
-            if detected[b, m] and not unknown[b]:
-                pair_row[n_pairs], pair_id[n_pairs] = b, m
-                prior_geometry(poses, means, covs, exists, b, m, R, n_pairs, dx, dy, det, scale)
-                n_pairs += 1
-        counts[b, COUNT_OBSERVED] = np.sum(detected[b])
-    return n_pairs
-
-
-@njit(cache=True)
-def ekf_update(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R):
-    """EKF update of landmark m of particle (b, n), the pose taken as exact; returns the log
-    likelihood of the innovation.
-
-    With ``H = dh/dm`` at the prior mean, ``v = z - h(x, m)`` (bearing wrapped) and
-    ``S = H P H^T + R``::
-
-        log l = -1/2 v^T S^-1 v - 1/2 log det S - log 2 pi
-        m'    = m + P H^T S^-1 v
-        P'    = (P^-1 + H^T R^-1 H)^-1
-
-    The information form keeps P' symmetric and positive-definite even for a prior inflated far
-    above R (the ellipse policy).  ``bearing = arctan2(dy, dx)`` and ``log det S`` come from numpy.
-    """
-    _, _, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11 = landmark_geometry(poses, means, covs, b, n, m, R)
-    i00, i01, i11, _, _ = inverse_symmetric(s00, s01, s11)
-    return ekf_apply(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, hp00, hp01, hp10,
-                     hp11, i00, i01, i11)
-
-
-@njit(cache=True)
-def ekf_apply(poses, means, covs, b, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, hp00, hp01, hp10, hp11,
-              i00, i01, i11):
-    """:func:`ekf_update` given the prior's geometry (:func:`landmark_geometry`): the range r, the
-    Jacobian ``[[a, b], [c, d]]``, ``H P`` and ``S^-1 = [[i00, i01], [i01, i11]]`` (for association,
-    which has them already)."""
-    r0, r1 = R[0, 0], R[1, 1]
-    p, s, t = covs[b, n, m, 0, 0], covs[b, n, m, 0, 1], covs[b, n, m, 1, 1]
-    v0 = zr - r
-    v1 = wrap(zb - (bearing - poses[b, n, 2]))
-    w0 = i00 * v0 + i01 * v1
-    w1 = i01 * v0 + i11 * v1
-    loglik = -0.5 * (v0 * w0 + v1 * w1) - 0.5 * logdet_s - LOG_2PI
-    means[b, n, m, 0] = means[b, n, m, 0] + hp00 * w0 + hp10 * w1
-    means[b, n, m, 1] = means[b, n, m, 1] + hp01 * w0 + hp11 * w1
-    q00, q01, q11, _, _ = inverse_symmetric(p, s, t)
-    j00 = q00 + a * a / r0 + c * c / r1
-    j01 = q01 + a * bb / r0 + c * d / r1
-    j11 = q11 + bb * bb / r0 + d * d / r1
-    n00, n01, n11, _, _ = inverse_symmetric(j00, j01, j11)
-    covs[b, n, m, 0, 0] = n00
-    covs[b, n, m, 0, 1] = n01
-    covs[b, n, m, 1, 0] = n01
-    covs[b, n, m, 1, 1] = n11
-    return loglik
-
-
-@njit(cache=True)
-def initialise_landmark(poses, means, covs, b, n, m, zr, zb, R):
-    """New landmark m of particle (b, n): inverse-model mean and covariance ``G R G^T``.
-
-    With ``a = phi + bearing`` and ``G = [[cos a, -r sin a], [sin a, r cos a]]`` and diagonal R,
-    ``G R G^T = [[c^2 r0 + s^2 r1', c s (r0 - r1')], [., s^2 r0 + c^2 r1']]`` with ``r1' = R11 r^2``.
-    """
-    a = poses[b, n, 2] + zb
-    c, s = math.cos(a), math.sin(a)
-    r0, r1 = R[0, 0], R[1, 1] * zr * zr
-    means[b, n, m, 0] = poses[b, n, 0] + zr * c
-    means[b, n, m, 1] = poses[b, n, 1] + zr * s
-    cc, ss = c * c, s * s
-    off = c * s * (r0 - r1)
-    covs[b, n, m, 0, 0] = cc * r0 + ss * r1
-    covs[b, n, m, 0, 1] = off
-    covs[b, n, m, 1, 0] = off
-    covs[b, n, m, 1, 1] = ss * r0 + cc * r1
-
-
-@njit(cache=True)
-def on_observe(kind, par, logodds, b, n, m):
-    """Policy update of a landmark the particle holds and observed now (``seen`` is counted by the
-    filter for every policy).  ``existence``: ``l <- min(l + par[1], par[4])``, the log odds of
-    existence after a detection, clamped so that a long-seen landmark can still be deleted."""
-    if kind == EXISTENCE:
-        logodds[b, n, m] = min(logodds[b, n, m] + par[1], par[4])
-
-
-@njit(cache=True)
-def on_create(kind, par, logodds, b, n, m):
-    """Policy state of a landmark created now: ``existence`` starts at ``l = par[0]``."""
-    if kind == EXISTENCE:
-        logodds[b, n, m] = par[0]
-
-
-@njit(cache=True)
-def on_miss(kind, par, virtual, covs, seen, missed, streak, logodds, b, n, m):
-    """Negative-information policy for the miss of landmark m of particle (b, n) (already counted in
-    ``missed`` and ``streak``); returns whether to prune it (:mod:`fastslam_lite.slam.policies`).
-
-    ``counter``: prune when ``seen / missed < par[0]``.  ``ellipse``: multiply P by ``par[0]`` and
-    prune when ``P00 P11 > par[1]``; with ``par[2] == 0`` (prune-only ablation) P is left alone and
-    the bound applies to ``P00 P11 factor^(2 streak)``, ``virtual[k] = factor^(2k)`` from numpy.
-    ``existence``: ``l <- l + par[2]`` (the log-likelihood ratio of a miss), prune when
-    ``l < par[3]``.
-    """
-    if kind == COUNTER:
-        return seen[b, n, m] / missed[b, n, m] < par[0]
-    if kind == ELLIPSE:
-        if par[2] == 0.0:
-            return covs[b, n, m, 0, 0] * covs[b, n, m, 1, 1] * virtual[streak[b, n, m]] > par[1]
-        f = par[0]
-        if f != 1.0:
-            covs[b, n, m, 0, 0] *= f
-            covs[b, n, m, 0, 1] *= f
-            covs[b, n, m, 1, 0] *= f
-            covs[b, n, m, 1, 1] *= f
-        return covs[b, n, m, 0, 0] * covs[b, n, m, 1, 1] > par[1]
-    if kind == EXISTENCE:
-        logodds[b, n, m] += par[2]
-        return logodds[b, n, m] < par[3]
-    return False
 
 
 @njit(cache=True)
@@ -472,74 +227,6 @@ def pose_terms(a, bb, c, d, pose_cov, q_xy, q_h):
 
 
 @njit(cache=True)
-def sighting_distance(poses, sighting, b, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate):
-    """Squared Mahalanobis distance of observation ``(zr, zb)`` from entry m's last sighting, or
-    ``inf`` beyond ``gate``.
-
-    The sighting ``sighting[b, n, m, 1:]`` is where particle (b, n) placed the detection it last
-    associated with the entry.  Seen from the particle's pose now, the next detection of the same
-    landmark differs from it by two sensor noises and by the pose drift since (the cloud's
-    covariance ``pose_cov`` and the drift ``q_xy, q_h`` since the sighting), so the covariance is
-    ``2 R + H_x Sigma H_x^T`` with ``H_x`` at the sighting (:func:`pose_terms`); the range alone is
-    tested first.
-    """
-    ddx = sighting[b, n, m, 1] - poses[b, n, 0]
-    ddy = sighting[b, n, m, 2] - poses[b, n, 1]
-    q = ddx * ddx + ddy * ddy
-    r = math.sqrt(q)
-    g00, g01, g11 = pose_terms(ddx / r, ddy / r, -ddy / q, ddx / q, pose_cov, q_xy, q_h)
-    g00 += 2.0 * R[0, 0]
-    g11 += 2.0 * R[1, 1]
-    v0 = zr - r
-    if v0 * v0 > gate * g00:
-        return np.inf
-    v1 = wrap(zb - (math.atan2(ddy, ddx) - poses[b, n, 2]))
-    j00, j01, j11, _, _ = inverse_symmetric(g00, g01, g11)
-    d2 = v0 * (j00 * v0 + j01 * v1) + v1 * (j01 * v0 + j11 * v1)
-    return d2 if d2 <= gate else np.inf
-
-
-@njit(cache=True)
-def pose_covariance(poses, unknown, out):
-    """Covariance of each unknown-association row's particle poses, every particle counted alike,
-    (B, N, 3) -> (B, 3, 3), about their mean with the heading's deviations wrapped around the
-    circular mean (the rows with known association are left alone).
-
-    Unweighted, because in lap 1 the weights are never reset and the weighted cloud collapses onto
-    one particle, while the spread of the poses is what the gate must allow for.
-    """
-    B, N, _ = poses.shape
-    w = 1.0 / N
-    for b in range(B):
-        if not unknown[b]:
-            continue
-        mx, my, sn, cs = 0.0, 0.0, 0.0, 0.0
-        for n in range(N):
-            mx += w * poses[b, n, 0]
-            my += w * poses[b, n, 1]
-            sn += w * math.sin(poses[b, n, 2])
-            cs += w * math.cos(poses[b, n, 2])
-        mh = math.atan2(sn, cs)
-        out[b, :, :] = 0.0
-        for n in range(N):
-            e = (poses[b, n, 0] - mx, poses[b, n, 1] - my, wrap(poses[b, n, 2] - mh))
-            for i in range(3):
-                for k in range(3):
-                    out[b, i, k] += w * e[i] * e[k]
-
-
-@njit(cache=True)
-def widen_bound(means, anchor, spread, b, n, m):
-    """Widen the candidate bound of slot m of row b to cover particle n's mean."""
-    if spread[b, m] == -np.inf:
-        anchor[b, m, 0] = means[b, n, m, 0]
-        anchor[b, m, 1] = means[b, n, m, 1]
-    ex = means[b, n, m, 0] - anchor[b, m, 0]
-    ey = means[b, n, m, 1] - anchor[b, m, 1]
-    spread[b, m] = max(spread[b, m], math.sqrt(ex * ex + ey * ey))
-
-
-@njit(cache=True)
 def gate_bounds(tr, r, pose_cov, skew, q_xy, q_h, R):
     """Upper bounds ``(s_rr, s_bb)`` of the diagonal of the gate covariance ``S' = H P H^T + R +
     H_x Sigma H_x^T`` of an entry at range ``r`` with ``tr = tr P``, without its Jacobians.
@@ -572,440 +259,6 @@ def near_detection(zr, r, dx, dy, s_rr, s_bb, d2_max):
 
 
 @njit(cache=True)
-def associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread,
-                  z, b, detected, n_true, R, gate, log_new, kind, par, virtual, cand, expect, pruned_ids, counts,
-                  pose_cov, last_seen, sighting, travelled, drift):
-    """Unknown data association for row b: per particle maximum likelihood with a chi^2 gate.
-
-    For each particle (Montemerlo & Thrun 2003): every detection (the ids s with ``detected[s]``;
-    the filter uses only their measurements ``z[s]``) is compared with every landmark of the
-    particle's map that may be in view (the row's candidate bound).  A pair is in the gate when
-
-    * its innovation ``v`` passes ``v^T (S + H_x Sigma H_x^T)^-1 v <= gate``, where ``Sigma`` (3, 3)
-      is the cloud's pose covariance ``pose_cov`` plus the drift (:func:`drift_covariance`) since
-      the particle last saw the landmark where its own ``S`` expected it (``travelled -
-      last_seen``: an association with ``v^T S^-1 v <= gate``), :func:`pose_terms`; or
-    * it passes that test at twice the gate (the chi^2 quantile of ``1 - (1 - p)^2``, 0.9999 for
-      p = 0.99) and lies within the gate of the entry's last sighting
-      (:func:`sighting_distance`, the drift counted since that sighting).
-
-    FastSLAM 1.0 never corrects a particle's pose, so after a loop closes the whole cloud can sit
-    off its old map by more than ``S`` allows, and the offset stays in every later innovation of
-    those entries.  The drift since the last *consistent* sighting keeps their gates open for as
-    long as that lasts, and the last sighting, which carries the same offset, predicts the next
-    detection to within two sensor noises; the looser test on the mean keeps a sighting from
-    following a landmark onto a neighbour's entry.  Pairs are taken greedily by the particle's own
-    likelihood (``S`` alone), each landmark and each detection at most once; an associated
-    landmark is weighted by that likelihood and EKF-updated; a detection left over starts a new
-    landmark in the first free slot, with the weight factor ``log_new = log p0``.  Landmarks
-    expected before the update and left without a detection are missed and go to the policy.
-
-    The geometry of each (particle, entry) pair (Jacobians, both covariances and their inverses,
-    the predicted bearing) is computed once per scan and shared by its detections, and only for
-    entries some detection's gate can reach: its range, and its distance from where the particle
-    places the detection, against upper bounds of the gate covariance (:func:`gate_bounds`,
-    :func:`near_detection`), tests that every pair in the gate passes, so none is lost and the
-    association is the one without them.
-
-    For evaluation only, each entry keeps the true id of the detection that created it
-    (``origin``, -1 for a false detection), and the counts record the detections of true landmarks
-    (``N`` per detection) and how many went to their own landmark: to the entry created by that
-    landmark, or to a new entry when no candidate entry of that landmark existed.  A full map
-    (no free slot) drops the new landmark and counts an overflow.
-    """
-    N, M = exists.shape[1], exists.shape[2]
-    n_obs = 0
-    for s in range(detected.shape[0]):
-        n_obs += detected[s]
-    obs = np.empty(n_obs, dtype=np.int64)
-    k = 0
-    for s in range(detected.shape[0]):
-        if detected[s]:
-            obs[k] = s
-            k += 1
-    slots = np.empty(M, dtype=np.int64)
-    n_cand = 0
-    for m in range(M):
-        if cand[b, m]:
-            slots[n_cand] = m
-            n_cand += 1
-    W = max(n_cand, 1)
-    loose = 2.0 * gate
-    pair_ok = np.zeros((n_obs, W), dtype=np.bool_)
-    pair_ll = np.empty((n_obs, W))
-    pair_d2 = np.empty((n_obs, W))    # v^T S^-1 v, for the consistency of the sighting
-    taken_obs = np.empty(n_obs, dtype=np.int64)      # slot given to each detection, -1 none
-    taken_k = np.empty(n_obs, dtype=np.int64)
-    slot_used = np.zeros(M, dtype=np.bool_)
-    # Per near entry (``landmark_geometry`` and more): 0 r, 1-4 Jacobian a, b, c, d, 5-8 H P, 9-11 S,
-    # 12-14 H_x Sigma H_x^T, 15 bearing, 16-18 (S + H_x Sigma H_x^T)^-1, 19-21 S^-1, 22 log det S;
-    # the last eight once ``opened``.
-    near = np.empty(W, dtype=np.int64)
-    geo = np.empty((W, 23))
-    opened = np.zeros(W, dtype=np.bool_)
-    n_true_obs = 0
-    for o in range(n_obs):
-        n_true_obs += obs[o] < n_true
-    counts[b, COUNT_OBSERVED] = n_obs
-    counts[b, COUNT_TRUE_DETECTIONS] = N * n_true_obs
-    correct = 0
-    updates = 0
-    overflow = 0
-    n_missed = 0
-    n_pruned = 0
-    pruned_streak = 0
-    pose_skew = math.sqrt(pose_cov[0, 2] * pose_cov[0, 2] + pose_cov[1, 2] * pose_cov[1, 2])
-    cos_zb, sin_zb = np.empty(n_obs), np.empty(n_obs)
-    for o in range(n_obs):
-        cos_zb[o] = math.cos(z[obs[o], 1])
-        sin_zb[o] = math.sin(z[obs[o], 1])
-    at_x, at_y = np.empty(n_obs), np.empty(n_obs)   # where the particle places each detection
-    for n in range(N):
-        cos_h, sin_h = math.cos(poses[b, n, 2]), math.sin(poses[b, n, 2])
-        for o in range(n_obs):
-            zr = z[obs[o], 0]
-            at_x[o] = poses[b, n, 0] + zr * (cos_h * cos_zb[o] - sin_h * sin_zb[o])
-            at_y[o] = poses[b, n, 1] + zr * (sin_h * cos_zb[o] + cos_h * sin_zb[o])
-        n_near = 0
-        for c in range(n_cand):
-            m = slots[c]
-            if not exists[b, n, m]:
-                continue
-            q_xy, q_h = drift_covariance(travelled - last_seen[b, n, m], drift)
-            ex, ey = means[b, n, m, 0] - poses[b, n, 0], means[b, n, m, 1] - poses[b, n, 1]
-            r = math.sqrt(ex * ex + ey * ey)
-            # Tests every pair in the gate passes; an entry no detection passes is not opened.
-            bound_rr, bound_bb = gate_bounds(covs[b, n, m, 0, 0] + covs[b, n, m, 1, 1], r, pose_cov, pose_skew,
-                                             q_xy, q_h, R)
-            within = False
-            for o in range(n_obs):
-                v0 = z[obs[o], 0] - r
-                within = within or (v0 * v0 <= loose * bound_rr * (1.0 + 1e-9) and near_detection(
-                    z[obs[o], 0], r, at_x[o] - means[b, n, m, 0], at_y[o] - means[b, n, m, 1], bound_rr, bound_bb,
-                    loose))
-            if not within:
-                continue
-            g = geo[n_near]
-            _, _, g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8], g[9], g[10], g[11] = landmark_geometry(
-                poses, means, covs, b, n, m, R)
-            g[12], g[13], g[14] = pose_terms(g[1], g[2], g[3], g[4], pose_cov, q_xy, q_h)
-            opened[n_near] = False
-            near[n_near] = c
-            n_near += 1
-        for o in range(n_obs):
-            taken_obs[o] = -1
-            zr, zb = z[obs[o], 0], z[obs[o], 1]
-            for k in range(n_near):
-                pair_ok[o, k] = False
-                g = geo[k]
-                v0 = zr - g[0]
-                m = slots[near[k]]
-                if v0 * v0 > loose * (g[9] + g[12]) or not near_detection(
-                        zr, g[0], at_x[o] - means[b, n, m, 0], at_y[o] - means[b, n, m, 1], g[9] + g[12], g[11] + g[14],
-                        loose):
-                    continue
-                if not opened[k]:
-                    g[15] = math.atan2(means[b, n, m, 1] - poses[b, n, 1], means[b, n, m, 0] - poses[b, n, 0])
-                    g[16], g[17], g[18], _, _ = inverse_symmetric(g[9] + g[12], g[10] + g[13], g[11] + g[14])
-                    g[19], g[20], g[21], det_n, sc = inverse_symmetric(g[9], g[10], g[11])
-                    g[22] = math.log(det_n) + 2.0 * math.log(sc)
-                    opened[k] = True
-                v1 = wrap(zb - (g[15] - poses[b, n, 2]))
-                d2_gate = v0 * (g[16] * v0 + g[17] * v1) + v1 * (g[17] * v0 + g[18] * v1)
-                if not d2_gate <= loose:
-                    continue
-                if d2_gate > gate:
-                    q_xy, q_h = drift_covariance(travelled - sighting[b, n, m, 0], drift)
-                    if not sighting_distance(poses, sighting, b, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate) <= gate:
-                        continue
-                d2 = v0 * (g[19] * v0 + g[20] * v1) + v1 * (g[20] * v0 + g[21] * v1)
-                pair_ok[o, k] = True
-                pair_d2[o, k] = d2
-                pair_ll[o, k] = -0.5 * d2 - 0.5 * g[22] - LOG_2PI
-        for c in range(n_cand):
-            slot_used[slots[c]] = False
-        # Greedy by likelihood over the gated pairs.
-        while True:
-            best_o, best_k, best_ll = -1, -1, -np.inf
-            for o in range(n_obs):
-                if taken_obs[o] >= 0:
-                    continue
-                for k in range(n_near):
-                    if pair_ok[o, k] and not slot_used[slots[near[k]]] and pair_ll[o, k] > best_ll:
-                        best_o, best_k, best_ll = o, k, pair_ll[o, k]
-            if best_o < 0:
-                break
-            taken_obs[best_o] = slots[near[best_k]]
-            taken_k[best_o] = best_k
-            slot_used[slots[near[best_k]]] = True
-        for o in range(n_obs):
-            s = obs[o]
-            zr, zb = z[s, 0], z[s, 1]
-            m = taken_obs[o]
-            if m >= 0:
-                k = taken_k[o]
-                g = geo[k]
-                logw[b, n] += ekf_apply(poses, means, covs, b, n, m, zr, zb, g[15], g[22], R, g[0], g[1], g[2], g[3],
-                                        g[4], g[5], g[6], g[7], g[8], g[19], g[20], g[21])
-                seen[b, n, m] += 1
-                streak[b, n, m] = 0
-                if pair_d2[o, k] <= gate:
-                    last_seen[b, n, m] = travelled
-                place_sighting(poses, sighting, b, n, m, zr, zb, travelled)
-                on_observe(kind, par, logodds, b, n, m)
-                widen_bound(means, anchor, spread, b, n, m)
-                updates += 1
-                if s < n_true and origin[b, n, m] == s:
-                    correct += 1
-                continue
-            own = -1  # a candidate entry created by this detection's landmark, if any
-            if s < n_true:
-                for c in range(n_cand):
-                    if exists[b, n, slots[c]] and origin[b, n, slots[c]] == s:
-                        own = slots[c]
-                        break
-            free = -1
-            for mm in range(M):
-                if not exists[b, n, mm]:
-                    free = mm
-                    break
-            if free < 0:
-                overflow += 1
-                continue
-            initialise_landmark(poses, means, covs, b, n, free, zr, zb, R)
-            logw[b, n] += log_new
-            seen[b, n, free] = 1
-            missed[b, n, free] = 0
-            streak[b, n, free] = 0
-            exists[b, n, free] = True
-            origin[b, n, free] = s if s < n_true else -1
-            last_seen[b, n, free] = travelled
-            place_sighting(poses, sighting, b, n, free, zr, zb, travelled)
-            on_create(kind, par, logodds, b, n, free)
-            widen_bound(means, anchor, spread, b, n, free)
-            if s < n_true and own < 0:
-                correct += 1
-        # Misses: expected before the update (and so not just created) and left without a detection.
-        for c in range(n_cand):
-            m = slots[c]
-            if slot_used[m] or not expect[b, n, m] or not exists[b, n, m]:
-                continue
-            missed[b, n, m] += 1
-            streak[b, n, m] += 1
-            n_missed += 1
-            if on_miss(kind, par, virtual, covs, seen, missed, streak, logodds, b, n, m):
-                exists[b, n, m] = False
-                n_pruned += 1
-                pruned_streak += streak[b, n, m]
-                if 0 <= origin[b, n, m] < pruned_ids.shape[1]:
-                    pruned_ids[b, origin[b, n, m]] += 1
-    counts[b, COUNT_UPDATES] = updates
-    counts[b, COUNT_CORRECT] = correct
-    counts[b, COUNT_OVERFLOW] = overflow
-    counts[b, COUNT_MISSED] = n_missed
-    counts[b, COUNT_PRUNED] = n_pruned
-    counts[b, COUNT_PRUNED_STREAK] = pruned_streak
-
-
-@njit(cache=True)
-def place_sighting(poses, sighting, b, n, m, zr, zb, travelled):
-    """Record where particle (b, n) places detection ``(zr, zb)`` of entry m, and when
-    (``sighting[b, n, m] = (travelled, x, y)``)."""
-    a = poses[b, n, 2] + zb
-    sighting[b, n, m, 0] = travelled
-    sighting[b, n, m, 1] = poses[b, n, 0] + zr * math.cos(a)
-    sighting[b, n, m, 2] = poses[b, n, 1] + zr * math.sin(a)
-
-
-@njit(cache=True)
-def update_and_miss(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread, z,
-                    group, n_pairs, pair_row, pair_id, bearing, logdet_s, R, detected, expect, cand,
-                    kind, par, virtual, log_new, pruned_ids, counts, unknown, n_true, gate, pose_cov, last_seen, sighting,
-                    travelled, drift):
-    """Phase 2 of an observation step: observed landmarks, then misses and the policies.
-
-    For each observed pair (b, m), particle by particle: a landmark the map holds is weighted by its
-    innovation likelihood (``logw += log l``) and EKF-updated; one it does not hold is created
-    (``seen = 1``, ``missed = 0``) with the weight factor ``p0`` of a new landmark,
-    ``logw += log_new[b]`` (0 for the thesis's p0 = 1: no factor).  Then the candidate bound of (b, m) is widened
-    to cover the new means (anchored at particle 0's mean the first time).  Then every expected but
-    unobserved entry counts a miss (``missed``, ``streak`` + 1) and its row's policy may prune it.
-
-    Parameters
-    ----------
-    z : (G, M, 2) ndarray
-        This step's measurements of each group.
-    bearing, logdet_s : (B M, N) ndarrays
-        ``arctan2(dy, dx)`` and ``log det S`` of each pair, from numpy.
-    kind : (B,) int ndarray
-        Policy code of each row; ``par`` (B, N_PARAMETERS) its parameters, ``virtual`` (B, L) its
-        ``factor^(2k)`` table (prune-only ellipse).
-    logodds : (B, N, M) ndarray
-        Existence log odds (read and written for ``existence`` rows only).
-    origin : (B, N, M) int ndarray
-        For evaluation only: the true id of the detection that created each entry (-1: a false
-        detection); written for the rows with unknown association, never read by the filter.
-    log_new : (B,) ndarray
-        ``log p0`` of each row.
-    unknown, n_true, gate : (B,) bool ndarray, int, float
-        Rows with unknown association (:func:`associate_row`), the number of true landmark ids,
-        the chi^2 gate on the squared Mahalanobis distance.
-    pruned_ids : (B, M) int ndarray
-        Prune counts per landmark, accumulated.
-    """
-    B, N, M = exists.shape
-    n_ids = detected.shape[1]
-    for b in range(B):
-        if unknown[b]:
-            associate_row(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, anchor, spread,
-                          z[group[b]], b, detected[b], n_true, R, gate, log_new[b], kind[b], par[b], virtual[b],
-                          cand, expect, pruned_ids, counts, pose_cov[b], last_seen, sighting, travelled[group[b]], drift)
-    for k in range(n_pairs):
-        b, m = pair_row[k], pair_id[k]
-        g = group[b]
-        zr, zb = z[g, m, 0], z[g, m, 1]
-        updates = 0
-        for n in range(N):
-            if exists[b, n, m]:
-                logw[b, n] += ekf_update(poses, means, covs, b, n, m, zr, zb, bearing[k, n], logdet_s[k, n], R)
-                seen[b, n, m] += 1
-                on_observe(kind[b], par[b], logodds, b, n, m)
-                updates += 1
-            else:
-                initialise_landmark(poses, means, covs, b, n, m, zr, zb, R)
-                if log_new[b] != 0.0:
-                    logw[b, n] += log_new[b]
-                seen[b, n, m] = 1
-                missed[b, n, m] = 0
-                exists[b, n, m] = True
-                on_create(kind[b], par[b], logodds, b, n, m)
-            streak[b, n, m] = 0
-        counts[b, COUNT_UPDATES] += updates
-        if spread[b, m] == -np.inf:
-            anchor[b, m, 0] = means[b, 0, m, 0]
-            anchor[b, m, 1] = means[b, 0, m, 1]
-        far = -np.inf
-        for n in range(N):
-            ex = means[b, n, m, 0] - anchor[b, m, 0]
-            ey = means[b, n, m, 1] - anchor[b, m, 1]
-            far = max(far, math.sqrt(ex * ex + ey * ey))
-        spread[b, m] = max(spread[b, m], far)
-    for b in range(B):
-        if unknown[b]:
-            continue
-        counts[b, COUNT_TRUE_DETECTIONS] = N * np.sum(detected[b, :n_true])
-        counts[b, COUNT_CORRECT] = counts[b, COUNT_TRUE_DETECTIONS]  # known association: by definition
-        n_missed = 0
-        n_pruned = 0
-        pruned_streak = 0
-        for m in range(min(M, n_ids)):
-            if not cand[b, m] or detected[b, m]:
-                continue
-            for n in range(N):
-                if not expect[b, n, m]:
-                    continue
-                missed[b, n, m] += 1
-                streak[b, n, m] += 1
-                n_missed += 1
-                if on_miss(kind[b], par[b], virtual[b], covs, seen, missed, streak, logodds, b, n, m):
-                    exists[b, n, m] = False
-                    n_pruned += 1
-                    pruned_streak += streak[b, n, m]
-                    pruned_ids[b, m] += 1
-        counts[b, COUNT_MISSED] = n_missed
-        counts[b, COUNT_PRUNED] = n_pruned
-        counts[b, COUNT_PRUNED_STREAK] = pruned_streak
-
-
-@njit(cache=True)
-def shift_weights(logw, shifted):
-    """``shifted = logw - max_n logw`` per row; subtracting the maximum first keeps full precision."""
-    B, N = logw.shape
-    for b in range(B):
-        top = logw[b, 0]
-        for n in range(1, N):
-            top = max(top, logw[b, n])
-        for n in range(N):
-            shifted[b, n] = logw[b, n] - top
-
-
-@njit(cache=True)
-def row_sums(values, sums):
-    """``sums[b] = sum_n values[b, n]`` in numpy's pairwise order."""
-    for b in range(values.shape[0]):
-        sums[b] = pairwise_sum(values[b], 0, values.shape[1])
-
-
-@njit(cache=True)
-def normalise_weights(shifted, log_sums, logw, twice):
-    """``logw = shifted - log sum exp(shifted)`` (``log_sums`` from numpy) and ``twice = 2 logw``."""
-    B, N = logw.shape
-    for b in range(B):
-        for n in range(N):
-            logw[b, n] = shifted[b, n] - log_sums[b]
-            twice[b, n] = 2.0 * logw[b, n]
-
-
-@njit(cache=True)
-def estimate(poses, logw, w, w2, means, exists, origin, unknown, truth, has_truth, neff, best, best_pose, sin_cos,
-             rmse, work):
-    """Per row: Neff, the highest-weight particle and its pose, the sums of the circular mean, and the
-    best particle's map RMSE.
-
-    With normalised weights ``w = exp(logw)`` and ``w2 = exp(2 logw)`` (from numpy)::
-
-        Neff     = 1 / sum_n w2_n
-        best     = argmax_n logw_n                          (the first on ties)
-        sin_cos  = (sum_n w_n sin phi_n, sum_n w_n cos phi_n)   (numpy takes their arctan2)
-        rmse     = sqrt(sum_{m held} |mu_m - m_true|^2 / #held)  (NaN for an empty map or no truth)
-
-    over the true landmarks, ids ``0 .. len(truth) - 1``.
-
-    ``work`` is scratch of at least ``max(N, M)`` doubles.
-    """
-    B, N, M = exists.shape
-    for b in range(B):
-        neff[b] = 1.0 / pairwise_sum(w2[b], 0, N)
-        k = 0
-        for n in range(1, N):
-            if logw[b, n] > logw[b, k]:
-                k = n
-        best[b] = k
-        for i in range(3):
-            best_pose[b, i] = poses[b, k, i]
-        for n in range(N):
-            work[n] = w[b, n] * math.sin(poses[b, n, 2])
-        sin_cos[b, 0] = pairwise_sum(work, 0, N)
-        for n in range(N):
-            work[n] = w[b, n] * math.cos(poses[b, n, 2])
-        sin_cos[b, 1] = pairwise_sum(work, 0, N)
-        if not has_truth:
-            rmse[b] = np.nan
-            continue
-        held = 0
-        if unknown[b]:  # entries against the landmark whose detection created them
-            terms = 0
-            for m in range(M):
-                if exists[b, k, m] and origin[b, k, m] >= 0:
-                    e0 = means[b, k, m, 0] - truth[origin[b, k, m], 0]
-                    e1 = means[b, k, m, 1] - truth[origin[b, k, m], 1]
-                    work[terms] = e0 * e0 + e1 * e1
-                    terms += 1
-            held = terms
-        else:
-            terms = truth.shape[0]
-            for m in range(terms):  # the true landmarks' ids; false detections' come after
-                if exists[b, k, m]:
-                    e0 = means[b, k, m, 0] - truth[m, 0]
-                    e1 = means[b, k, m, 1] - truth[m, 1]
-                    work[m] = e0 * e0 + e1 * e1
-                    held += 1
-                else:
-                    work[m] = 0.0
-        rmse[b] = math.sqrt(pairwise_sum(work, 0, terms) / max(held, 1)) if held else np.nan
-
-
-@njit(cache=True)
 def ancestors_from_weights(w, uniforms, stratified, cdf, out):
     """Ancestor indices of one row by inverse-CDF resampling; sorted by construction.
 
@@ -1029,9 +282,763 @@ def ancestors_from_weights(w, uniforms, stratified, cdf, out):
         out[i] = min(lo, N - 1)
 
 
+# --------------------------------------------------------------------------- prediction
+
+
 @njit(cache=True)
-def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, dst, src,
-                  used):
+def draw_noise(rng, noise, n):
+    """``n`` standard normals from ``rng`` into ``noise[:n]``: numpy's stream, as ``rng.standard_normal(n)``."""
+    for i in range(n):
+        noise[i] = rng.standard_normal()
+
+
+@njit(cache=True)
+def predict_row(poses, v, odometry, start, K, noise, settings, work):
+    """Sample the K control steps of every particle of row ``v`` (bicycle model, Bailey's noise).
+
+    Particle n moves at step k with ``V = odometry[start + k, 0] + sigma_V e_V`` and
+    ``G = odometry[start + k, 1] + sigma_G e_G``, the standard normals ``e`` laid out as numpy's
+    ``(2, N, K)`` block in ``noise``.  With ``s_k = V_k dt``::
+
+        phi_k = phi_0 + sum_{i<k} s_i sin(G_i) / B
+        x'    = x + sum_k s_k cos(phi_k + G_k),   y' = y + sum_k s_k sin(phi_k + G_k)
+        phi'  = wrap(phi_0 + sum_k s_k sin(G_k) / B)
+
+    ``work`` is scratch of at least 2 K doubles.
+    """
+    N = poses.shape[1]
+    NK = N * K
+    sigma_v, sigma_g, dt, wheelbase = settings.sigma_speed, settings.sigma_steer, settings.dt, settings.wheelbase
+    for n in range(N):
+        x0, y0, phi0 = poses[v, n, 0], poses[v, n, 1], poses[v, n, 2]
+        dphi = 0.0
+        for k in range(K):
+            speed = odometry[start + k, 0] + sigma_v * noise[n * K + k]
+            steer = odometry[start + k, 1] + sigma_g * noise[NK + n * K + k]
+            step = speed * dt
+            if k == 0:
+                before = phi0 + 0.0
+            else:
+                before = phi0 + dphi
+            a = before + steer
+            work[k] = step * math.cos(a)
+            work[K + k] = step * math.sin(a)
+            turn = step * math.sin(steer) / wheelbase
+            # numpy's cumsum starts from the first term, not from 0.0 + it (which differs for -0.0).
+            dphi = turn if k == 0 else dphi + turn
+        poses[v, n, 0] = x0 + pairwise_sum(work, 0, K)
+        poses[v, n, 1] = y0 + pairwise_sum(work, K, K)
+        poses[v, n, 2] = wrap(phi0 + dphi)
+
+
+# --------------------------------------------------------------------------- the expected set
+
+
+@njit(cache=True)
+def expect_row(ps, v, settings, expect, cand, trig):
+    """Expected set of row ``v`` from its map before the update, tested exactly only on candidates.
+
+    A slot m is a candidate when ``|anchor_m - centre| - spread_m - radius <= max_range``
+    (``centre`` the particles' mean position, ``radius`` their largest distance from it): by the
+    triangle inequality no particle can expect any other.  Writes ``cand[m]`` and ``expect[n, m]``
+    (False off the candidates); ``trig`` (N, 2) gets each particle's heading cosine and sine.
+
+    Returns
+    -------
+    (int, int)
+        The expected entries, and the map entries tested exactly.
+    """
+    poses, means, exists, anchor, spread = ps.poses, ps.means, ps.exists, ps.anchor, ps.spread
+    N, M = exists.shape[1], exists.shape[2]
+    max_range, cos_fov, half_disc = settings.max_range, settings.cos_fov, settings.half_disc
+    for n in range(N):
+        trig[n, 0] = math.cos(poses[v, n, 2])
+        trig[n, 1] = math.sin(poses[v, n, 2])
+    cx, cy = poses[v, 0, 0], poses[v, 0, 1]
+    for n in range(1, N):
+        cx += poses[v, n, 0]
+        cy += poses[v, n, 1]
+    cx /= N
+    cy /= N
+    r2 = 0.0
+    for n in range(N):
+        ex, ey = poses[v, n, 0] - cx, poses[v, n, 1] - cy
+        r2 = max(r2, ex * ex + ey * ey)
+    radius = math.sqrt(r2)
+    expected = 0
+    checks = 0
+    for m in range(M):
+        gx, gy = anchor[v, m, 0] - cx, anchor[v, m, 1] - cy
+        cand[m] = math.sqrt(gx * gx + gy * gy) - spread[v, m] - radius <= max_range
+        if not cand[m]:
+            continue
+        for n in range(N):
+            seen = False
+            if exists[v, n, m]:
+                checks += 1
+                seen = in_view(means[v, n, m, 0] - poses[v, n, 0], means[v, n, m, 1] - poses[v, n, 1],
+                               trig[n, 0], trig[n, 1], max_range, cos_fov, half_disc)
+            expect[n, m] = seen
+            expected += seen
+    return expected, checks
+
+
+# --------------------------------------------------------------------------- the EKF of one landmark
+
+
+@njit(cache=True)
+def landmark_geometry(ps, v, n, m, R):
+    """The observation geometry of slot m for particle (v, n), shared by the update and the
+    association: the offset ``(dx, dy)``, the range ``r``, the Jacobian ``H = [[a, b], [c, d]]``
+    (``sensor.jacobian_landmark``), ``H P`` and ``S = H P H^T + R`` (its three entries), each in
+    the numpy filter's order of operations.
+
+    Returns ``dx, dy, r, a, b, c, d, hp00, hp01, hp10, hp11, s00, s01, s11``.
+    """
+    ddx = ps.means[v, n, m, 0] - ps.poses[v, n, 0]
+    ddy = ps.means[v, n, m, 1] - ps.poses[v, n, 1]
+    q = ddx * ddx + ddy * ddy
+    r = math.sqrt(q)
+    a, bb, c, d = ddx / r, ddy / r, -ddy / q, ddx / q
+    p, s, t = ps.covs[v, n, m, 0, 0], ps.covs[v, n, m, 0, 1], ps.covs[v, n, m, 1, 1]
+    hp00, hp01 = a * p + bb * s, a * s + bb * t
+    hp10, hp11 = c * p + d * s, c * s + d * t
+    s00 = hp00 * a + hp01 * bb + R[0, 0]
+    s01 = hp00 * c + hp01 * d
+    s11 = hp10 * c + hp11 * d + R[1, 1]
+    return ddx, ddy, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11
+
+
+@njit(cache=True)
+def ekf_update(ps, v, n, m, zr, zb, R):
+    """EKF update of slot m of particle (v, n), the pose taken as exact; returns the log likelihood
+    of the innovation.
+
+    With ``H = dh/dm`` at the prior mean, ``v = z - h(x, m)`` (bearing wrapped) and
+    ``S = H P H^T + R``::
+
+        log l = -1/2 v^T S^-1 v - 1/2 log det S - log 2 pi
+        m'    = m + P H^T S^-1 v
+        P'    = (P^-1 + H^T R^-1 H)^-1
+
+    The information form keeps P' symmetric and positive-definite even for a prior inflated far
+    above R (the ellipse policy).  ``log det S`` is taken of the scaled determinant, ``log det_n +
+    2 log c`` (:func:`inverse_symmetric`).
+    """
+    ddx, ddy, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11 = landmark_geometry(ps, v, n, m, R)
+    i00, i01, i11, det_n, sc = inverse_symmetric(s00, s01, s11)
+    bearing = math.atan2(ddy, ddx)
+    logdet_s = math.log(det_n) + 2.0 * math.log(sc)
+    return ekf_apply(ps, v, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, hp00, hp01, hp10, hp11,
+                     i00, i01, i11)
+
+
+@njit(cache=True)
+def ekf_apply(ps, v, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, hp00, hp01, hp10, hp11, i00, i01, i11):
+    """:func:`ekf_update` given the prior's geometry (:func:`landmark_geometry`): the range r, the
+    Jacobian ``[[a, b], [c, d]]``, ``H P``, the bearing ``atan2(dy, dx)``, ``log det S`` and
+    ``S^-1 = [[i00, i01], [i01, i11]]`` (for association, which has them already)."""
+    means, covs = ps.means, ps.covs
+    r0, r1 = R[0, 0], R[1, 1]
+    p, s, t = covs[v, n, m, 0, 0], covs[v, n, m, 0, 1], covs[v, n, m, 1, 1]
+    v0 = zr - r
+    v1 = wrap(zb - (bearing - ps.poses[v, n, 2]))
+    w0 = i00 * v0 + i01 * v1
+    w1 = i01 * v0 + i11 * v1
+    loglik = -0.5 * (v0 * w0 + v1 * w1) - 0.5 * logdet_s - LOG_2PI
+    means[v, n, m, 0] = means[v, n, m, 0] + hp00 * w0 + hp10 * w1
+    means[v, n, m, 1] = means[v, n, m, 1] + hp01 * w0 + hp11 * w1
+    q00, q01, q11, _, _ = inverse_symmetric(p, s, t)
+    j00 = q00 + a * a / r0 + c * c / r1
+    j01 = q01 + a * bb / r0 + c * d / r1
+    j11 = q11 + bb * bb / r0 + d * d / r1
+    n00, n01, n11, _, _ = inverse_symmetric(j00, j01, j11)
+    covs[v, n, m, 0, 0] = n00
+    covs[v, n, m, 0, 1] = n01
+    covs[v, n, m, 1, 0] = n01
+    covs[v, n, m, 1, 1] = n11
+    return loglik
+
+
+@njit(cache=True)
+def initialise_landmark(ps, v, n, m, zr, zb, R):
+    """New landmark in slot m of particle (v, n): inverse-model mean and covariance ``G R G^T``.
+
+    With ``a = phi + bearing`` and ``G = [[cos a, -r sin a], [sin a, r cos a]]`` and diagonal R,
+    ``G R G^T = [[c^2 r0 + s^2 r1', c s (r0 - r1')], [., s^2 r0 + c^2 r1']]`` with ``r1' = R11 r^2``.
+    """
+    a = ps.poses[v, n, 2] + zb
+    c, s = math.cos(a), math.sin(a)
+    r0, r1 = R[0, 0], R[1, 1] * zr * zr
+    ps.means[v, n, m, 0] = ps.poses[v, n, 0] + zr * c
+    ps.means[v, n, m, 1] = ps.poses[v, n, 1] + zr * s
+    cc, ss = c * c, s * s
+    off = c * s * (r0 - r1)
+    ps.covs[v, n, m, 0, 0] = cc * r0 + ss * r1
+    ps.covs[v, n, m, 0, 1] = off
+    ps.covs[v, n, m, 1, 0] = off
+    ps.covs[v, n, m, 1, 1] = ss * r0 + cc * r1
+
+
+@njit(cache=True)
+def widen_bound(ps, v, n, m):
+    """Widen the candidate bound of slot m of row v to cover particle n's mean (anchored there the
+    first time)."""
+    if ps.spread[v, m] == -np.inf:
+        ps.anchor[v, m, 0] = ps.means[v, n, m, 0]
+        ps.anchor[v, m, 1] = ps.means[v, n, m, 1]
+    ex = ps.means[v, n, m, 0] - ps.anchor[v, m, 0]
+    ey = ps.means[v, n, m, 1] - ps.anchor[v, m, 1]
+    ps.spread[v, m] = max(ps.spread[v, m], math.sqrt(ex * ex + ey * ey))
+
+
+# --------------------------------------------------------------------------- the policies
+
+
+@njit(cache=True)
+def on_observe(policies, ps, v, n, m):
+    """Policy update of an entry the particle holds and observed now (``seen`` is counted for every
+    policy).  ``existence``: ``l <- min(l + hit, clamp)``, clamped so that a long-seen landmark can
+    still be deleted."""
+    if policies.kind[v] == EXISTENCE:
+        par = policies.par[v]
+        ps.logodds[v, n, m] = min(ps.logodds[v, n, m] + par[EXISTENCE_HIT], par[EXISTENCE_CLAMP])
+
+
+@njit(cache=True)
+def on_create(policies, ps, v, n, m):
+    """Policy state of an entry created now: ``existence`` starts at ``l = initial``."""
+    if policies.kind[v] == EXISTENCE:
+        ps.logodds[v, n, m] = policies.par[v, EXISTENCE_INITIAL]
+
+
+@njit(cache=True)
+def on_miss(policies, ps, v, n, m):
+    """Negative-information policy for the miss of slot m of particle (v, n) (already counted in
+    ``missed`` and ``streak``); returns whether to prune it (:mod:`fastslam_lite.slam.policies`).
+
+    ``counter``: prune when ``seen / missed < threshold``.  ``ellipse``: multiply P by the factor
+    and prune when ``P00 P11 > threshold``; the prune-only ablation (``inflates`` 0) leaves P alone
+    and bounds ``P00 P11 factor^(2 streak)``, ``virtual[k] = factor^(2k)``.  ``existence``:
+    ``l <- l + miss`` (the log-likelihood ratio of a miss), prune when ``l < prune``.
+    """
+    kind, par = policies.kind[v], policies.par[v]
+    covs = ps.covs
+    if kind == COUNTER:
+        return ps.seen[v, n, m] / ps.missed[v, n, m] < par[COUNTER_THRESHOLD]
+    if kind == ELLIPSE:
+        if par[ELLIPSE_INFLATES] == 0.0:
+            return (covs[v, n, m, 0, 0] * covs[v, n, m, 1, 1] * policies.virtual[v, ps.streak[v, n, m]]
+                    > par[ELLIPSE_THRESHOLD])
+        f = par[ELLIPSE_FACTOR]
+        if f != 1.0:
+            covs[v, n, m, 0, 0] *= f
+            covs[v, n, m, 0, 1] *= f
+            covs[v, n, m, 1, 0] *= f
+            covs[v, n, m, 1, 1] *= f
+        return covs[v, n, m, 0, 0] * covs[v, n, m, 1, 1] > par[ELLIPSE_THRESHOLD]
+    if kind == EXISTENCE:
+        ps.logodds[v, n, m] += par[EXISTENCE_MISS]
+        return ps.logodds[v, n, m] < par[EXISTENCE_PRUNE]
+    return False
+
+
+@njit(cache=True)
+def miss(policies, ps, v, n, m, rec, j, pruned_ids, origin_id):
+    """Count the miss of slot m of particle (v, n) and apply the row's policy; a prune removes the
+    entry and is counted (``pruned_ids[v, origin_id]``, when the id is a landmark's)."""
+    ps.missed[v, n, m] += 1
+    ps.streak[v, n, m] += 1
+    rec.missed[j, v] += 1.0
+    if on_miss(policies, ps, v, n, m):
+        ps.exists[v, n, m] = False
+        rec.pruned[j, v] += 1.0
+        rec.pruned_streak[j, v] += ps.streak[v, n, m]
+        if 0 <= origin_id < pruned_ids.shape[1]:
+            pruned_ids[v, origin_id] += 1
+
+
+# --------------------------------------------------------------------------- known association
+
+
+@njit(cache=True)
+def update_known(ps, policies, v, inputs, j, settings, scratch, rec):
+    """Known association for row v at step j: each detected id is weighted by its innovation
+    likelihood (``logw += log l``) and EKF-updated where a particle holds it, started there otherwise
+    (``seen = 1``, ``missed = 0``, weight factor ``log p0``, none for the thesis's p0 = 1), and its
+    candidate bound widened; then every expected but undetected entry is missed."""
+    N, M = ps.exists.shape[1], ps.exists.shape[2]
+    z, detected, R = inputs.z, inputs.detected, settings.R
+    log_new = policies.log_new[v]
+    n_ids = detected.shape[2]
+    updates = 0
+    for m in range(min(M, n_ids)):
+        if not detected[j, v, m]:
+            continue
+        zr, zb = z[j, m, 0], z[j, m, 1]
+        for n in range(N):
+            if ps.exists[v, n, m]:
+                ps.logw[v, n] += ekf_update(ps, v, n, m, zr, zb, R)
+                ps.seen[v, n, m] += 1
+                on_observe(policies, ps, v, n, m)
+                updates += 1
+            else:
+                initialise_landmark(ps, v, n, m, zr, zb, R)
+                if log_new != 0.0:
+                    ps.logw[v, n] += log_new
+                ps.seen[v, n, m] = 1
+                ps.missed[v, n, m] = 0
+                ps.exists[v, n, m] = True
+                on_create(policies, ps, v, n, m)
+            ps.streak[v, n, m] = 0
+        if ps.spread[v, m] == -np.inf:
+            ps.anchor[v, m, 0] = ps.means[v, 0, m, 0]
+            ps.anchor[v, m, 1] = ps.means[v, 0, m, 1]
+        far = -np.inf
+        for n in range(N):
+            ex = ps.means[v, n, m, 0] - ps.anchor[v, m, 0]
+            ey = ps.means[v, n, m, 1] - ps.anchor[v, m, 1]
+            far = max(far, math.sqrt(ex * ex + ey * ey))
+        ps.spread[v, m] = max(ps.spread[v, m], far)
+    rec.updates[j, v] = updates
+    true_detections = 0
+    for m in range(min(settings.n_true, n_ids)):
+        true_detections += detected[j, v, m]
+    rec.associations[j, v] = N * true_detections
+    rec.associations_correct[j, v] = N * true_detections  # known association: by definition
+    for m in range(min(M, n_ids)):
+        if not scratch.cand[m] or detected[j, v, m]:
+            continue
+        for n in range(N):
+            if scratch.expect[n, m]:
+                miss(policies, ps, v, n, m, rec, j, rec.pruned_ids, m)
+
+
+# --------------------------------------------------------------------------- unknown association
+
+
+@njit(cache=True)
+def sighting_distance(ps, v, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate):
+    """Squared Mahalanobis distance of observation ``(zr, zb)`` from slot m's last sighting, or
+    ``inf`` beyond ``gate``.
+
+    The sighting ``ps.sighting[v, n, m, 1:]`` is where particle (v, n) placed the detection it last
+    associated with the entry.  Seen from the particle's pose now, the next detection of the same
+    landmark differs from it by two sensor noises and by the pose drift since (the cloud's
+    covariance ``pose_cov`` and the drift ``q_xy, q_h`` since the sighting), so the covariance is
+    ``2 R + H_x Sigma H_x^T`` with ``H_x`` at the sighting (:func:`pose_terms`); the range alone is
+    tested first.
+    """
+    ddx = ps.sighting[v, n, m, 1] - ps.poses[v, n, 0]
+    ddy = ps.sighting[v, n, m, 2] - ps.poses[v, n, 1]
+    q = ddx * ddx + ddy * ddy
+    r = math.sqrt(q)
+    g00, g01, g11 = pose_terms(ddx / r, ddy / r, -ddy / q, ddx / q, pose_cov, q_xy, q_h)
+    g00 += 2.0 * R[0, 0]
+    g11 += 2.0 * R[1, 1]
+    v0 = zr - r
+    if v0 * v0 > gate * g00:
+        return np.inf
+    v1 = wrap(zb - (math.atan2(ddy, ddx) - ps.poses[v, n, 2]))
+    j00, j01, j11, _, _ = inverse_symmetric(g00, g01, g11)
+    d2 = v0 * (j00 * v0 + j01 * v1) + v1 * (j01 * v0 + j11 * v1)
+    return d2 if d2 <= gate else np.inf
+
+
+@njit(cache=True)
+def pose_covariance(poses, v, out):
+    """Covariance (3, 3) of row v's particle poses, every particle counted alike, about their mean
+    with the heading's deviations wrapped around the circular mean.
+
+    Unweighted, because in lap 1 the weights are never reset and the weighted cloud collapses onto
+    one particle, while the spread of the poses is what the gate must allow for.
+    """
+    N = poses.shape[1]
+    w = 1.0 / N
+    mx, my, sn, cs = 0.0, 0.0, 0.0, 0.0
+    for n in range(N):
+        mx += w * poses[v, n, 0]
+        my += w * poses[v, n, 1]
+        sn += w * math.sin(poses[v, n, 2])
+        cs += w * math.cos(poses[v, n, 2])
+    mh = math.atan2(sn, cs)
+    out[:, :] = 0.0
+    for n in range(N):
+        e = (poses[v, n, 0] - mx, poses[v, n, 1] - my, wrap(poses[v, n, 2] - mh))
+        for i in range(3):
+            for k in range(3):
+                out[i, k] += w * e[i] * e[k]
+
+
+@njit(cache=True)
+def place_sighting(ps, v, n, m, zr, zb, travelled):
+    """Record where particle (v, n) places detection ``(zr, zb)`` of slot m, and when
+    (``sighting[v, n, m] = (travelled, x, y)``)."""
+    a = ps.poses[v, n, 2] + zb
+    ps.sighting[v, n, m, 0] = travelled
+    ps.sighting[v, n, m, 1] = ps.poses[v, n, 0] + zr * math.cos(a)
+    ps.sighting[v, n, m, 2] = ps.poses[v, n, 1] + zr * math.sin(a)
+
+
+@njit(cache=True)
+def place_detections(poses, v, n, zj, scratch, n_obs):
+    """Where particle (v, n) places each detection, ``(at_x, at_y)``, from its heading's and the
+    detection bearing's cosines and sines (no atan2)."""
+    cos_h, sin_h = math.cos(poses[v, n, 2]), math.sin(poses[v, n, 2])
+    obs, cos_zb, sin_zb = scratch.obs, scratch.cos_zb, scratch.sin_zb
+    for o in range(n_obs):
+        zr = zj[obs[o], 0]
+        scratch.at_x[o] = poses[v, n, 0] + zr * (cos_h * cos_zb[o] - sin_h * sin_zb[o])
+        scratch.at_y[o] = poses[v, n, 1] + zr * (sin_h * cos_zb[o] + cos_h * sin_zb[o])
+
+
+@njit(cache=True)
+def near_entries(ps, v, n, zj, n_obs, n_cand, settings, travelled, scratch):
+    """The candidate entries of particle (v, n) that some detection can reach: the range and the
+    distance to where the particle places the detection against upper bounds of the gate
+    covariance (:func:`gate_bounds`, :func:`near_detection`), tests that every pair in the gate
+    passes.  Their geometry goes into ``scratch.geo`` (columns ``GEO_R`` .. ``GEO_X11``), their
+    candidate index into ``scratch.near``; returns how many."""
+    obs, slots, geo, pose_cov = scratch.obs, scratch.slots, scratch.geo, scratch.pose_cov
+    R = settings.R
+    loose = 2.0 * settings.gate
+    pose_skew = math.sqrt(pose_cov[0, 2] * pose_cov[0, 2] + pose_cov[1, 2] * pose_cov[1, 2])
+    n_near = 0
+    for c in range(n_cand):
+        m = slots[c]
+        if not ps.exists[v, n, m]:
+            continue
+        q_xy, q_h = drift_covariance(travelled - ps.last_seen[v, n, m], settings.drift)
+        ex, ey = ps.means[v, n, m, 0] - ps.poses[v, n, 0], ps.means[v, n, m, 1] - ps.poses[v, n, 1]
+        r = math.sqrt(ex * ex + ey * ey)
+        bound_rr, bound_bb = gate_bounds(ps.covs[v, n, m, 0, 0] + ps.covs[v, n, m, 1, 1], r, pose_cov, pose_skew,
+                                         q_xy, q_h, R)
+        within = False
+        for o in range(n_obs):
+            v0 = zj[obs[o], 0] - r
+            within = within or (v0 * v0 <= loose * bound_rr * (1.0 + 1e-9) and near_detection(
+                zj[obs[o], 0], r, scratch.at_x[o] - ps.means[v, n, m, 0], scratch.at_y[o] - ps.means[v, n, m, 1],
+                bound_rr, bound_bb, loose))
+        if not within:
+            continue
+        g = geo[n_near]
+        (_, _, g[GEO_R], g[GEO_A], g[GEO_B], g[GEO_C], g[GEO_D], g[GEO_HP00], g[GEO_HP01], g[GEO_HP10],
+         g[GEO_HP11], g[GEO_S00], g[GEO_S01], g[GEO_S11]) = landmark_geometry(ps, v, n, m, R)
+        g[GEO_X00], g[GEO_X01], g[GEO_X11] = pose_terms(g[GEO_A], g[GEO_B], g[GEO_C], g[GEO_D], pose_cov, q_xy, q_h)
+        scratch.opened[n_near] = False
+        scratch.near[n_near] = c
+        n_near += 1
+    return n_near
+
+
+@njit(cache=True)
+def gate_pairs(ps, v, n, zj, n_obs, n_near, settings, travelled, scratch):
+    """Which (detection, near entry) pairs of particle (v, n) are in the gate, and their likelihood.
+
+    A pair is in the gate when its innovation passes ``v^T (S + H_x Sigma H_x^T)^-1 v <= gate``
+    (``Sigma`` the cloud's pose covariance plus the drift since the particle last saw the landmark
+    where its own ``S`` expected it), or passes that test at twice the gate and lies within the gate
+    of the entry's last sighting (:func:`sighting_distance`).  An entry's bearing, inverses and
+    ``log det S`` are computed once, when its first pair reaches that far (*opened*).  Writes
+    ``pair_ok``, ``pair_d2`` (``v^T S^-1 v``) and ``pair_ll`` (the particle's own likelihood,
+    ``S`` alone) and sets every ``taken_obs`` to -1.
+    """
+    obs, slots, geo, near, pose_cov = scratch.obs, scratch.slots, scratch.geo, scratch.near, scratch.pose_cov
+    R, gate = settings.R, settings.gate
+    loose = 2.0 * gate
+    for o in range(n_obs):
+        scratch.taken_obs[o] = -1
+        zr, zb = zj[obs[o], 0], zj[obs[o], 1]
+        for k in range(n_near):
+            scratch.pair_ok[o, k] = False
+            g = geo[k]
+            v0 = zr - g[GEO_R]
+            m = slots[near[k]]
+            if v0 * v0 > loose * (g[GEO_S00] + g[GEO_X00]) or not near_detection(
+                    zr, g[GEO_R], scratch.at_x[o] - ps.means[v, n, m, 0], scratch.at_y[o] - ps.means[v, n, m, 1],
+                    g[GEO_S00] + g[GEO_X00], g[GEO_S11] + g[GEO_X11], loose):
+                continue
+            if not scratch.opened[k]:
+                g[GEO_BEARING] = math.atan2(ps.means[v, n, m, 1] - ps.poses[v, n, 1],
+                                            ps.means[v, n, m, 0] - ps.poses[v, n, 0])
+                g[GEO_G00], g[GEO_G01], g[GEO_G11], _, _ = inverse_symmetric(
+                    g[GEO_S00] + g[GEO_X00], g[GEO_S01] + g[GEO_X01], g[GEO_S11] + g[GEO_X11])
+                g[GEO_I00], g[GEO_I01], g[GEO_I11], det_n, sc = inverse_symmetric(g[GEO_S00], g[GEO_S01], g[GEO_S11])
+                g[GEO_LOGDET] = math.log(det_n) + 2.0 * math.log(sc)
+                scratch.opened[k] = True
+            v1 = wrap(zb - (g[GEO_BEARING] - ps.poses[v, n, 2]))
+            d2_gate = v0 * (g[GEO_G00] * v0 + g[GEO_G01] * v1) + v1 * (g[GEO_G01] * v0 + g[GEO_G11] * v1)
+            if not d2_gate <= loose:
+                continue
+            if d2_gate > gate:
+                q_xy, q_h = drift_covariance(travelled - ps.sighting[v, n, m, 0], settings.drift)
+                if not sighting_distance(ps, v, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate) <= gate:
+                    continue
+            d2 = v0 * (g[GEO_I00] * v0 + g[GEO_I01] * v1) + v1 * (g[GEO_I01] * v0 + g[GEO_I11] * v1)
+            scratch.pair_ok[o, k] = True
+            scratch.pair_d2[o, k] = d2
+            scratch.pair_ll[o, k] = -0.5 * d2 - 0.5 * g[GEO_LOGDET] - LOG_2PI
+
+
+@njit(cache=True)
+def assign_greedy(n_obs, n_near, n_cand, scratch):
+    """Pairs taken greedily by likelihood over the gated ones, each entry and each detection at most
+    once: ``taken_obs[o]`` the slot given to detection o (-1 none), ``taken_k[o]`` its near entry,
+    ``slot_used[m]`` the slots taken."""
+    slots, near = scratch.slots, scratch.near
+    for c in range(n_cand):
+        scratch.slot_used[slots[c]] = False
+    while True:
+        best_o, best_k, best_ll = -1, -1, -np.inf
+        for o in range(n_obs):
+            if scratch.taken_obs[o] >= 0:
+                continue
+            for k in range(n_near):
+                if (scratch.pair_ok[o, k] and not scratch.slot_used[slots[near[k]]]
+                        and scratch.pair_ll[o, k] > best_ll):
+                    best_o, best_k, best_ll = o, k, scratch.pair_ll[o, k]
+        if best_o < 0:
+            break
+        scratch.taken_obs[best_o] = slots[near[best_k]]
+        scratch.taken_k[best_o] = best_k
+        scratch.slot_used[slots[near[best_k]]] = True
+
+
+@njit(cache=True)
+def apply_associations(ps, policies, v, n, zj, n_obs, n_cand, settings, travelled, scratch):
+    """Particle (v, n) takes its scan: an associated entry is weighted by its likelihood and
+    EKF-updated (its last consistent sighting renewed when ``v^T S^-1 v <= gate``); a detection left
+    over starts a landmark in the first free slot, with the weight factor ``log p0``.  For evaluation
+    only, an entry keeps the true id of the detection that created it (``origin``, -1 for a false
+    detection), and a true landmark's detection is *correct* when it goes to the entry its landmark
+    created, or starts one when no candidate entry of that landmark existed.  A full map drops the
+    new landmark (an overflow).  Returns ``(updates, correct, overflow)``."""
+    obs, slots, geo = scratch.obs, scratch.slots, scratch.geo
+    N, M = ps.exists.shape[1], ps.exists.shape[2]
+    R, n_true = settings.R, settings.n_true
+    updates, correct, overflow = 0, 0, 0
+    for o in range(n_obs):
+        s = obs[o]
+        zr, zb = zj[s, 0], zj[s, 1]
+        m = scratch.taken_obs[o]
+        if m >= 0:
+            k = scratch.taken_k[o]
+            g = geo[k]
+            ps.logw[v, n] += ekf_apply(ps, v, n, m, zr, zb, g[GEO_BEARING], g[GEO_LOGDET], R, g[GEO_R], g[GEO_A],
+                                       g[GEO_B], g[GEO_C], g[GEO_D], g[GEO_HP00], g[GEO_HP01], g[GEO_HP10],
+                                       g[GEO_HP11], g[GEO_I00], g[GEO_I01], g[GEO_I11])
+            ps.seen[v, n, m] += 1
+            ps.streak[v, n, m] = 0
+            if scratch.pair_d2[o, k] <= settings.gate:
+                ps.last_seen[v, n, m] = travelled
+            place_sighting(ps, v, n, m, zr, zb, travelled)
+            on_observe(policies, ps, v, n, m)
+            widen_bound(ps, v, n, m)
+            updates += 1
+            if s < n_true and ps.origin[v, n, m] == s:
+                correct += 1
+            continue
+        own = -1  # a candidate entry created by this detection's landmark, if any
+        if s < n_true:
+            for c in range(n_cand):
+                if ps.exists[v, n, slots[c]] and ps.origin[v, n, slots[c]] == s:
+                    own = slots[c]
+                    break
+        free = -1
+        for mm in range(M):
+            if not ps.exists[v, n, mm]:
+                free = mm
+                break
+        if free < 0:
+            overflow += 1
+            continue
+        initialise_landmark(ps, v, n, free, zr, zb, R)
+        ps.logw[v, n] += policies.log_new[v]
+        ps.seen[v, n, free] = 1
+        ps.missed[v, n, free] = 0
+        ps.streak[v, n, free] = 0
+        ps.exists[v, n, free] = True
+        ps.origin[v, n, free] = s if s < n_true else -1
+        ps.last_seen[v, n, free] = travelled
+        place_sighting(ps, v, n, free, zr, zb, travelled)
+        on_create(policies, ps, v, n, free)
+        widen_bound(ps, v, n, free)
+        if s < n_true and own < 0:
+            correct += 1
+    return updates, correct, overflow
+
+
+@njit(cache=True)
+def associate_row(ps, policies, v, inputs, j, settings, scratch, rec):
+    """Unknown data association for row v at step j: per particle maximum likelihood with a chi^2
+    gate (Montemerlo & Thrun 2003), then the misses.
+
+    For each particle: place the detections (:func:`place_detections`), find the entries some
+    detection can reach (:func:`near_entries`), gate and weigh the pairs (:func:`gate_pairs`), take
+    them greedily (:func:`assign_greedy`), update and start entries (:func:`apply_associations`);
+    then every candidate entry expected before the update and left without a detection is missed.
+
+    FastSLAM 1.0 never corrects a particle's pose, so after a loop closes the whole cloud can sit off
+    its old map by more than ``S`` allows, and the offset stays in every later innovation of those
+    entries.  The drift since the last *consistent* sighting keeps their gates open for as long as
+    that lasts, and the last sighting, which carries the same offset, predicts the next detection to
+    within two sensor noises; the looser test on the mean keeps a sighting from following a landmark
+    onto a neighbour's entry.
+    """
+    N, M = ps.exists.shape[1], ps.exists.shape[2]
+    zj = inputs.z[j]
+    travelled = inputs.travelled[j]
+    obs, slots = scratch.obs, scratch.slots
+    n_obs = 0
+    n_true_obs = 0
+    for s in range(inputs.detected.shape[2]):
+        if inputs.detected[j, v, s]:
+            obs[n_obs] = s
+            n_obs += 1
+            n_true_obs += s < settings.n_true
+    n_cand = 0
+    for m in range(M):
+        if scratch.cand[m]:
+            slots[n_cand] = m
+            n_cand += 1
+    rec.observed[j, v] = n_obs
+    rec.associations[j, v] = N * n_true_obs
+    for o in range(n_obs):
+        scratch.cos_zb[o] = math.cos(zj[obs[o], 1])
+        scratch.sin_zb[o] = math.sin(zj[obs[o], 1])
+    pose_covariance(ps.poses, v, scratch.pose_cov)
+    updates, correct, overflow = 0, 0, 0
+    for n in range(N):
+        place_detections(ps.poses, v, n, zj, scratch, n_obs)
+        n_near = near_entries(ps, v, n, zj, n_obs, n_cand, settings, travelled, scratch)
+        gate_pairs(ps, v, n, zj, n_obs, n_near, settings, travelled, scratch)
+        assign_greedy(n_obs, n_near, n_cand, scratch)
+        u, right, f = apply_associations(ps, policies, v, n, zj, n_obs, n_cand, settings, travelled, scratch)
+        updates += u
+        correct += right
+        overflow += f
+        # Misses: expected before the update (and so not just created) and left without a detection.
+        for c in range(n_cand):
+            m = slots[c]
+            if scratch.slot_used[m] or not scratch.expect[n, m] or not ps.exists[v, n, m]:
+                continue
+            miss(policies, ps, v, n, m, rec, j, rec.pruned_ids, ps.origin[v, n, m])
+    rec.updates[j, v] = updates
+    rec.associations_correct[j, v] = correct
+    rec.map_overflow[j, v] = overflow
+
+
+# --------------------------------------------------------------------------- weights and the estimate
+
+
+@njit(cache=True)
+def normalise_weights(logw, v, scratch):
+    """Log-sum-exp normalisation of row v, ``logw <- logw - max - log sum exp(logw - max)``
+    (subtracting the maximum first keeps full precision), with ``w = exp(logw)`` and ``w2 = exp(2
+    logw)`` into the scratch; returns ``Neff = 1 / sum w2``."""
+    N = logw.shape[1]
+    shifted, w, w2 = scratch.shifted, scratch.w, scratch.w2
+    top = logw[v, 0]
+    for n in range(1, N):
+        top = max(top, logw[v, n])
+    for n in range(N):
+        shifted[n] = logw[v, n] - top
+        w[n] = math.exp(shifted[n])
+    log_sum = math.log(pairwise_sum(w, 0, N))
+    for n in range(N):
+        logw[v, n] = shifted[n] - log_sum
+        w2[n] = math.exp(2.0 * logw[v, n])
+        w[n] = math.exp(logw[v, n])
+    return 1.0 / pairwise_sum(w2, 0, N)
+
+
+@njit(cache=True)
+def estimate(ps, v, j, settings, inputs, scratch, rec, snapshot):
+    """The estimates of row v at step j from its normalised weights ``w``:
+
+        best       argmax_n logw_n (the first on ties); its pose is the estimate (the thesis's)
+        mean       sum_n w_n (x_n, y_n), heading atan2(sum w sin phi, sum w cos phi)
+        cloud      sum_n w_n d_n d_n^T, d_n = (x_n - x, y_n - y, wrap(phi_n - phi)) about the mean
+                   (all nine entries, each in einsum's order, which is not exactly symmetric)
+        map_rmse   sqrt(sum_{m held} |mu_m - m_true|^2 / #held) of the best particle's entries of
+                   true landmarks (NaN for an empty map or no truth)
+
+    The means sum in ``einsum``'s order (one term after the other), the trigonometric sums in
+    numpy's pairwise order.  With ``snapshot`` >= 0 the best particle's map is copied into that
+    snapshot for the evaluation after the run.
+    """
+    poses, logw, means, exists = ps.poses, ps.logw, ps.means, ps.exists
+    N, M = exists.shape[1], exists.shape[2]
+    w, work = scratch.w, scratch.work
+    k = 0
+    for n in range(1, N):
+        if logw[v, n] > logw[v, k]:
+            k = n
+    rec.best[j, v] = k
+    rec.x_est[j, v], rec.y_est[j, v], rec.heading_est[j, v] = poses[v, k, 0], poses[v, k, 1], poses[v, k, 2]
+    for n in range(N):
+        work[n] = w[n] * math.sin(poses[v, n, 2])
+    sin_sum = pairwise_sum(work, 0, N)
+    for n in range(N):
+        work[n] = w[n] * math.cos(poses[v, n, 2])
+    cos_sum = pairwise_sum(work, 0, N)
+    mx, my = 0.0, 0.0
+    for n in range(N):
+        mx += w[n] * poses[v, n, 0]
+        my += w[n] * poses[v, n, 1]
+    mh = math.atan2(sin_sum, cos_sum)
+    rec.x_mean[j, v], rec.y_mean[j, v], rec.heading_mean[j, v] = mx, my, mh
+    cloud = rec.cloud
+    for i in range(9):
+        cloud[j, v, i] = 0.0
+    for n in range(N):
+        d = (poses[v, n, 0] - mx, poses[v, n, 1] - my, wrap(poses[v, n, 2] - mh))
+        for a in range(3):
+            wd = w[n] * d[a]
+            for b in range(3):  # einsum("n,ni,nj->ij") multiplies left to right: (w d_a) d_b
+                cloud[j, v, 3 * a + b] += wd * d[b]
+    unknown = inputs.unknown[v]
+    if snapshot >= 0:
+        for m in range(M):
+            held = exists[v, k, m]
+            rec.snapshot_exists[snapshot, v, m] = held
+            rec.snapshot_means[snapshot, v, m, 0] = means[v, k, m, 0] if held else 0.0
+            rec.snapshot_means[snapshot, v, m, 1] = means[v, k, m, 1] if held else 0.0
+            rec.snapshot_origin[snapshot, v, m] = (ps.origin[v, k, m] if unknown else
+                                                   (m if m < settings.n_true else -1))
+    if not settings.has_truth:
+        rec.map_rmse[j, v] = np.nan
+        return
+    truth = inputs.truth[inputs.truth_index[j]]
+    held = 0
+    if unknown:  # entries against the landmark whose detection created them
+        terms = 0
+        for m in range(M):
+            o = ps.origin[v, k, m]
+            if exists[v, k, m] and o >= 0:
+                e0 = means[v, k, m, 0] - truth[o, 0]
+                e1 = means[v, k, m, 1] - truth[o, 1]
+                work[terms] = e0 * e0 + e1 * e1
+                terms += 1
+        held = terms
+    else:
+        terms = truth.shape[0]
+        for m in range(terms):  # the true landmarks' ids; false detections' come after
+            if exists[v, k, m]:
+                e0 = means[v, k, m, 0] - truth[m, 0]
+                e1 = means[v, k, m, 1] - truth[m, 1]
+                work[m] = e0 * e0 + e1 * e1
+                held += 1
+            else:
+                work[m] = 0.0
+    rec.map_rmse[j, v] = math.sqrt(pairwise_sum(work, 0, terms) / max(held, 1)) if held else np.nan
+
+
+# --------------------------------------------------------------------------- resampling
+
+
+@njit(cache=True)
+def copy_particle(ps, b, dst, src, used):
     """Particle ``src`` of row b, map included, overwrites particle ``dst``.
 
     Only the first ``used`` map slots are copied: no particle of the row holds an entry beyond
@@ -1039,6 +1046,8 @@ def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, ori
     C-contiguous, so each particle's map is one contiguous block per array: copied through flat
     views, which compile to block moves.
     """
+    poses, means, covs, exists, seen, missed, streak = ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak
+    logodds, origin, last_seen, sighting = ps.logodds, ps.origin, ps.last_seen, ps.sighting
     M = exists.shape[2]
     for i in range(3):
         poses[b, dst, i] = poses[b, src, i]
@@ -1079,6 +1088,41 @@ def used_slots(exists, b):
 
 
 @njit(cache=True)
+def resample_row(ps, b, a):
+    """Particles of row b replaced in place by copies of their sorted ancestors ``a`` (N,)."""
+    N = a.shape[0]
+    for n in range(1, N):
+        if a[n] < a[n - 1]:
+            raise ValueError("resample_row: ancestors must be sorted")
+    used = used_slots(ps.exists, b)
+    for n in range(N):
+        if a[n] > n:
+            copy_particle(ps, b, n, a[n], used)
+    for n in range(N - 1, -1, -1):
+        if a[n] < n:
+            copy_particle(ps, b, n, a[n], used)
+
+
+
+@njit(cache=True)
+def resample(ps, v, rng, settings, scratch):
+    """Resample row v from its weights ``w``: the uniforms from the row's Generator (N for
+    stratified, one for systematic, as ``rng.random(N)`` / ``rng.random()``), ancestors by the
+    inverse CDF, the particles copied in place (:func:`resample_row`), weights reset to 1/N."""
+    N = ps.logw.shape[1]
+    u = scratch.uniforms
+    if settings.stratified:
+        for i in range(N):
+            u[i] = rng.random()
+    else:
+        u[0] = rng.random()
+    ancestors_from_weights(scratch.w, u, settings.stratified, scratch.cdf, scratch.ancestors)
+    resample_row(ps, v, scratch.ancestors)
+    for n in range(N):
+        ps.logw[v, n] = -settings.log_n
+
+
+@njit(cache=True)
 def slots_in_use(exists):
     """One past the highest map slot any particle of any row holds (0 for empty maps)."""
     used = 0
@@ -1087,53 +1131,70 @@ def slots_in_use(exists):
     return used
 
 
+# --------------------------------------------------------------------------- the run
+
+
 @njit(cache=True)
-def resample_and_count(poses, logw, w, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, due,
-                       uniforms,
-                       stratified,
-                       map_size, cdf, ancestors):
-    """Resample each row ``due[i]`` from its weights ``w`` with its ``uniforms[i]``; reset its weights
-    to 1/N; then the mean map size of every row.
+def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch, rec, snapshot_of, first, start,
+              max_slots):
+    """Advance the rows of one odometry group from observation step ``first`` to the last.
 
-    The ancestors are sorted, which allows the copy in place, touching only the particles that
-    change: first, in increasing n, every n with ``a[n] > n`` (its source lies ahead and is still
-    unwritten), then, in decreasing n, every n with ``a[n] < n``.  A source of the second pass is
-    never a destination of the first (``n > s`` and ``a[n] = s < a[s]`` would contradict the order),
-    and particles with ``a[n] = n`` stay where they are.
+    Parameters
+    ----------
+    ps : ParticleSet
+        The group's V rows, updated in place.
+    policies, inputs, settings : Policies, Inputs, Settings
+    motion_rng : numpy.random.Generator
+        The group's prediction noise: one ``(2, N, K)`` standard-normal block per step, shared by its rows.
+    resample_rngs : numba.typed.List of V numpy.random.Generator
+        Each row's resampling draws.
+    scratch, rec : Scratch, Records
+    snapshot_of : (J,) int64
+        The snapshot each step's best map goes to, -1 for none (steps not evaluated).
+    first, start : int
+        The step to begin with, and the control steps done before it.
+    max_slots : int
+        The most map slots the maps may have; while they have fewer, a step that could fill them
+        (the slots in use plus the step's largest scan) is not begun.
 
-    Each particle owns its map, so a copy moves all M landmarks (Montemerlo's tree-structured maps
-    would share them instead).  ``map_size`` (B,) is written with the landmarks per particle,
-    averaged over particles; ``cdf`` and ``ancestors`` are (N,) scratch.
+    Returns
+    -------
+    (int, int)
+        The first step not done (J when finished) and the control steps done before it.
     """
-    B, N, M = exists.shape
-    for i in range(len(due)):
-        b = due[i]
-        ancestors_from_weights(w[b], uniforms[i], stratified, cdf, ancestors)
-        resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, ancestors)
-        for n in range(N):
-            logw[b, n] = -math.log(N)
-    for b in range(B):
-        flat = exists[b].reshape(N * M)
-        total = 0
-        for k in range(N * M):
-            total += flat[k]
-        map_size[b] = total / N
-
-
-@njit(cache=True)
-def resample_row(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, a):
-    """Particles of row b replaced in place by copies of their sorted ancestors ``a`` (N,)."""
-    N = a.shape[0]
-    for n in range(1, N):
-        if a[n] < a[n - 1]:
-            raise ValueError("resample_row: ancestors must be sorted")
-    used = used_slots(exists, b)
-    for n in range(N):
-        if a[n] > n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, n, a[n],
-                          used)
-    for n in range(N - 1, -1, -1):
-        if a[n] < n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, n, a[n],
-                          used)
-
+    J = inputs.intervals.shape[0]
+    V, N, M = ps.exists.shape
+    done = start
+    for j in range(first, J):
+        if M < max_slots and slots_in_use(ps.exists) + inputs.scan_size[j] > M:
+            return j, done
+        K = inputs.intervals[j]
+        draw_noise(motion_rng, scratch.noise, 2 * N * K)
+        for v in range(V):
+            predict_row(ps.poses, v, inputs.odometry, done, K, scratch.noise, settings, scratch.work)
+            expected, checks = expect_row(ps, v, settings, scratch.expect, scratch.cand, scratch.trig)
+            rec.expected[j, v] = expected / N
+            rec.checks[j, v] = checks
+            if inputs.unknown[v]:
+                associate_row(ps, policies, v, inputs, j, settings, scratch, rec)
+            else:
+                observed = 0
+                for m in range(inputs.detected.shape[2]):
+                    observed += inputs.detected[j, v, m]
+                rec.observed[j, v] = observed
+                update_known(ps, policies, v, inputs, j, settings, scratch, rec)
+            rec.missed[j, v] /= N
+            neff = normalise_weights(ps.logw, v, scratch)
+            rec.neff[j, v] = neff
+            estimate(ps, v, j, settings, inputs, scratch, rec, snapshot_of[j])
+            due = inputs.obs_lap[j] >= settings.resample_from_lap and neff < settings.neff_fraction * N
+            rec.resampled[j, v] = due
+            if due:
+                resample(ps, v, resample_rngs[v], settings, scratch)
+            total = 0
+            for n in range(N):
+                for m in range(M):
+                    total += ps.exists[v, n, m]
+            rec.map_size[j, v] = total / N
+        done += K
+    return J, done

@@ -23,15 +23,9 @@ import numpy as np
 from fastslam_lite.model.angles import circular_mean, wrap_angle
 from fastslam_lite.model.sensor import SensorParams, in_view_offsets
 from fastslam_lite.model.vehicle import VehicleParams, propagate
-from fastslam_lite.slam.filter import (
-    ASSOCIATION_FIELDS,
-    RECORD_FIELDS,
-    BatchInput,
-    BatchResult,
-    FilterParams,
-    ParticleSet,
-    evaluate_step,
-)
+from fastslam_lite.slam.evaluation import TrueMaps, cloud_covariance, evaluate_maps, nees
+from fastslam_lite.slam.filter import ASSOCIATION_FIELDS, RECORD_FIELDS, BatchInput, BatchResult, FilterParams
+from fastslam_lite.slam.state import ParticleSet
 from fastslam_lite.slam.policies import Counter, Ellipse, Original
 
 LOG_2PI = math.log(2.0 * math.pi)
@@ -385,7 +379,7 @@ def predict(ps: ParticleSet, odometry, noise, sigma, vehicle: VehicleParams):
     """
     speeds = odometry[:, None, :, 0] + sigma[0] * noise[:, 0]
     steers = odometry[:, None, :, 1] + sigma[1] * noise[:, 1]
-    ps.poses = propagate(ps.poses, speeds, steers, vehicle.dt, vehicle.wheelbase)
+    ps.poses[...] = propagate(ps.poses, speeds, steers, vehicle.dt, vehicle.wheelbase)
 
 
 def observation_step(ps: ParticleSet, detected, z, policies, sensor: SensorParams):
@@ -467,10 +461,11 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     extra = {k: np.zeros((J, B)) for k in ASSOCIATION_FIELDS}
     has_truth = truth_landmarks is not None
     truth = np.asarray(truth_landmarks, dtype=float) if has_truth else np.zeros((M, 2))
-    truth_order = np.argsort(truth[:, 0], kind="stable").astype(np.int64)
-    known = np.zeros(B, dtype=bool)
+    maps = TrueMaps.of(np.broadcast_to(truth, (J, *truth.shape)), np.ones((J, len(truth)), dtype=bool))
+    origin = np.broadcast_to(np.arange(M, dtype=np.int32), (1, B, M))  # known association: an entry's id
     rec["resampled"] = np.zeros((J, B), dtype=bool)
     pruned_ids = np.zeros((B, M), dtype=np.int64)
+    rows = np.arange(B)
     done = 0
     for j in range(J):
         k = int(inp.obs_step[j])
@@ -481,7 +476,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         np.add.at(pruned_ids, out.pop("pruned_pairs"), 1)
         for name, value in out.items():
             rec[name][j] = value
-        ps.logw = log_normalise(ps.logw)
+        ps.logw[...] = log_normalise(ps.logw)
         n_eff = neff(ps.logw)
         rec["neff"][j] = n_eff
         best, best_pose, mean_pose = estimate(ps)
@@ -489,11 +484,17 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             rec[f"{name}_est"][j] = best_pose[:, col]
             rec[f"{name}_mean"][j] = mean_pose[:, col]
         rec["map_rmse"][j] = map_rmse(ps, best, truth_landmarks)
-        extra["associations"][j] = extra["associations_correct"][j] = N * inp.detected[j].sum(axis=1)
-        for name, value in evaluate_step(ps, best, np.exp(ps.logw), mean_pose[:, :2], mean_pose[:, 2], known,
-                                         np.ones(len(truth), dtype=bool), truth, truth_order, has_truth,
-                                         None if inp.truth_poses is None else inp.truth_poses[j]).items():
-            extra[name][j] = value
+        rec["associations"][j] = rec["associations_correct"][j] = N * inp.detected[j].sum(axis=1)
+        held = ps.exists[rows, best]
+        snapshot = np.where(held[..., None], ps.means[rows, best], 0.0)
+        for name, value in evaluate_maps(snapshot[None], held[None], np.ascontiguousarray(origin),
+                                         maps.state_of[j:j + 1], maps, has_truth).items():
+            extra[name][j] = value[0]
+        if inp.truth_poses is not None:
+            extra["nees"][j] = nees(cloud_covariance(ps.poses, np.exp(ps.logw), mean_pose), mean_pose,
+                                    inp.truth_poses[j])
+        else:
+            extra["nees"][j] = np.nan
         if inp.obs_lap[j] >= params.resample_from_lap:
             rec["resampled"][j] = resample_due(ps, n_eff, params, resample_rngs)
         rec["map_size"][j] = ps.map_size.mean(axis=1)

@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass, field
 
 from fastslam_lite.model.sensor import SensorParams, chi2_gate, in_view
-from fastslam_lite.slam import kernel
+from fastslam_lite.slam import state
 
 
 def _positive_finite(name, value):
@@ -44,7 +44,7 @@ class Original:
     """FastSLAM 1.0 without negative information: a miss changes nothing."""
 
     name = "original"
-    code = kernel.ORIGINAL
+    code = state.ORIGINAL
 
     @property
     def parameters(self) -> tuple:
@@ -62,7 +62,7 @@ class Counter:
 
     threshold: float = 1.0
     name = "counter"
-    code = kernel.COUNTER
+    code = state.COUNTER
 
     def __post_init__(self):
         _positive_finite("counter_threshold", self.threshold)
@@ -88,7 +88,7 @@ class Ellipse:
     threshold: float = 0.5
     inflate: bool = True
     name = "ellipse"
-    code = kernel.ELLIPSE
+    code = state.ELLIPSE
 
     def __post_init__(self):
         _positive_finite("ellipse_factor", self.factor)
@@ -169,7 +169,7 @@ class Existence:
     prune: float = field(default_factory=lambda: logit(0.05))
     clamp: float = math.inf
     name = "existence"
-    code = kernel.EXISTENCE
+    code = state.EXISTENCE
 
     def __post_init__(self):
         for name in ("initial", "hit", "miss", "prune"):
