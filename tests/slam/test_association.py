@@ -137,7 +137,7 @@ def test_counter_equals_original_before_its_first_prune_under_unknown_associatio
 @pytest.mark.slow
 def test_unknown_association_on_the_six_environments_is_right_99_percent_and_costs_little_accuracy():
     # lambda = 0, Pd = 1, 50 landmarks, three laps, 10 seeds, known and unknown association on the
-    # same data.  Stated bounds (README, "Unknown data association"):
+    # same data.  Stated bounds (docs/protocol.md, "Unknown association across loop closures"):
     # - lap 1, before any loop closes: at least 99 % of detections (particles x detections) go to
     #   their true landmark's entry in every environment, and no map overflows;
     # - the whole run, loop closures included: at least 99 % over the six environments together and

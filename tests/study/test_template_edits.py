@@ -115,7 +115,7 @@ def test_the_sweep_warns_and_names_the_notebook_in_its_refusal(repo, capsys, mon
 def test_without_git_the_sweep_goes_on(repo, tmp_path, monkeypatch):
     notebook = repo / "notebooks" / "10_configuration.ipynb"
     _tweak(notebook)
-    # Not in a repository: a copy elsewhere (the README's safe way to tweak).
+    # Not in a repository: a copy elsewhere (docs/usage.md's safe way to tweak).
     copy = tmp_path / "elsewhere" / "mine.ipynb"
     copy.parent.mkdir()
     shutil.copy(notebook, copy)
