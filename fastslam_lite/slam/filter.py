@@ -209,7 +209,20 @@ def policy_arrays(policies, n_steps, log_new):
     return state.Policies(kind, par, virtual, np.asarray(log_new, dtype=float))
 
 
-def _scratch(N, M, n_ids, K, D):
+def make_settings(vehicle: VehicleParams, sensor: SensorParams, params: FilterParams, n_true: int,
+                  has_truth: bool) -> state.Settings:
+    """The kernel's :class:`~fastslam_lite.slam.state.Settings` of a run."""
+    return state.Settings(
+        n_particles=params.n_particles, sigma_speed=float(vehicle.sigma_speed), sigma_steer=float(vehicle.sigma_steer),
+        dt=float(vehicle.dt), wheelbase=float(vehicle.wheelbase), max_range=float(sensor.max_range),
+        cos_fov=math.cos(sensor.fov_half_angle), half_disc=sensor.fov_half_angle == math.pi / 2,
+        R=np.ascontiguousarray(sensor.R), gate=float(params.gate),
+        drift=drift_rates(vehicle) * params.gate_drift, neff_fraction=float(params.neff_fraction),
+        resample_from_lap=int(params.resample_from_lap), stratified=params.resampler == "stratified",
+        n_true=int(n_true), has_truth=bool(has_truth), log_n=math.log(params.n_particles))
+
+
+def make_scratch(N, M, n_ids, K, D):
     """Working memory for N particles, M map slots, ``n_ids`` ids, at most K control steps and D
     detections per step."""
     D, W = max(D, 1), max(M, 1)
@@ -224,7 +237,7 @@ def _scratch(N, M, n_ids, K, D):
         cos_zb=np.zeros(D), sin_zb=np.zeros(D), at_x=np.zeros(D), at_y=np.zeros(D))
 
 
-def _records(J, V, M, n_snapshots, n_ids):
+def make_records(J, V, M, n_snapshots, n_ids):
     """Zeroed :class:`~fastslam_lite.slam.state.Records` of one group."""
     per_step = {name: np.zeros((J, V), dtype=bool if name == "resampled" else float) for name in state.RECORD_FIELDS}
     return state.Records(**per_step, cloud=np.zeros((J, V, 9)), best=np.zeros((J, V), dtype=np.int64),
@@ -284,14 +297,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     detected = np.asarray(inp.detected, dtype=bool)
     obs_step = np.asarray(inp.obs_step, dtype=np.int64)
     intervals = np.diff(obs_step, prepend=0)
-    settings = state.Settings(
-        n_particles=N, sigma_speed=float(vehicle.sigma_speed), sigma_steer=float(vehicle.sigma_steer),
-        dt=float(vehicle.dt), wheelbase=float(vehicle.wheelbase), max_range=float(sensor.max_range),
-        cos_fov=math.cos(sensor.fov_half_angle), half_disc=sensor.fov_half_angle == math.pi / 2,
-        R=np.ascontiguousarray(sensor.R), gate=float(params.gate),
-        drift=drift_rates(vehicle) * params.gate_drift, neff_fraction=float(params.neff_fraction),
-        resample_from_lap=int(params.resample_from_lap), stratified=params.resampler == "stratified",
-        n_true=n_true, has_truth=truth_landmarks is not None, log_n=math.log(N))
+    settings = make_settings(vehicle, sensor, params, n_true, truth_landmarks is not None)
     truth_steps = (np.asarray(truth_landmarks, dtype=float) if truth_landmarks is not None
                    else np.zeros((n_true, 2)))
     if truth_steps.ndim == 2:
@@ -332,8 +338,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             travelled=np.ascontiguousarray(travelled[g]), scan_size=scan_size, truth=maps.truth,
             truth_index=maps.state_of)
         group_policies = state.Policies(*(np.ascontiguousarray(a[rows]) for a in policies))
-        scratch = _scratch(N, M, I, int(intervals.max(initial=1)), int(scan_size.max(initial=0)))
-        rec = _records(J, len(rows), M, J, I)
+        scratch = make_scratch(N, M, I, int(intervals.max(initial=1)), int(scan_size.max(initial=0)))
+        rec = make_records(J, len(rows), M, J, I)
         rngs = typed.List([resample_rngs[b] for b in rows])
         j, done = 0, 0
         while True:
@@ -344,7 +350,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             need = kernel.slots_in_use(ps.exists) + int(scan_size[j])
             M = min(max_slots, max(need, M + M // 4))
             ps = ps.grown(M)
-            scratch = _scratch(N, M, I, int(intervals.max(initial=1)), int(scan_size.max(initial=0)))
+            scratch = make_scratch(N, M, I, int(intervals.max(initial=1)), int(scan_size.max(initial=0)))
             rec = _with_slots(rec, M)
         for name in state.RECORD_FIELDS:
             records[name][:, rows] = getattr(rec, name)

@@ -870,8 +870,17 @@ def apply_associations(ps, policies, v, n, zj, n_obs, n_cand, settings, travelle
 
 @njit(cache=True)
 def associate_row(ps, policies, v, inputs, j, settings, scratch, rec):
-    """Unknown data association for row v at step j: per particle maximum likelihood with a chi^2
-    gate (Montemerlo & Thrun 2003), then the misses.
+    """Unknown data association for row v at step j: the cloud's pose covariance (the gate allows
+    for it, :func:`pose_covariance`), then :func:`associate_scan`."""
+    pose_covariance(ps.poses, v, scratch.pose_cov)
+    associate_scan(ps, policies, v, inputs, j, settings, scratch, rec)
+
+
+@njit(cache=True)
+def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
+    """Unknown data association for row v at step j, the cloud's pose covariance in
+    ``scratch.pose_cov``: per particle maximum likelihood with a chi^2 gate (Montemerlo & Thrun
+    2003), then the misses.
 
     For each particle: place the detections (:func:`place_detections`), find the entries some
     detection can reach (:func:`near_entries`), gate and weigh the pairs (:func:`gate_pairs`), take
@@ -906,7 +915,6 @@ def associate_row(ps, policies, v, inputs, j, settings, scratch, rec):
     for o in range(n_obs):
         scratch.cos_zb[o] = math.cos(zj[obs[o], 1])
         scratch.sin_zb[o] = math.sin(zj[obs[o], 1])
-    pose_covariance(ps.poses, v, scratch.pose_cov)
     updates, correct, overflow = 0, 0, 0
     for n in range(N):
         place_detections(ps.poses, v, n, zj, scratch, n_obs)

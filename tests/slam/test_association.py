@@ -13,7 +13,8 @@ from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
 from fastslam_lite.model.sensor import SensorParams, jacobian_landmark, jacobian_pose, observe
 from fastslam_lite.model.vehicle import VehicleParams, propagate
-from fastslam_lite.slam import kernel
+from fastslam_lite.slam import filter as flt
+from fastslam_lite.slam import kernel, state
 from fastslam_lite.slam.filter import FilterParams, ParticleSet, drift_rates, run_batch
 
 SENSOR = SensorParams()
@@ -31,6 +32,31 @@ def test_bad_gate_probability_is_refused(p):
         FilterParams(gate_probability=p)
 
 
+def _associate(ps, z, detected, gate=FilterParams().gate, log_new=0.0, pose_cov=np.zeros((3, 3)), travelled=0.0,
+               drift=np.zeros(2), expect=None):
+    """One unknown-association step of row 0 of ``ps`` (kernel.associate_scan) with the cloud's pose
+    covariance ``pose_cov``: every slot a candidate, expected as ``expect`` (default: the slots held);
+    ``z`` (I, 2) and ``detected`` (I,) by id.  Returns the kernel's records of the step."""
+    N, M = ps.exists.shape[1:]
+    I = len(z)
+    policies = state.Policies(np.array([state.ORIGINAL]), np.zeros((1, state.N_PARAMETERS)), np.ones((1, 4)),
+                              np.array([log_new]))
+    inputs = state.Inputs(odometry=np.zeros((1, 2)), intervals=np.ones(1, dtype=np.int64),
+                          obs_lap=np.ones(1, dtype=np.int64), z=np.asarray(z, float)[None],
+                          detected=np.asarray(detected, bool)[None, None], unknown=np.ones(1, dtype=bool),
+                          travelled=np.array([float(travelled)]), scan_size=np.array([int(np.sum(detected))]),
+                          truth=np.zeros((1, I, 2)), truth_index=np.zeros(1, dtype=np.int64))
+    settings = flt.make_settings(VehicleParams(), SENSOR, FilterParams(n_particles=N), I, False)._replace(
+        gate=float(gate), drift=np.asarray(drift, float))
+    scratch = flt.make_scratch(N, M, I, 1, int(np.sum(detected)))
+    scratch.cand[:] = True
+    scratch.expect[:] = ps.exists[0] if expect is None else expect
+    scratch.pose_cov[:] = pose_cov
+    rec = flt.make_records(1, 1, M, 1, I)
+    kernel.associate_scan(ps, policies, 0, inputs, 0, settings, scratch, rec)
+    return rec
+
+
 def _one_step(landmarks, covs, z_list, gate=FilterParams().gate, log_new=0.0, pose_cov=np.zeros((3, 3))):
     """One association step of one particle at the origin (heading 0) with the given map; the
     particle cloud's pose covariance for the gate is ``pose_cov``."""
@@ -43,15 +69,7 @@ def _one_step(landmarks, covs, z_list, gate=FilterParams().gate, log_new=0.0, po
     detected = np.zeros(M, dtype=bool)
     for s, zz in enumerate(z_list):  # detections carry ids after the map's (the filter never reads them)
         z[len(landmarks) + s], detected[len(landmarks) + s] = zz, True
-    cand = np.ones((1, M), dtype=bool)
-    expect = ps.exists.copy()
-    counts = np.zeros((1, kernel.N_COUNTS))
-    kernel.associate_row(ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
-                         ps.origin, ps.anchor, ps.spread, z, 0, detected, M, R, gate, log_new, kernel.ORIGINAL,
-                         np.zeros(kernel.N_PARAMETERS), np.ones(4), cand, expect, np.zeros((1, M), dtype=np.int64),
-                         counts, np.asarray(pose_cov, dtype=float), ps.last_seen, ps.sighting, 0.0,
-                         np.zeros(2))
-    return ps, counts
+    return ps, _associate(ps, z, detected, gate=gate, log_new=log_new, pose_cov=pose_cov)
 
 
 def test_the_gate_widens_with_the_clouds_pose_uncertainty_and_the_weight_does_not():
@@ -62,9 +80,9 @@ def test_the_gate_widens_with_the_clouds_pose_uncertainty_and_the_weight_does_no
     P = np.diag([0.001, 0.001])
     z = observe(np.zeros(3), np.array([3.0, 0.6]))
     ps, counts = _one_step([np.array([3.0, 0.0])], [P], [z])
-    assert ps.exists[0, 0].sum() == 2 and counts[0, kernel.COUNT_UPDATES] == 0
+    assert ps.exists[0, 0].sum() == 2 and counts.updates[0, 0] == 0
     ps, counts = _one_step([np.array([3.0, 0.0])], [P], [z], pose_cov=np.diag([0.25, 0.25, 0.03 ** 2]))
-    assert ps.exists[0, 0].sum() == 1 and counts[0, kernel.COUNT_UPDATES] == 1
+    assert ps.exists[0, 0].sum() == 1 and counts.updates[0, 0] == 1
     H = jacobian_landmark(np.zeros(3), np.array([3.0, 0.0]))
     S = H @ P @ H.T + R
     v = z - observe(np.zeros(3), np.array([3.0, 0.0]))
@@ -97,7 +115,7 @@ def test_two_landmarks_in_each_others_gate_associate_as_the_likelihoods_say():
     # two chosen pairs' log likelihoods.
     assert list(ps.seen[0, 0, :2]) == [2, 2] and ps.exists[0, 0].sum() == 2
     assert ps.logw[0, 0] - math.log(1.0) == pytest.approx(ll[first][0] + ll[second][0], rel=1e-9)
-    assert counts[0, kernel.COUNT_UPDATES] == 2
+    assert counts.updates[0, 0] == 2
 
 
 def test_a_detection_outside_every_gate_starts_a_landmark_with_weight_p0():
@@ -199,13 +217,8 @@ def test_the_gate_of_a_landmark_seen_long_ago_allows_for_the_drift_since():
         zz = np.zeros((M, 2))
         zz[1] = z
         detected = np.array([False, True, False])
-        counts = np.zeros((1, kernel.N_COUNTS))
-        kernel.associate_row(ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak,
-                             ps.logodds, ps.origin, ps.anchor, ps.spread, zz, 0, detected, M, R, FilterParams().gate,
-                             0.0, kernel.ORIGINAL, np.zeros(kernel.N_PARAMETERS), np.ones(4), np.ones((1, M), dtype=bool),
-                             ps.exists.copy(), np.zeros((1, M), dtype=np.int64), counts, np.zeros((3, 3)),
-                             ps.last_seen, ps.sighting, travelled, drift)
-        assert (counts[0, kernel.COUNT_UPDATES] == 1) == associated
+        counts = _associate(ps, zz, detected, travelled=travelled, drift=drift)
+        assert (counts.updates[0, 0] == 1) == associated
         assert ps.exists[0, 0].sum() == (1 if associated else 2)
         # Either way the particle now holds a sighting of the detection where it placed it.  An
         # association by the drift's allowance is not one the particle's own S expected (d2 > gate),
@@ -246,13 +259,8 @@ def test_an_entry_is_associated_through_its_last_sighting_only_if_its_mean_is_wi
     ps.sighting[0, 0, 0] = [0.0, 3.0, offset if sighted else -offset]
     zz = np.zeros((M, 2))
     zz[1] = z
-    counts = np.zeros((1, kernel.N_COUNTS))
-    kernel.associate_row(ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak,
-                         ps.logodds, ps.origin, ps.anchor, ps.spread, zz, 0, np.array([False, True, False]), M, R,
-                         gate, 0.0, kernel.ORIGINAL, np.zeros(kernel.N_PARAMETERS), np.ones(4),
-                         np.ones((1, M), dtype=bool), ps.exists.copy(), np.zeros((1, M), dtype=np.int64), counts,
-                         np.zeros((3, 3)), ps.last_seen, ps.sighting, 0.0, drift_rates(VehicleParams()))
-    assert (counts[0, kernel.COUNT_UPDATES] == 1) == associated
+    counts = _associate(ps, zz, np.array([False, True, False]), gate=gate, drift=drift_rates(VehicleParams()))
+    assert (counts.updates[0, 0] == 1) == associated
     assert ps.exists[0, 0].sum() == (1 if associated else 2)
     if associated:  # weighted by the particle's own likelihood, S without the sighting's allowance
         H = jacobian_landmark(np.zeros(3), np.array([3.0, 0.0]))
@@ -271,14 +279,9 @@ def test_a_landmark_one_particle_associates_is_still_missed_by_another_that_expe
     ps.covs[0, :, 0], ps.exists[0, :, 0], ps.seen[0, :, 0] = P, True, 1
     zz = np.zeros((M, 2))
     zz[1] = observe(np.zeros(3), np.array([3.0, 0.0]))
-    counts = np.zeros((1, kernel.N_COUNTS))
-    kernel.associate_row(ps.poses, ps.logw, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak,
-                         ps.logodds, ps.origin, ps.anchor, ps.spread, zz, 0, np.array([False, True, False]), M, R,
-                         FilterParams().gate, 0.0, kernel.ORIGINAL, np.zeros(kernel.N_PARAMETERS), np.ones(4),
-                         np.ones((1, M), dtype=bool), ps.exists.copy(), np.zeros((1, M), dtype=np.int64), counts,
-                         np.zeros((3, 3)), ps.last_seen, ps.sighting, 0.0, drift_rates(VehicleParams()))
+    counts = _associate(ps, zz, np.array([False, True, False]), drift=drift_rates(VehicleParams()))
     assert list(ps.seen[0, :, 0]) == [2, 1] and list(ps.missed[0, :, 0]) == [0, 1]
-    assert counts[0, kernel.COUNT_MISSED] == 1 and ps.exists[0, 1].sum() == 2
+    assert counts.missed[0, 0] == 1 and ps.exists[0, 1].sum() == 2
 
 
 def _random_spd(rng, n, scale):
@@ -358,21 +361,21 @@ def test_maps_that_grow_as_they_fill_give_the_numbers_of_maps_allocated_in_full(
 def test_a_grown_particle_set_keeps_its_maps_and_adds_empty_slots():
     rng = np.random.default_rng(3)
     ps = ParticleSet.start(np.array([1.0, 2.0, 0.3]), 2, 3, 4, existence=True, origin=True)
-    for f in dataclasses.fields(ps):
-        a = getattr(ps, f.name)
+    for name in ParticleSet._fields:
+        a = getattr(ps, name)
         a[...] = rng.integers(0, 2, a.shape) if a.dtype == bool else rng.integers(-5, 5, a.shape)
     big = ps.grown(7)
     empty = ParticleSet.start(np.zeros(3), 2, 3, 7, existence=True, origin=True)
     np.testing.assert_array_equal(big.poses, ps.poses)
     np.testing.assert_array_equal(big.logw, ps.logw)
-    for f in dataclasses.fields(ps):
-        if f.name in ("poses", "logw"):
+    for name in ParticleSet._fields:
+        if name in ("poses", "logw"):
             continue
-        axis = 1 if f.name in ("anchor", "spread") else 2
-        a, b, e = getattr(ps, f.name), getattr(big, f.name), getattr(empty, f.name)
+        axis = 1 if name in ("anchor", "spread") else 2
+        a, b, e = getattr(ps, name), getattr(big, name), getattr(empty, name)
         assert b.shape[axis] == 7 and b.dtype == a.dtype
-        np.testing.assert_array_equal(np.take(b, range(4), axis=axis), a, err_msg=f.name)
+        np.testing.assert_array_equal(np.take(b, range(4), axis=axis), a, err_msg=name)
         np.testing.assert_array_equal(np.take(b, range(4, 7), axis=axis), np.take(e, range(4, 7), axis=axis),
-                                      err_msg=f.name)
-    with pytest.raises(ValueError, match="n_landmarks"):
+                                      err_msg=name)
+    with pytest.raises(ValueError, match="n_slots"):
         ps.grown(3)

@@ -4,14 +4,13 @@
 filter that produced the committed thesis tables) gives.  These tests hold it to that on whole runs
 of the study (every variant and ablation, both miss models, both resamplers, N = 100 and 1,000), on
 random small batches drawn by hypothesis, and piece by piece: numpy's summation order, the angle wrap,
-the in-place resampling copy, the chunked prediction noise and numba's on-disk cache.
+the in-place resampling copy, the random streams drawn inside the kernel and numba's on-disk cache.
 """
 
 import math
 import os
 import subprocess
 import sys
-from unittest import mock
 
 import numpy as np
 import pytest
@@ -22,10 +21,10 @@ from fastslam_lite.experiment.config import ABLATIONS, VARIANTS, ExperimentConfi
 from fastslam_lite.experiment.run import run_configuration
 from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.sensor import SensorParams
-from fastslam_lite.slam import filter as flt
 from fastslam_lite.slam import kernel, oracle
 from fastslam_lite.slam.filter import BatchInput, FilterParams, run_batch
 from fastslam_lite.slam.policies import Counter, Ellipse, Original
+from fastslam_lite.slam.state import ParticleSet
 
 #: The variants the numpy oracle knows (the thesis study and the ablations of method 2).
 ORACLE_VARIANTS = VARIANTS + ABLATIONS
@@ -64,18 +63,18 @@ def both_configuration(config):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("environment, landmarks, miss_rate, miss_model, particles, resampler, variants, seeds", [
-    ("5", 50, 0.25, "per-pass", 100, "stratified", ORACLE_VARIANTS, (0, 1)),
-    ("2", 75, 0.50, "per-observation", 100, "stratified", ORACLE_VARIANTS, (3,)),
-    ("3", 25, 0.10, "per-pass", 1000, "stratified", ("original", "counter", "ellipse"), (2,)),
-    ("6", 50, 0.50, "per-observation", 1000, "systematic", ("counter", "ellipse-prune-only"), (4,)),
-    ("4", 50, 0.50, "per-pass", 100, "systematic", ORACLE_VARIANTS, (1,)),
+@pytest.mark.parametrize("environment, landmarks, miss_rate, miss_model, particles, resampler, variants, first, seeds", [
+    ("5", 50, 0.25, "per-pass", 100, "stratified", ORACLE_VARIANTS, 0, 2),
+    ("2", 75, 0.50, "per-observation", 100, "stratified", ORACLE_VARIANTS, 3, 1),
+    ("3", 25, 0.10, "per-pass", 1000, "stratified", ("original", "counter", "ellipse"), 2, 1),
+    ("6", 50, 0.50, "per-observation", 1000, "systematic", ("counter", "ellipse-prune-only"), 4, 1),
+    ("4", 50, 0.50, "per-pass", 100, "systematic", ORACLE_VARIANTS, 1, 1),
 ])
 def test_compiled_filter_equals_numpy_filter_on_study_runs(environment, landmarks, miss_rate, miss_model,
-                                                           particles, resampler, variants, seeds):
+                                                           particles, resampler, variants, first, seeds):
     config = ExperimentConfig(environment=environment, landmarks=landmarks, miss_rate=miss_rate,
                               miss_model=miss_model, particles=particles, resampler=resampler,
-                              variants=variants, seeds=seeds)
+                              variants=variants, first_seed=first, seeds=seeds)
     compiled, oracle = both_configuration(config)
     # The runs must exercise what they compare: resamplings and, for the pruning variants, prunes.
     assert compiled.records["resampled"].any()
@@ -153,7 +152,7 @@ def test_in_place_resampling_equals_a_gather(seed):
     # slots beyond the last one held are not copied, so they are left out of the comparison.
     rng = np.random.default_rng(seed)
     B, N, M = 3, 9, 6
-    ps = flt.ParticleSet.start(np.zeros(3), B, N, M, existence=seed % 2 == 1, origin=seed >= 2)
+    ps = ParticleSet.start(np.zeros(3), B, N, M, existence=seed % 2 == 1, origin=seed >= 2)
     ps.poses[:] = rng.standard_normal(ps.poses.shape)
     for name in ("logodds", "means", "covs", "last_seen", "sighting"):
         getattr(ps, name)[:] = rng.standard_normal(getattr(ps, name).shape)
@@ -169,15 +168,13 @@ def test_in_place_resampling_equals_a_gather(seed):
     for name, arr in expected.items():
         arr[due] = arr[due[:, None], ancestors]
     for b, a in zip(due, ancestors):
-        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
-                            ps.origin, ps.last_seen, ps.sighting, b, a)
+        kernel.resample_row(ps, b, a)
     assert np.array_equal(ps.exists, expected["exists"])
     for name, arr in expected.items():
         held = slice(None) if name in ("poses", "exists") else (slice(None), slice(None), slice(0, M - 2))
         assert np.array_equal(getattr(ps, name)[held], arr[held]), name
     with pytest.raises(ValueError, match="sorted"):
-        kernel.resample_row(ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.logodds,
-                            ps.origin, ps.last_seen, ps.sighting, 0, ancestors[0, ::-1].copy())
+        kernel.resample_row(ps, 0, ancestors[0, ::-1].copy())
 
 
 def test_used_slots_is_one_past_the_last_slot_any_particle_holds():
@@ -202,23 +199,16 @@ def test_kernel_ancestors_are_numpys_inverse_cdf(stratified):
             assert np.array_equal(got, want)
 
 
-def test_chunked_prediction_noise_is_the_per_step_stream():
-    # The kernel reads each step's (2, N, K) block out of a reused chunk buffer; the blocks must be
-    # the draws of one standard_normal((2, N, K)) call per step, whatever the chunk size.
-    N, intervals = 3, np.array([8, 8, 5, 8, 1, 8])
-    rng = np.random.default_rng(7)
-    per_step = [rng.standard_normal((2, N, K)).ravel() for K in intervals]
-    for chunk in (flt.NOISE_CHUNK, 2 * N * 9, 1):
-        with mock.patch.object(flt, "NOISE_CHUNK", chunk):
-            blocks = flt._noise_blocks([np.random.default_rng(7)], N, intervals)
-            offsets = []
-            for K, want, (noise, off) in zip(intervals, per_step, blocks):
-                assert np.array_equal(noise[0, off:off + 2 * N * K], want)
-                offsets.append(off)
-        if chunk == 1:  # one block per draw
-            assert offsets == [0] * len(intervals)
-        if chunk == flt.NOISE_CHUNK:  # all blocks in one draw
-            assert offsets == list(np.cumsum(2 * N * intervals) - 2 * N * intervals)
+def test_the_kernels_draws_continue_numpys_streams():
+    # The kernel draws the prediction noise from the group's numpy Generator itself: the very
+    # numbers of rng.standard_normal, and the Generator's state moves on with them, so that numpy's
+    # next draws continue the same stream (and the kernel's, numpy's).
+    ours, theirs = np.random.default_rng(7), np.random.default_rng(7)
+    for n in (1, 16, 1600, 3):
+        got = np.zeros(n + 2)
+        kernel.draw_noise(ours, got, n)
+        assert np.array_equal(got[:n], theirs.standard_normal(n)) and not got[n:].any()
+        assert np.array_equal(ours.standard_normal(5), theirs.standard_normal(5))
 
 
 @pytest.mark.slow

@@ -9,7 +9,8 @@ import pytest
 from fastslam_lite.analysis.metrics import gospa
 from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.slam import evaluation_kernel
-from fastslam_lite.slam.filter import ParticleSet, pose_nees
+from fastslam_lite.slam.evaluation import TrueMaps, cloud_covariance, evaluate_maps, nees
+from fastslam_lite.slam.state import ParticleSet
 
 
 def brute_gospa(X, Y, c=1.0):
@@ -64,10 +65,14 @@ def test_kernel_map_quality_equals_scipy_gospa(seed):
             dup = rng.integers(0, n_true)
             ps.means[b, 1, m] = truth[dup] + rng.normal(0, 0.3, 2) if rng.random() < 0.5 else rng.uniform(0, 40, 2)
             ps.origin[b, 1, m] = dup if unknown[b] and rng.random() < 0.5 else -1
-    best = np.ones(B, dtype=np.int64)
-    spurious, missing, parts = np.zeros(B), np.zeros(B), np.zeros((B, 3))
-    evaluation_kernel.map_quality(ps.means, ps.exists, ps.origin, unknown, best, np.ones(n_true, dtype=bool), truth, np.argsort(truth[:, 0]), True, 1.0,
-                       spurious, missing, parts, np.zeros(n_true, dtype=np.int64))
+    # The kernel's snapshot of each row's best map (particle 1): an entry's landmark is its slot under
+    # known association, its origin under unknown.
+    origin = np.where(unknown[:, None], ps.origin[:, 1], np.where(np.arange(M) < n_true, np.arange(M), -1))
+    maps = TrueMaps.of(truth[None], np.ones((1, n_true), dtype=bool))
+    out = evaluate_maps(ps.means[None, :, 1], ps.exists[None, :, 1], origin[None].astype(np.int32), np.zeros(1),
+                        maps, True)
+    spurious, missing = out["spurious"][0], out["missing"][0]
+    parts = np.stack([out["gospa_localisation"][0], out["gospa_false"][0], out["gospa_missed"][0]], axis=1)
     for b in range(B):
         held = ps.exists[b, 1]
         origins = np.where(np.arange(M) < n_true, np.arange(M), -1) if not unknown[b] else ps.origin[b, 1]
@@ -103,7 +108,8 @@ def test_nees_against_a_direct_computation():
     mean_xy = np.einsum("bn,bnk->bk", w, poses[..., :2])
     heading = np.arctan2((w * np.sin(poses[..., 2])).sum(1), (w * np.cos(poses[..., 2])).sum(1))
     truth = np.array([1.1, -2.1, -3.1])
-    got = pose_nees(poses, w, mean_xy, heading, truth)
+    mean_pose = np.concatenate([mean_xy, heading[:, None]], axis=1)
+    got = nees(cloud_covariance(poses, w, mean_pose), mean_pose, truth)
     for b in range(B):
         mean = np.r_[mean_xy[b], heading[b]]
         P = np.zeros((3, 3))
@@ -115,4 +121,4 @@ def test_nees_against_a_direct_computation():
         e[2] = (e[2] + np.pi) % (2 * np.pi) - np.pi
         assert got[b] == pytest.approx(e @ np.linalg.inv(P) @ e, rel=1e-9)
     collapsed = np.repeat(poses[:, :1], N, axis=1)
-    assert np.isnan(pose_nees(collapsed, w, mean_xy, heading, truth)).all()
+    assert np.isnan(nees(cloud_covariance(collapsed, w, mean_pose), mean_pose, truth)).all()

@@ -149,7 +149,7 @@ def test_random_observation_sequences_keep_every_invariant(seed, n_particles, n_
         # Landmarks observed now are held by every particle.
         assert np.all(ps.exists.transpose(0, 2, 1)[detected])
 
-        ps.logw = log_normalise(ps.logw)
+        ps.logw[...] = log_normalise(ps.logw)
         assert_particle_invariants(ps)
         if resample:
             n_eff = neff(ps.logw)
@@ -193,7 +193,7 @@ def test_weights_stay_normalised_when_every_likelihood_underflows(seed, n_rows, 
     assert np.all(np.isfinite(ps.logw))
     assert np.all(ps.logw < -1e4), "precondition: every particle's likelihood underflows exp()"
     assert np.all(np.exp(ps.logw) == 0.0)
-    ps.logw = log_normalise(ps.logw)
+    ps.logw[...] = log_normalise(ps.logw)
     assert_particle_invariants(ps)
     n_eff = neff(ps.logw)
     assert np.all(np.isfinite(n_eff)) and np.all((n_eff >= 1 - 1e-9) & (n_eff <= N * (1 + 1e-12)))
@@ -266,7 +266,7 @@ def test_inflation_then_update_stays_finite_and_spd(seed, n_rows, n_particles, n
     if factor ** misses > 1e12:
         # A flat prior: the posterior is the fresh landmark's G R G^T (the measurement alone).
         np.testing.assert_allclose(ps.covs, init, rtol=1e-4)
-    ps.logw = log_normalise(ps.logw)
+    ps.logw[...] = log_normalise(ps.logw)
     assert_particle_invariants(ps)
 
 
@@ -280,7 +280,7 @@ def test_update_after_extreme_rescaling_stays_finite(scale, misses):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         ps, z, policies = _map_then_miss(rng, 1, 2, 1, 2.0, misses)
-        ps.covs *= scale
+        ps.covs[...] *= scale
         for _ in range(2):
             observation_step(ps, np.ones((1, 1), bool), z, policies, SENSOR)
     assert_particle_invariants(ps, normalised=False)
