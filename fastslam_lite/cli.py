@@ -97,6 +97,8 @@ def _add_tum(sub):
     p.add_argument("run", help="a run parquet file")
     p.add_argument("--variant", default="original", help="variant to export")
     p.add_argument("--seed", type=int, default=0, help="seed to export")
+    p.add_argument("--association", default=None,
+                   help="known or unknown: the run's data association, when the file holds both")
     p.add_argument("--estimate", default="est", help="est: highest-weight particle; mean: weighted mean")
     p.add_argument("--out-dir", default=".", help="folder for the two .tum files")
     p.set_defaults(func=_cmd_tum, parser=p, interrupted="interrupted; rerun the command to export again")
@@ -113,7 +115,7 @@ def _cmd_tum(args) -> int:
     except (OSError, ValueError) as e:
         raise ConfigError(f"run: cannot read {args.run!r} as a run file ({e})") from None
     try:
-        paths = write_tum(df, args.out_dir, args.variant, args.seed, args.estimate)
+        paths = write_tum(df, args.out_dir, args.variant, args.seed, args.estimate, args.association)
     except ValueError as e:
         raise ConfigError(str(e)) from None
     for path in paths:

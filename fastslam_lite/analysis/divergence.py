@@ -1,4 +1,6 @@
-"""TODO docstring (from stats)."""
+"""When a method first differs from ``original`` in a run, from the per-step records
+(:func:`first_difference`, :func:`first_difference_summary`): the thesis's claim that method 1 has
+exactly the original's errors until it prunes."""
 
 from __future__ import annotations
 

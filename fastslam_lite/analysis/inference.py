@@ -1,4 +1,22 @@
-"""TODO docstring (from stats)."""
+"""Paired statistics of a headline metric: every variant against a reference in the same runs.
+
+Everything here works on a tidy :class:`pandas.DataFrame` of headline metrics, one row per
+(configuration, seed, variant), with the columns ``environment``, ``landmarks``, ``miss_rate``,
+``seed``, ``variant`` and the metric (float > 0, e.g. ``last_lap_error``).  A *configuration* is
+(environment, landmarks, miss_rate); a *run* is a configuration and a seed (:data:`PAIR_KEYS`); a
+*layout* is (environment, landmarks), the cluster of its nested miss rates.
+
+Every test is a thin wrapper around :mod:`scipy.stats` (``ttest_rel``, ``ttest_1samp``, ``wilcoxon``,
+``bootstrap``).  Implemented here: Holm's step-down correction (:func:`holm`; scipy's
+``false_discovery_control`` is Benjamini-Hochberg/Yekutieli, another error rate) and the two-stage
+cluster bootstrap of :func:`cluster_table`.
+
+* :func:`normalise` - a variant's metric over the reference's in the same run (thesis figure 4);
+* :func:`paired_table` - the thesis's paired t-test, a log-ratio t-test, Wilcoxon, the geometric-mean
+  ratio with a bootstrap interval, Cohen's d_z, the share of worse pairs, Holm, TOST and a verdict;
+* :func:`cluster_table` - the layouts as the independent units: two-stage cluster bootstrap of the
+  geometric-mean and median ratios, and layout-level paired t-tests.
+"""
 
 from __future__ import annotations
 
@@ -8,29 +26,6 @@ import numpy as np
 import pandas as pd
 from scipy import stats as _st
 
-__all__ = [
-    "CONFIG_KEYS",
-    "DIVERGENCE",
-    "LAYOUT_KEYS",
-    "PAIR_KEYS",
-    "cluster_table",
-    "first_difference",
-    "first_difference_summary",
-    "format_p",
-    "format_table",
-    "helps_table",
-    "holm",
-    "markdown",
-    "normalise",
-    "paired_frame",
-    "one_seed_protocol",
-    "paired_table",
-    "save_table",
-    "show",
-    "split_variant",
-    "table1",
-    "thesis_claims",
-]
 
 
 #: Columns that identify a configuration.

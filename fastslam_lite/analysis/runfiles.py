@@ -1,4 +1,6 @@
-"""TODO docstring (from results)."""
+"""A finished run set read for analysis: :func:`load_run_set` -> :class:`RunSet`, every run file with
+its provenance and headline metrics, refusing (:class:`RunSetError`) corrupt files, duplicated runs
+and, unless allowed, files made with different settings or code versions."""
 
 from __future__ import annotations
 

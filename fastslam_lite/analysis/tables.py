@@ -1,4 +1,6 @@
-"""TODO docstring (from stats, results)."""
+"""Report tables, one writer: :func:`write_table` (a table as CSV, full precision, and Markdown),
+and the formatting of the statistics tables (:func:`format_table`, :func:`save_table`,
+:func:`show`: short headers, p-values in scientific notation, intervals beside estimates)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,17 @@
-"""TODO docstring (from experiment)."""
+"""Everything random a configuration's world draws, per seed: the streams and the draws from them.
+
+Random streams, per seed ``s`` (:func:`seed_streams`)::
+
+    SeedSequence(s) -> world -> odometry, sensor, misses, detection, clutter, change
+                    -> filter -> motion (shared by the seed's variants), resampling (one per variant,
+                                 all identically seeded), reference (true-map localisation)
+
+``SeedSequence.spawn`` numbers its children, so adding one later left the earlier ones, and every
+result made before it, unchanged.  :func:`seed_data` draws one seed's world (:class:`SeedData`):
+odometry, the scenario's change, sensor noise, the thesis's misses (:func:`draw_misses`), the sensor's
+detections (:func:`draw_detections`) and clutter (:func:`draw_clutter`).  No draw depends on a map's
+size or content, so variants of one seed see the same world (common random numbers).
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""TODO docstring (from experiment)."""
+"""The run file: the tidy table's schema (:data:`SCHEMA`, ``docs/run-records.md`` is made from it),
+provenance (:func:`code_hash` of every subpackage, :func:`provenance`), and parquet I/O with the
+metadata that identifies a configuration (:func:`write_parquet`, atomic; :func:`read_metadata`,
+:func:`read_run`)."""
 
 from __future__ import annotations
 
@@ -13,6 +16,8 @@ import pandas as pd
 
 from fastslam_lite import __version__
 from fastslam_lite.errors import ConfigError
+from fastslam_lite.experiment.config import ExperimentConfig
+from fastslam_lite.experiment.parameters import declared
 from fastslam_lite.files import atomic_target
 
 SCHEMA = {
@@ -61,6 +66,9 @@ SCHEMA = {
     "nees": "NEES of the weighted particle cloud's pose against the truth (3 dof; NaN if its covariance is singular)",
     "scenario": "the world's scenario: static, vanish, relocate, clutter or dropout (fastslam_lite.model.scenarios)",
 }
+#: Every other parameter declared as a column (``parameter(..., column=True)``): its value in every row.
+DECLARED_COLUMNS = tuple(name for name, (_, p) in declared(ExperimentConfig).items() if p.column and name not in SCHEMA)
+SCHEMA.update({name: declared(ExperimentConfig)[name][1].help for name in DECLARED_COLUMNS})
 
 
 def _repo_root() -> Path:

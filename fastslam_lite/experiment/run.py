@@ -1,4 +1,14 @@
-"""TODO docstring (from experiment)."""
+"""One configuration run: every (seed, variant, association) as rows of the batched filter, then one
+tidy table.
+
+:func:`run_configuration` simulates the truth once, draws each seed's world
+(:mod:`fastslam_lite.experiment.draws`), runs the filter rows in batches (per association mode, and
+per seed when the world changes) on an engine (the compiled filter, or the numpy oracle in the
+tests), adds the runs for context (:mod:`fastslam_lite.experiment.baselines`) and returns one row
+per (variant, association, seed, observation step) with the columns of
+:data:`fastslam_lite.experiment.records.SCHEMA`.  Variants of one seed share everything random
+(common random numbers): that is what makes the paired comparisons of the analysis meaningful.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +22,7 @@ from fastslam_lite.errors import ConfigError
 from fastslam_lite.experiment.baselines import dead_reckoning, localise
 from fastslam_lite.experiment.config import ExperimentConfig, check_memory, load_world, policy_for
 from fastslam_lite.experiment.draws import SeedData, _visibility, count_false_detections, seed_data, seed_streams
-from fastslam_lite.experiment.records import SCHEMA
+from fastslam_lite.experiment.records import DECLARED_COLUMNS, SCHEMA
 from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.scenarios import WORLD_CHANGES
 from fastslam_lite.model.sensor import SensorParams
@@ -188,6 +198,8 @@ def _pose_table(config, label, data, truth, obs_step, obs_lap, est, detected, ve
     cols["resampled"] = est["resampled"].T.ravel() if "resampled" in est else np.zeros(n, dtype=bool)
     cols["nees"] = est["nees"].T.ravel() if "nees" in est else nan
     cols["scenario"] = np.full(n, config.scenario, dtype=object)
+    for name in DECLARED_COLUMNS:
+        cols[name] = np.full(n, getattr(config, name))
     return pd.DataFrame(cols)[list(SCHEMA)]
 
 
@@ -293,6 +305,8 @@ def _tidy(config, rows, truth, obs_step, obs_lap, result, visible, detected, clu
     for name in ("gospa", "gospa_localisation", "nees"):
         cols[name] = rec[name].ravel()
     cols["scenario"] = np.full(J * B, config.scenario, dtype=object)
+    for name in DECLARED_COLUMNS:
+        cols[name] = np.full(J * B, getattr(config, name))
     df = pd.DataFrame(cols)
     # (row, seed, step) order reads best, the rows as the configuration lists them.
     order = np.argsort(np.tile(np.tile(np.arange(V), S), J) * (S * J) + np.repeat(np.arange(J), B)

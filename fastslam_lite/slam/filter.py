@@ -227,7 +227,7 @@ def make_scratch(N, M, n_ids, K, D):
     detections per step."""
     D, W = max(D, 1), max(M, 1)
     return state.Scratch(
-        noise=np.zeros(2 * N * max(K, 1)), work=np.zeros(max(2 * K, N, n_ids, M)), trig=np.zeros((N, 2)),
+        noise=np.zeros(2 * N * max(K, 1)), work=np.zeros(max(4 * K, N, n_ids, M)), trig=np.zeros((N, 2)),
         expect=np.zeros((N, M), dtype=bool), cand=np.zeros(M, dtype=bool), shifted=np.zeros(N), w=np.zeros(N),
         w2=np.zeros(N), cdf=np.zeros(N), ancestors=np.zeros(N, dtype=np.int64), uniforms=np.zeros(N),
         pose_cov=np.zeros((3, 3)), obs=np.zeros(max(n_ids, 1), dtype=np.int64), slots=np.zeros(W, dtype=np.int64),

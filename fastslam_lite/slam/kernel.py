@@ -71,7 +71,7 @@ N_GEO = 23
 # --------------------------------------------------------------------------- arithmetic in numpy's order
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def wrap(angle):
     """Wrap an angle to [-pi, pi): ``(a + pi) mod 2 pi - pi``, with numpy's floored modulo.
 
@@ -88,7 +88,7 @@ def wrap(angle):
     return wrapped
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def block_sum(a, lo, n):
     """``sum(a[lo:lo + n])`` for ``n <= 128`` in numpy's order: below 8 terms one after the other,
     otherwise eight interleaved partial sums combined pairwise, then the remainder."""
@@ -117,7 +117,7 @@ def block_sum(a, lo, n):
     return res
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def pairwise_sum(a, lo, n):
     """``sum(a[lo:lo + n])`` in the order of numpy's ``pairwise_sum``, so that it is the very double
     ``np.sum`` gives: blocks of up to 128 terms by :func:`block_sum`, longer runs split into halves
@@ -160,7 +160,7 @@ def pairwise_sum(a, lo, n):
     return result
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def inverse_symmetric(p, s, t):
     """Inverse ``[[i00, i01], [i01, i11]]`` of SPD ``[[p, s], [s, t]]`` and its scaled determinant.
 
@@ -174,7 +174,7 @@ def inverse_symmetric(p, s, t):
     return tn * k, -sn * k, pn * k, det, c
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def in_view(dx, dy, cos_h, sin_h, max_range, cos_fov, half_disc):
     """Landmark at offset ``(dx, dy)`` within ``max_range`` and inside the field of view.
 
@@ -304,28 +304,33 @@ def predict_row(poses, v, odometry, start, K, noise, settings, work):
         x'    = x + sum_k s_k cos(phi_k + G_k),   y' = y + sum_k s_k sin(phi_k + G_k)
         phi'  = wrap(phi_0 + sum_k s_k sin(G_k) / B)
 
-    ``work`` is scratch of at least 2 K doubles.
+    The turns are taken first and the headings' sines and cosines after them, so that the libm calls
+    of one step do not wait for the previous step's.  ``work`` is scratch of at least 4 K doubles.
     """
     N = poses.shape[1]
     NK = N * K
     sigma_v, sigma_g, dt, wheelbase = settings.sigma_speed, settings.sigma_steer, settings.dt, settings.wheelbase
     for n in range(N):
         x0, y0, phi0 = poses[v, n, 0], poses[v, n, 1], poses[v, n, 2]
-        dphi = 0.0
         for k in range(K):
             speed = odometry[start + k, 0] + sigma_v * noise[n * K + k]
             steer = odometry[start + k, 1] + sigma_g * noise[NK + n * K + k]
             step = speed * dt
+            work[2 * K + k] = step
+            work[3 * K + k] = steer
+            work[k] = step * math.sin(steer) / wheelbase  # the turn, until the loop below
+        dphi = 0.0
+        for k in range(K):
+            step, steer, turn = work[2 * K + k], work[3 * K + k], work[k]
             if k == 0:
                 before = phi0 + 0.0
             else:
                 before = phi0 + dphi
             a = before + steer
-            work[k] = step * math.cos(a)
-            work[K + k] = step * math.sin(a)
-            turn = step * math.sin(steer) / wheelbase
             # numpy's cumsum starts from the first term, not from 0.0 + it (which differs for -0.0).
             dphi = turn if k == 0 else dphi + turn
+            work[k] = step * math.cos(a)
+            work[K + k] = step * math.sin(a)
         poses[v, n, 0] = x0 + pairwise_sum(work, 0, K)
         poses[v, n, 1] = y0 + pairwise_sum(work, K, K)
         poses[v, n, 2] = wrap(phi0 + dphi)
@@ -335,13 +340,14 @@ def predict_row(poses, v, odometry, start, K, noise, settings, work):
 
 
 @njit(cache=True)
-def expect_row(ps, v, settings, expect, cand, trig):
+def expect_row(ps, v, settings, scratch):
     """Expected set of row ``v`` from its map before the update, tested exactly only on candidates.
 
     A slot m is a candidate when ``|anchor_m - centre| - spread_m - radius <= max_range``
     (``centre`` the particles' mean position, ``radius`` their largest distance from it): by the
-    triangle inequality no particle can expect any other.  Writes ``cand[m]`` and ``expect[n, m]``
-    (False off the candidates); ``trig`` (N, 2) gets each particle's heading cosine and sine.
+    triangle inequality no particle can expect any other.  Writes ``cand[m]``, the candidates in
+    increasing order into ``slots`` and, for them, ``expect[n, m]`` (the other entries are never
+    read); ``trig`` (N, 2) gets each particle's heading cosine and sine.
 
     Returns
     -------
@@ -349,6 +355,7 @@ def expect_row(ps, v, settings, expect, cand, trig):
         The expected entries, and the map entries tested exactly.
     """
     poses, means, exists, anchor, spread = ps.poses, ps.means, ps.exists, ps.anchor, ps.spread
+    expect, cand, trig, slots = scratch.expect, scratch.cand, scratch.trig, scratch.slots
     N, M = exists.shape[1], exists.shape[2]
     max_range, cos_fov, half_disc = settings.max_range, settings.cos_fov, settings.half_disc
     for n in range(N):
@@ -365,6 +372,7 @@ def expect_row(ps, v, settings, expect, cand, trig):
         ex, ey = poses[v, n, 0] - cx, poses[v, n, 1] - cy
         r2 = max(r2, ex * ex + ey * ey)
     radius = math.sqrt(r2)
+    n_cand = 0
     expected = 0
     checks = 0
     for m in range(M):
@@ -372,6 +380,8 @@ def expect_row(ps, v, settings, expect, cand, trig):
         cand[m] = math.sqrt(gx * gx + gy * gy) - spread[v, m] - radius <= max_range
         if not cand[m]:
             continue
+        slots[n_cand] = m
+        n_cand += 1
         for n in range(N):
             seen = False
             if exists[v, n, m]:
@@ -386,8 +396,8 @@ def expect_row(ps, v, settings, expect, cand, trig):
 # --------------------------------------------------------------------------- the EKF of one landmark
 
 
-@njit(cache=True)
-def landmark_geometry(ps, v, n, m, R):
+@njit(cache=True, inline="always")
+def landmark_geometry(poses, means, covs, v, n, m, R):
     """The observation geometry of slot m for particle (v, n), shared by the update and the
     association: the offset ``(dx, dy)``, the range ``r``, the Jacobian ``H = [[a, b], [c, d]]``
     (``sensor.jacobian_landmark``), ``H P`` and ``S = H P H^T + R`` (its three entries), each in
@@ -395,12 +405,12 @@ def landmark_geometry(ps, v, n, m, R):
 
     Returns ``dx, dy, r, a, b, c, d, hp00, hp01, hp10, hp11, s00, s01, s11``.
     """
-    ddx = ps.means[v, n, m, 0] - ps.poses[v, n, 0]
-    ddy = ps.means[v, n, m, 1] - ps.poses[v, n, 1]
+    ddx = means[v, n, m, 0] - poses[v, n, 0]
+    ddy = means[v, n, m, 1] - poses[v, n, 1]
     q = ddx * ddx + ddy * ddy
     r = math.sqrt(q)
     a, bb, c, d = ddx / r, ddy / r, -ddy / q, ddx / q
-    p, s, t = ps.covs[v, n, m, 0, 0], ps.covs[v, n, m, 0, 1], ps.covs[v, n, m, 1, 1]
+    p, s, t = covs[v, n, m, 0, 0], covs[v, n, m, 0, 1], covs[v, n, m, 1, 1]
     hp00, hp01 = a * p + bb * s, a * s + bb * t
     hp10, hp11 = c * p + d * s, c * s + d * t
     s00 = hp00 * a + hp01 * bb + R[0, 0]
@@ -409,8 +419,8 @@ def landmark_geometry(ps, v, n, m, R):
     return ddx, ddy, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11
 
 
-@njit(cache=True)
-def ekf_update(ps, v, n, m, zr, zb, R):
+@njit(cache=True, inline="always")
+def ekf_update(poses, means, covs, v, n, m, zr, zb, R):
     """EKF update of slot m of particle (v, n), the pose taken as exact; returns the log likelihood
     of the innovation.
 
@@ -425,24 +435,24 @@ def ekf_update(ps, v, n, m, zr, zb, R):
     above R (the ellipse policy).  ``log det S`` is taken of the scaled determinant, ``log det_n +
     2 log c`` (:func:`inverse_symmetric`).
     """
-    ddx, ddy, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11 = landmark_geometry(ps, v, n, m, R)
+    ddx, ddy, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11 = landmark_geometry(poses, means, covs, v, n, m, R)
     i00, i01, i11, det_n, sc = inverse_symmetric(s00, s01, s11)
     bearing = math.atan2(ddy, ddx)
     logdet_s = math.log(det_n) + 2.0 * math.log(sc)
-    return ekf_apply(ps, v, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, hp00, hp01, hp10, hp11,
-                     i00, i01, i11)
+    return ekf_apply(poses, means, covs, v, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, hp00, hp01, hp10,
+                     hp11, i00, i01, i11)
 
 
-@njit(cache=True)
-def ekf_apply(ps, v, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, hp00, hp01, hp10, hp11, i00, i01, i11):
+@njit(cache=True, inline="always")
+def ekf_apply(poses, means, covs, v, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, hp00, hp01, hp10, hp11,
+              i00, i01, i11):
     """:func:`ekf_update` given the prior's geometry (:func:`landmark_geometry`): the range r, the
     Jacobian ``[[a, b], [c, d]]``, ``H P``, the bearing ``atan2(dy, dx)``, ``log det S`` and
     ``S^-1 = [[i00, i01], [i01, i11]]`` (for association, which has them already)."""
-    means, covs = ps.means, ps.covs
     r0, r1 = R[0, 0], R[1, 1]
     p, s, t = covs[v, n, m, 0, 0], covs[v, n, m, 0, 1], covs[v, n, m, 1, 1]
     v0 = zr - r
-    v1 = wrap(zb - (bearing - ps.poses[v, n, 2]))
+    v1 = wrap(zb - (bearing - poses[v, n, 2]))
     w0 = i00 * v0 + i01 * v1
     w1 = i01 * v0 + i11 * v1
     loglik = -0.5 * (v0 * w0 + v1 * w1) - 0.5 * logdet_s - LOG_2PI
@@ -460,60 +470,59 @@ def ekf_apply(ps, v, n, m, zr, zb, bearing, logdet_s, R, r, a, bb, c, d, hp00, h
     return loglik
 
 
-@njit(cache=True)
-def initialise_landmark(ps, v, n, m, zr, zb, R):
+@njit(cache=True, inline="always")
+def initialise_landmark(poses, means, covs, v, n, m, zr, zb, R):
     """New landmark in slot m of particle (v, n): inverse-model mean and covariance ``G R G^T``.
 
     With ``a = phi + bearing`` and ``G = [[cos a, -r sin a], [sin a, r cos a]]`` and diagonal R,
     ``G R G^T = [[c^2 r0 + s^2 r1', c s (r0 - r1')], [., s^2 r0 + c^2 r1']]`` with ``r1' = R11 r^2``.
     """
-    a = ps.poses[v, n, 2] + zb
+    a = poses[v, n, 2] + zb
     c, s = math.cos(a), math.sin(a)
     r0, r1 = R[0, 0], R[1, 1] * zr * zr
-    ps.means[v, n, m, 0] = ps.poses[v, n, 0] + zr * c
-    ps.means[v, n, m, 1] = ps.poses[v, n, 1] + zr * s
+    means[v, n, m, 0] = poses[v, n, 0] + zr * c
+    means[v, n, m, 1] = poses[v, n, 1] + zr * s
     cc, ss = c * c, s * s
     off = c * s * (r0 - r1)
-    ps.covs[v, n, m, 0, 0] = cc * r0 + ss * r1
-    ps.covs[v, n, m, 0, 1] = off
-    ps.covs[v, n, m, 1, 0] = off
-    ps.covs[v, n, m, 1, 1] = ss * r0 + cc * r1
+    covs[v, n, m, 0, 0] = cc * r0 + ss * r1
+    covs[v, n, m, 0, 1] = off
+    covs[v, n, m, 1, 0] = off
+    covs[v, n, m, 1, 1] = ss * r0 + cc * r1
 
 
-@njit(cache=True)
-def widen_bound(ps, v, n, m):
+@njit(cache=True, inline="always")
+def widen_bound(means, anchor, spread, v, n, m):
     """Widen the candidate bound of slot m of row v to cover particle n's mean (anchored there the
     first time)."""
-    if ps.spread[v, m] == -np.inf:
-        ps.anchor[v, m, 0] = ps.means[v, n, m, 0]
-        ps.anchor[v, m, 1] = ps.means[v, n, m, 1]
-    ex = ps.means[v, n, m, 0] - ps.anchor[v, m, 0]
-    ey = ps.means[v, n, m, 1] - ps.anchor[v, m, 1]
-    ps.spread[v, m] = max(ps.spread[v, m], math.sqrt(ex * ex + ey * ey))
+    if spread[v, m] == -np.inf:
+        anchor[v, m, 0] = means[v, n, m, 0]
+        anchor[v, m, 1] = means[v, n, m, 1]
+    ex = means[v, n, m, 0] - anchor[v, m, 0]
+    ey = means[v, n, m, 1] - anchor[v, m, 1]
+    spread[v, m] = max(spread[v, m], math.sqrt(ex * ex + ey * ey))
 
 
 # --------------------------------------------------------------------------- the policies
 
 
-@njit(cache=True)
-def on_observe(policies, ps, v, n, m):
+@njit(cache=True, inline="always")
+def on_observe(kind, par, logodds, v, n, m):
     """Policy update of an entry the particle holds and observed now (``seen`` is counted for every
     policy).  ``existence``: ``l <- min(l + hit, clamp)``, clamped so that a long-seen landmark can
     still be deleted."""
-    if policies.kind[v] == EXISTENCE:
-        par = policies.par[v]
-        ps.logodds[v, n, m] = min(ps.logodds[v, n, m] + par[EXISTENCE_HIT], par[EXISTENCE_CLAMP])
+    if kind == EXISTENCE:
+        logodds[v, n, m] = min(logodds[v, n, m] + par[EXISTENCE_HIT], par[EXISTENCE_CLAMP])
 
 
-@njit(cache=True)
-def on_create(policies, ps, v, n, m):
+@njit(cache=True, inline="always")
+def on_create(kind, par, logodds, v, n, m):
     """Policy state of an entry created now: ``existence`` starts at ``l = initial``."""
-    if policies.kind[v] == EXISTENCE:
-        ps.logodds[v, n, m] = policies.par[v, EXISTENCE_INITIAL]
+    if kind == EXISTENCE:
+        logodds[v, n, m] = par[EXISTENCE_INITIAL]
 
 
-@njit(cache=True)
-def on_miss(policies, ps, v, n, m):
+@njit(cache=True, inline="always")
+def on_miss(kind, par, virtual, covs, seen, missed, streak, logodds, v, n, m):
     """Negative-information policy for the miss of slot m of particle (v, n) (already counted in
     ``missed`` and ``streak``); returns whether to prune it (:mod:`fastslam_lite.slam.policies`).
 
@@ -522,14 +531,11 @@ def on_miss(policies, ps, v, n, m):
     and bounds ``P00 P11 factor^(2 streak)``, ``virtual[k] = factor^(2k)``.  ``existence``:
     ``l <- l + miss`` (the log-likelihood ratio of a miss), prune when ``l < prune``.
     """
-    kind, par = policies.kind[v], policies.par[v]
-    covs = ps.covs
     if kind == COUNTER:
-        return ps.seen[v, n, m] / ps.missed[v, n, m] < par[COUNTER_THRESHOLD]
+        return seen[v, n, m] / missed[v, n, m] < par[COUNTER_THRESHOLD]
     if kind == ELLIPSE:
         if par[ELLIPSE_INFLATES] == 0.0:
-            return (covs[v, n, m, 0, 0] * covs[v, n, m, 1, 1] * policies.virtual[v, ps.streak[v, n, m]]
-                    > par[ELLIPSE_THRESHOLD])
+            return covs[v, n, m, 0, 0] * covs[v, n, m, 1, 1] * virtual[streak[v, n, m]] > par[ELLIPSE_THRESHOLD]
         f = par[ELLIPSE_FACTOR]
         if f != 1.0:
             covs[v, n, m, 0, 0] *= f
@@ -538,24 +544,21 @@ def on_miss(policies, ps, v, n, m):
             covs[v, n, m, 1, 1] *= f
         return covs[v, n, m, 0, 0] * covs[v, n, m, 1, 1] > par[ELLIPSE_THRESHOLD]
     if kind == EXISTENCE:
-        ps.logodds[v, n, m] += par[EXISTENCE_MISS]
-        return ps.logodds[v, n, m] < par[EXISTENCE_PRUNE]
+        logodds[v, n, m] += par[EXISTENCE_MISS]
+        return logodds[v, n, m] < par[EXISTENCE_PRUNE]
     return False
 
 
-@njit(cache=True)
-def miss(policies, ps, v, n, m, rec, j, pruned_ids, origin_id):
+@njit(cache=True, inline="always")
+def miss(kind, par, virtual, covs, exists, seen, missed, streak, logodds, v, n, m):
     """Count the miss of slot m of particle (v, n) and apply the row's policy; a prune removes the
-    entry and is counted (``pruned_ids[v, origin_id]``, when the id is a landmark's)."""
-    ps.missed[v, n, m] += 1
-    ps.streak[v, n, m] += 1
-    rec.missed[j, v] += 1.0
-    if on_miss(policies, ps, v, n, m):
-        ps.exists[v, n, m] = False
-        rec.pruned[j, v] += 1.0
-        rec.pruned_streak[j, v] += ps.streak[v, n, m]
-        if 0 <= origin_id < pruned_ids.shape[1]:
-            pruned_ids[v, origin_id] += 1
+    entry.  Returns the entry's misses in a row when pruned, else 0."""
+    missed[v, n, m] += 1
+    streak[v, n, m] += 1
+    if on_miss(kind, par, virtual, covs, seen, missed, streak, logodds, v, n, m):
+        exists[v, n, m] = False
+        return streak[v, n, m]
+    return 0
 
 
 # --------------------------------------------------------------------------- known association
@@ -566,71 +569,98 @@ def update_known(ps, policies, v, inputs, j, settings, scratch, rec):
     """Known association for row v at step j: each detected id is weighted by its innovation
     likelihood (``logw += log l``) and EKF-updated where a particle holds it, started there otherwise
     (``seen = 1``, ``missed = 0``, weight factor ``log p0``, none for the thesis's p0 = 1), and its
-    candidate bound widened; then every expected but undetected entry is missed."""
-    N, M = ps.exists.shape[1], ps.exists.shape[2]
+    candidate bound widened; then every expected but undetected entry is missed.  Particle by
+    particle (each particle's ids in increasing order, as the weights' sums need), so that each map
+    is read in order."""
+    poses, logw, means, covs, exists = ps.poses, ps.logw, ps.means, ps.covs, ps.exists
+    seen, missed, streak, logodds, anchor, spread = ps.seen, ps.missed, ps.streak, ps.logodds, ps.anchor, ps.spread
+    kind, par, virtual, log_new = policies.kind[v], policies.par[v], policies.virtual[v], policies.log_new[v]
     z, detected, R = inputs.z, inputs.detected, settings.R
-    log_new = policies.log_new[v]
+    cand, expect, slots, ids, pruned_ids = scratch.cand, scratch.expect, scratch.slots, scratch.obs, rec.pruned_ids
+    N, M = exists.shape[1], exists.shape[2]
     n_ids = detected.shape[2]
-    updates = 0
+    n_det = 0
     for m in range(min(M, n_ids)):
-        if not detected[j, v, m]:
-            continue
-        zr, zb = z[j, m, 0], z[j, m, 1]
-        for n in range(N):
-            if ps.exists[v, n, m]:
-                ps.logw[v, n] += ekf_update(ps, v, n, m, zr, zb, R)
-                ps.seen[v, n, m] += 1
-                on_observe(policies, ps, v, n, m)
+        if detected[j, v, m]:
+            ids[n_det] = m
+            n_det += 1
+    updates = 0
+    for n in range(N):
+        for k in range(n_det):
+            m = ids[k]
+            zr, zb = z[j, m, 0], z[j, m, 1]
+            if exists[v, n, m]:
+                logw[v, n] += ekf_update(poses, means, covs, v, n, m, zr, zb, R)
+                seen[v, n, m] += 1
+                on_observe(kind, par, logodds, v, n, m)
                 updates += 1
             else:
-                initialise_landmark(ps, v, n, m, zr, zb, R)
+                initialise_landmark(poses, means, covs, v, n, m, zr, zb, R)
                 if log_new != 0.0:
-                    ps.logw[v, n] += log_new
-                ps.seen[v, n, m] = 1
-                ps.missed[v, n, m] = 0
-                ps.exists[v, n, m] = True
-                on_create(policies, ps, v, n, m)
-            ps.streak[v, n, m] = 0
-        if ps.spread[v, m] == -np.inf:
-            ps.anchor[v, m, 0] = ps.means[v, 0, m, 0]
-            ps.anchor[v, m, 1] = ps.means[v, 0, m, 1]
+                    logw[v, n] += log_new
+                seen[v, n, m] = 1
+                missed[v, n, m] = 0
+                exists[v, n, m] = True
+                on_create(kind, par, logodds, v, n, m)
+            streak[v, n, m] = 0
+    for k in range(n_det):
+        m = ids[k]
+        if spread[v, m] == -np.inf:
+            anchor[v, m, 0] = means[v, 0, m, 0]
+            anchor[v, m, 1] = means[v, 0, m, 1]
         far = -np.inf
         for n in range(N):
-            ex = ps.means[v, n, m, 0] - ps.anchor[v, m, 0]
-            ey = ps.means[v, n, m, 1] - ps.anchor[v, m, 1]
+            ex = means[v, n, m, 0] - anchor[v, m, 0]
+            ey = means[v, n, m, 1] - anchor[v, m, 1]
             far = max(far, math.sqrt(ex * ex + ey * ey))
-        ps.spread[v, m] = max(ps.spread[v, m], far)
-    rec.updates[j, v] = updates
+        spread[v, m] = max(spread[v, m], far)
     true_detections = 0
     for m in range(min(settings.n_true, n_ids)):
         true_detections += detected[j, v, m]
+    # Misses: the candidates (expect_row's ``slots``) expected and not detected.
+    n_cand = 0
+    for m in range(M):
+        n_cand += cand[m]
+    n_missed, n_pruned, pruned_streak = 0, 0, 0
+    for n in range(N):
+        for c in range(n_cand):
+            m = slots[c]
+            if m >= n_ids or detected[j, v, m] or not expect[n, m]:
+                continue
+            n_missed += 1
+            k = miss(kind, par, virtual, covs, exists, seen, missed, streak, logodds, v, n, m)
+            if k:
+                n_pruned += 1
+                pruned_streak += k
+                pruned_ids[v, m] += 1
+    rec.updates[j, v] = updates
     rec.associations[j, v] = N * true_detections
     rec.associations_correct[j, v] = N * true_detections  # known association: by definition
-    for m in range(min(M, n_ids)):
-        if not scratch.cand[m] or detected[j, v, m]:
-            continue
-        for n in range(N):
-            if scratch.expect[n, m]:
-                miss(policies, ps, v, n, m, rec, j, rec.pruned_ids, m)
+    rec.missed[j, v] = n_missed
+    rec.pruned[j, v] = n_pruned
+    rec.pruned_streak[j, v] = pruned_streak
 
 
 # --------------------------------------------------------------------------- unknown association
+#
+# The steps of one particle's scan (place_detections .. apply_associations) are inlined into
+# associate_scan, their only caller, so that the per-particle calls pass no arrays.
 
 
 @njit(cache=True)
-def sighting_distance(ps, v, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate):
+def sighting_distance(poses, sighting, v, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate):
     """Squared Mahalanobis distance of observation ``(zr, zb)`` from slot m's last sighting, or
     ``inf`` beyond ``gate``.
 
-    The sighting ``ps.sighting[v, n, m, 1:]`` is where particle (v, n) placed the detection it last
+    The sighting ``sighting[v, n, m, 1:]`` is where particle (v, n) placed the detection it last
     associated with the entry.  Seen from the particle's pose now, the next detection of the same
     landmark differs from it by two sensor noises and by the pose drift since (the cloud's
     covariance ``pose_cov`` and the drift ``q_xy, q_h`` since the sighting), so the covariance is
     ``2 R + H_x Sigma H_x^T`` with ``H_x`` at the sighting (:func:`pose_terms`); the range alone is
     tested first.
     """
-    ddx = ps.sighting[v, n, m, 1] - ps.poses[v, n, 0]
-    ddy = ps.sighting[v, n, m, 2] - ps.poses[v, n, 1]
+    ddx = sighting[v, n, m, 1] - poses[v, n, 0]
+    ddy = sighting[v, n, m, 2] - poses[v, n, 1]
     q = ddx * ddx + ddy * ddy
     r = math.sqrt(q)
     g00, g01, g11 = pose_terms(ddx / r, ddy / r, -ddy / q, ddx / q, pose_cov, q_xy, q_h)
@@ -639,7 +669,7 @@ def sighting_distance(ps, v, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate):
     v0 = zr - r
     if v0 * v0 > gate * g00:
         return np.inf
-    v1 = wrap(zb - (math.atan2(ddy, ddx) - ps.poses[v, n, 2]))
+    v1 = wrap(zb - (math.atan2(ddy, ddx) - poses[v, n, 2]))
     j00, j01, j11, _, _ = inverse_symmetric(g00, g01, g11)
     d2 = v0 * (j00 * v0 + j01 * v1) + v1 * (j01 * v0 + j11 * v1)
     return d2 if d2 <= gate else np.inf
@@ -670,68 +700,70 @@ def pose_covariance(poses, v, out):
                 out[i, k] += w * e[i] * e[k]
 
 
-@njit(cache=True)
-def place_sighting(ps, v, n, m, zr, zb, travelled):
+@njit(cache=True, inline="always")
+def place_sighting(poses, sighting, v, n, m, zr, zb, travelled):
     """Record where particle (v, n) places detection ``(zr, zb)`` of slot m, and when
     (``sighting[v, n, m] = (travelled, x, y)``)."""
-    a = ps.poses[v, n, 2] + zb
-    ps.sighting[v, n, m, 0] = travelled
-    ps.sighting[v, n, m, 1] = ps.poses[v, n, 0] + zr * math.cos(a)
-    ps.sighting[v, n, m, 2] = ps.poses[v, n, 1] + zr * math.sin(a)
+    a = poses[v, n, 2] + zb
+    sighting[v, n, m, 0] = travelled
+    sighting[v, n, m, 1] = poses[v, n, 0] + zr * math.cos(a)
+    sighting[v, n, m, 2] = poses[v, n, 1] + zr * math.sin(a)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def place_detections(poses, v, n, zj, scratch, n_obs):
     """Where particle (v, n) places each detection, ``(at_x, at_y)``, from its heading's and the
     detection bearing's cosines and sines (no atan2)."""
+    obs, cos_zb, sin_zb, at_x, at_y = scratch.obs, scratch.cos_zb, scratch.sin_zb, scratch.at_x, scratch.at_y
     cos_h, sin_h = math.cos(poses[v, n, 2]), math.sin(poses[v, n, 2])
-    obs, cos_zb, sin_zb = scratch.obs, scratch.cos_zb, scratch.sin_zb
     for o in range(n_obs):
         zr = zj[obs[o], 0]
-        scratch.at_x[o] = poses[v, n, 0] + zr * (cos_h * cos_zb[o] - sin_h * sin_zb[o])
-        scratch.at_y[o] = poses[v, n, 1] + zr * (sin_h * cos_zb[o] + cos_h * sin_zb[o])
+        at_x[o] = poses[v, n, 0] + zr * (cos_h * cos_zb[o] - sin_h * sin_zb[o])
+        at_y[o] = poses[v, n, 1] + zr * (sin_h * cos_zb[o] + cos_h * sin_zb[o])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def near_entries(ps, v, n, zj, n_obs, n_cand, settings, travelled, scratch):
     """The candidate entries of particle (v, n) that some detection can reach: the range and the
     distance to where the particle places the detection against upper bounds of the gate
     covariance (:func:`gate_bounds`, :func:`near_detection`), tests that every pair in the gate
     passes.  Their geometry goes into ``scratch.geo`` (columns ``GEO_R`` .. ``GEO_X11``), their
     candidate index into ``scratch.near``; returns how many."""
+    poses, means, covs, exists, last_seen = ps.poses, ps.means, ps.covs, ps.exists, ps.last_seen
     obs, slots, geo, pose_cov = scratch.obs, scratch.slots, scratch.geo, scratch.pose_cov
-    R = settings.R
+    at_x, at_y, opened, near = scratch.at_x, scratch.at_y, scratch.opened, scratch.near
+    R, drift = settings.R, settings.drift
     loose = 2.0 * settings.gate
     pose_skew = math.sqrt(pose_cov[0, 2] * pose_cov[0, 2] + pose_cov[1, 2] * pose_cov[1, 2])
     n_near = 0
     for c in range(n_cand):
         m = slots[c]
-        if not ps.exists[v, n, m]:
+        if not exists[v, n, m]:
             continue
-        q_xy, q_h = drift_covariance(travelled - ps.last_seen[v, n, m], settings.drift)
-        ex, ey = ps.means[v, n, m, 0] - ps.poses[v, n, 0], ps.means[v, n, m, 1] - ps.poses[v, n, 1]
+        q_xy, q_h = drift_covariance(travelled - last_seen[v, n, m], drift)
+        ex, ey = means[v, n, m, 0] - poses[v, n, 0], means[v, n, m, 1] - poses[v, n, 1]
         r = math.sqrt(ex * ex + ey * ey)
-        bound_rr, bound_bb = gate_bounds(ps.covs[v, n, m, 0, 0] + ps.covs[v, n, m, 1, 1], r, pose_cov, pose_skew,
+        bound_rr, bound_bb = gate_bounds(covs[v, n, m, 0, 0] + covs[v, n, m, 1, 1], r, pose_cov, pose_skew,
                                          q_xy, q_h, R)
         within = False
         for o in range(n_obs):
             v0 = zj[obs[o], 0] - r
             within = within or (v0 * v0 <= loose * bound_rr * (1.0 + 1e-9) and near_detection(
-                zj[obs[o], 0], r, scratch.at_x[o] - ps.means[v, n, m, 0], scratch.at_y[o] - ps.means[v, n, m, 1],
-                bound_rr, bound_bb, loose))
+                zj[obs[o], 0], r, at_x[o] - means[v, n, m, 0], at_y[o] - means[v, n, m, 1], bound_rr, bound_bb,
+                loose))
         if not within:
             continue
         g = geo[n_near]
         (_, _, g[GEO_R], g[GEO_A], g[GEO_B], g[GEO_C], g[GEO_D], g[GEO_HP00], g[GEO_HP01], g[GEO_HP10],
-         g[GEO_HP11], g[GEO_S00], g[GEO_S01], g[GEO_S11]) = landmark_geometry(ps, v, n, m, R)
+         g[GEO_HP11], g[GEO_S00], g[GEO_S01], g[GEO_S11]) = landmark_geometry(poses, means, covs, v, n, m, R)
         g[GEO_X00], g[GEO_X01], g[GEO_X11] = pose_terms(g[GEO_A], g[GEO_B], g[GEO_C], g[GEO_D], pose_cov, q_xy, q_h)
-        scratch.opened[n_near] = False
-        scratch.near[n_near] = c
+        opened[n_near] = False
+        near[n_near] = c
         n_near += 1
     return n_near
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def gate_pairs(ps, v, n, zj, n_obs, n_near, settings, travelled, scratch):
     """Which (detection, near entry) pairs of particle (v, n) are in the gate, and their likelihood.
 
@@ -743,68 +775,70 @@ def gate_pairs(ps, v, n, zj, n_obs, n_near, settings, travelled, scratch):
     ``pair_ok``, ``pair_d2`` (``v^T S^-1 v``) and ``pair_ll`` (the particle's own likelihood,
     ``S`` alone) and sets every ``taken_obs`` to -1.
     """
+    poses, means, sighting = ps.poses, ps.means, ps.sighting
     obs, slots, geo, near, pose_cov = scratch.obs, scratch.slots, scratch.geo, scratch.near, scratch.pose_cov
-    R, gate = settings.R, settings.gate
+    at_x, at_y, opened, taken_obs = scratch.at_x, scratch.at_y, scratch.opened, scratch.taken_obs
+    pair_ok, pair_d2, pair_ll = scratch.pair_ok, scratch.pair_d2, scratch.pair_ll
+    R, gate, drift = settings.R, settings.gate, settings.drift
     loose = 2.0 * gate
     for o in range(n_obs):
-        scratch.taken_obs[o] = -1
+        taken_obs[o] = -1
         zr, zb = zj[obs[o], 0], zj[obs[o], 1]
         for k in range(n_near):
-            scratch.pair_ok[o, k] = False
+            pair_ok[o, k] = False
             g = geo[k]
             v0 = zr - g[GEO_R]
             m = slots[near[k]]
             if v0 * v0 > loose * (g[GEO_S00] + g[GEO_X00]) or not near_detection(
-                    zr, g[GEO_R], scratch.at_x[o] - ps.means[v, n, m, 0], scratch.at_y[o] - ps.means[v, n, m, 1],
+                    zr, g[GEO_R], at_x[o] - means[v, n, m, 0], at_y[o] - means[v, n, m, 1],
                     g[GEO_S00] + g[GEO_X00], g[GEO_S11] + g[GEO_X11], loose):
                 continue
-            if not scratch.opened[k]:
-                g[GEO_BEARING] = math.atan2(ps.means[v, n, m, 1] - ps.poses[v, n, 1],
-                                            ps.means[v, n, m, 0] - ps.poses[v, n, 0])
+            if not opened[k]:
+                g[GEO_BEARING] = math.atan2(means[v, n, m, 1] - poses[v, n, 1], means[v, n, m, 0] - poses[v, n, 0])
                 g[GEO_G00], g[GEO_G01], g[GEO_G11], _, _ = inverse_symmetric(
                     g[GEO_S00] + g[GEO_X00], g[GEO_S01] + g[GEO_X01], g[GEO_S11] + g[GEO_X11])
                 g[GEO_I00], g[GEO_I01], g[GEO_I11], det_n, sc = inverse_symmetric(g[GEO_S00], g[GEO_S01], g[GEO_S11])
                 g[GEO_LOGDET] = math.log(det_n) + 2.0 * math.log(sc)
-                scratch.opened[k] = True
-            v1 = wrap(zb - (g[GEO_BEARING] - ps.poses[v, n, 2]))
+                opened[k] = True
+            v1 = wrap(zb - (g[GEO_BEARING] - poses[v, n, 2]))
             d2_gate = v0 * (g[GEO_G00] * v0 + g[GEO_G01] * v1) + v1 * (g[GEO_G01] * v0 + g[GEO_G11] * v1)
             if not d2_gate <= loose:
                 continue
             if d2_gate > gate:
-                q_xy, q_h = drift_covariance(travelled - ps.sighting[v, n, m, 0], settings.drift)
-                if not sighting_distance(ps, v, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate) <= gate:
+                q_xy, q_h = drift_covariance(travelled - sighting[v, n, m, 0], drift)
+                if not sighting_distance(poses, sighting, v, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate) <= gate:
                     continue
             d2 = v0 * (g[GEO_I00] * v0 + g[GEO_I01] * v1) + v1 * (g[GEO_I01] * v0 + g[GEO_I11] * v1)
-            scratch.pair_ok[o, k] = True
-            scratch.pair_d2[o, k] = d2
-            scratch.pair_ll[o, k] = -0.5 * d2 - 0.5 * g[GEO_LOGDET] - LOG_2PI
+            pair_ok[o, k] = True
+            pair_d2[o, k] = d2
+            pair_ll[o, k] = -0.5 * d2 - 0.5 * g[GEO_LOGDET] - LOG_2PI
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def assign_greedy(n_obs, n_near, n_cand, scratch):
     """Pairs taken greedily by likelihood over the gated ones, each entry and each detection at most
     once: ``taken_obs[o]`` the slot given to detection o (-1 none), ``taken_k[o]`` its near entry,
     ``slot_used[m]`` the slots taken."""
-    slots, near = scratch.slots, scratch.near
+    slots, near, slot_used = scratch.slots, scratch.near, scratch.slot_used
+    taken_obs, taken_k, pair_ok, pair_ll = scratch.taken_obs, scratch.taken_k, scratch.pair_ok, scratch.pair_ll
     for c in range(n_cand):
-        scratch.slot_used[slots[c]] = False
+        slot_used[slots[c]] = False
     while True:
         best_o, best_k, best_ll = -1, -1, -np.inf
         for o in range(n_obs):
-            if scratch.taken_obs[o] >= 0:
+            if taken_obs[o] >= 0:
                 continue
             for k in range(n_near):
-                if (scratch.pair_ok[o, k] and not scratch.slot_used[slots[near[k]]]
-                        and scratch.pair_ll[o, k] > best_ll):
-                    best_o, best_k, best_ll = o, k, scratch.pair_ll[o, k]
+                if pair_ok[o, k] and not slot_used[slots[near[k]]] and pair_ll[o, k] > best_ll:
+                    best_o, best_k, best_ll = o, k, pair_ll[o, k]
         if best_o < 0:
             break
-        scratch.taken_obs[best_o] = slots[near[best_k]]
-        scratch.taken_k[best_o] = best_k
-        scratch.slot_used[slots[near[best_k]]] = True
+        taken_obs[best_o] = slots[near[best_k]]
+        taken_k[best_o] = best_k
+        slot_used[slots[near[best_k]]] = True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def apply_associations(ps, policies, v, n, zj, n_obs, n_cand, settings, travelled, scratch):
     """Particle (v, n) takes its scan: an associated entry is weighted by its likelihood and
     EKF-updated (its last consistent sighting renewed when ``v^T S^-1 v <= gate``); a detection left
@@ -813,56 +847,61 @@ def apply_associations(ps, policies, v, n, zj, n_obs, n_cand, settings, travelle
     detection), and a true landmark's detection is *correct* when it goes to the entry its landmark
     created, or starts one when no candidate entry of that landmark existed.  A full map drops the
     new landmark (an overflow).  Returns ``(updates, correct, overflow)``."""
-    obs, slots, geo = scratch.obs, scratch.slots, scratch.geo
-    N, M = ps.exists.shape[1], ps.exists.shape[2]
+    poses, logw, means, covs, exists = ps.poses, ps.logw, ps.means, ps.covs, ps.exists
+    seen, missed, streak, logodds, origin = ps.seen, ps.missed, ps.streak, ps.logodds, ps.origin
+    last_seen, sighting, anchor, spread = ps.last_seen, ps.sighting, ps.anchor, ps.spread
+    kind, par = policies.kind[v], policies.par[v]
+    obs, slots, geo, taken_obs, taken_k, pair_d2 = (scratch.obs, scratch.slots, scratch.geo, scratch.taken_obs,
+                                                    scratch.taken_k, scratch.pair_d2)
+    M = exists.shape[2]
     R, n_true = settings.R, settings.n_true
     updates, correct, overflow = 0, 0, 0
     for o in range(n_obs):
         s = obs[o]
         zr, zb = zj[s, 0], zj[s, 1]
-        m = scratch.taken_obs[o]
+        m = taken_obs[o]
         if m >= 0:
-            k = scratch.taken_k[o]
+            k = taken_k[o]
             g = geo[k]
-            ps.logw[v, n] += ekf_apply(ps, v, n, m, zr, zb, g[GEO_BEARING], g[GEO_LOGDET], R, g[GEO_R], g[GEO_A],
-                                       g[GEO_B], g[GEO_C], g[GEO_D], g[GEO_HP00], g[GEO_HP01], g[GEO_HP10],
-                                       g[GEO_HP11], g[GEO_I00], g[GEO_I01], g[GEO_I11])
-            ps.seen[v, n, m] += 1
-            ps.streak[v, n, m] = 0
-            if scratch.pair_d2[o, k] <= settings.gate:
-                ps.last_seen[v, n, m] = travelled
-            place_sighting(ps, v, n, m, zr, zb, travelled)
-            on_observe(policies, ps, v, n, m)
-            widen_bound(ps, v, n, m)
+            logw[v, n] += ekf_apply(poses, means, covs, v, n, m, zr, zb, g[GEO_BEARING], g[GEO_LOGDET], R, g[GEO_R],
+                                    g[GEO_A], g[GEO_B], g[GEO_C], g[GEO_D], g[GEO_HP00], g[GEO_HP01], g[GEO_HP10],
+                                    g[GEO_HP11], g[GEO_I00], g[GEO_I01], g[GEO_I11])
+            seen[v, n, m] += 1
+            streak[v, n, m] = 0
+            if pair_d2[o, k] <= settings.gate:
+                last_seen[v, n, m] = travelled
+            place_sighting(poses, sighting, v, n, m, zr, zb, travelled)
+            on_observe(kind, par, logodds, v, n, m)
+            widen_bound(means, anchor, spread, v, n, m)
             updates += 1
-            if s < n_true and ps.origin[v, n, m] == s:
+            if s < n_true and origin[v, n, m] == s:
                 correct += 1
             continue
         own = -1  # a candidate entry created by this detection's landmark, if any
         if s < n_true:
             for c in range(n_cand):
-                if ps.exists[v, n, slots[c]] and ps.origin[v, n, slots[c]] == s:
+                if exists[v, n, slots[c]] and origin[v, n, slots[c]] == s:
                     own = slots[c]
                     break
         free = -1
         for mm in range(M):
-            if not ps.exists[v, n, mm]:
+            if not exists[v, n, mm]:
                 free = mm
                 break
         if free < 0:
             overflow += 1
             continue
-        initialise_landmark(ps, v, n, free, zr, zb, R)
-        ps.logw[v, n] += policies.log_new[v]
-        ps.seen[v, n, free] = 1
-        ps.missed[v, n, free] = 0
-        ps.streak[v, n, free] = 0
-        ps.exists[v, n, free] = True
-        ps.origin[v, n, free] = s if s < n_true else -1
-        ps.last_seen[v, n, free] = travelled
-        place_sighting(ps, v, n, free, zr, zb, travelled)
-        on_create(policies, ps, v, n, free)
-        widen_bound(ps, v, n, free)
+        initialise_landmark(poses, means, covs, v, n, free, zr, zb, R)
+        logw[v, n] += policies.log_new[v]
+        seen[v, n, free] = 1
+        missed[v, n, free] = 0
+        streak[v, n, free] = 0
+        exists[v, n, free] = True
+        origin[v, n, free] = s if s < n_true else -1
+        last_seen[v, n, free] = travelled
+        place_sighting(poses, sighting, v, n, free, zr, zb, travelled)
+        on_create(kind, par, logodds, v, n, free)
+        widen_bound(means, anchor, spread, v, n, free)
         if s < n_true and own < 0:
             correct += 1
     return updates, correct, overflow
@@ -894,10 +933,14 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
     within two sensor noises; the looser test on the mean keeps a sighting from following a landmark
     onto a neighbour's entry.
     """
-    N, M = ps.exists.shape[1], ps.exists.shape[2]
+    poses, covs, exists, seen, missed, streak = ps.poses, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak
+    logodds, origin = ps.logodds, ps.origin
+    kind, par, virtual = policies.kind[v], policies.par[v], policies.virtual[v]
+    obs, slots, cand, expect, slot_used = scratch.obs, scratch.slots, scratch.cand, scratch.expect, scratch.slot_used
+    cos_zb, sin_zb, pruned_ids = scratch.cos_zb, scratch.sin_zb, rec.pruned_ids
+    N, M = exists.shape[1], exists.shape[2]
     zj = inputs.z[j]
     travelled = inputs.travelled[j]
-    obs, slots = scratch.obs, scratch.slots
     n_obs = 0
     n_true_obs = 0
     for s in range(inputs.detected.shape[2]):
@@ -907,17 +950,16 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
             n_true_obs += s < settings.n_true
     n_cand = 0
     for m in range(M):
-        if scratch.cand[m]:
+        if cand[m]:
             slots[n_cand] = m
             n_cand += 1
-    rec.observed[j, v] = n_obs
-    rec.associations[j, v] = N * n_true_obs
     for o in range(n_obs):
-        scratch.cos_zb[o] = math.cos(zj[obs[o], 1])
-        scratch.sin_zb[o] = math.sin(zj[obs[o], 1])
+        cos_zb[o] = math.cos(zj[obs[o], 1])
+        sin_zb[o] = math.sin(zj[obs[o], 1])
     updates, correct, overflow = 0, 0, 0
+    n_missed, n_pruned, pruned_streak = 0, 0, 0
     for n in range(N):
-        place_detections(ps.poses, v, n, zj, scratch, n_obs)
+        place_detections(poses, v, n, zj, scratch, n_obs)
         n_near = near_entries(ps, v, n, zj, n_obs, n_cand, settings, travelled, scratch)
         gate_pairs(ps, v, n, zj, n_obs, n_near, settings, travelled, scratch)
         assign_greedy(n_obs, n_near, n_cand, scratch)
@@ -928,12 +970,24 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
         # Misses: expected before the update (and so not just created) and left without a detection.
         for c in range(n_cand):
             m = slots[c]
-            if scratch.slot_used[m] or not scratch.expect[n, m] or not ps.exists[v, n, m]:
+            if slot_used[m] or not expect[n, m] or not exists[v, n, m]:
                 continue
-            miss(policies, ps, v, n, m, rec, j, rec.pruned_ids, ps.origin[v, n, m])
+            n_missed += 1
+            o = origin[v, n, m]
+            k = miss(kind, par, virtual, covs, exists, seen, missed, streak, logodds, v, n, m)
+            if k:
+                n_pruned += 1
+                pruned_streak += k
+                if 0 <= o < pruned_ids.shape[1]:
+                    pruned_ids[v, o] += 1
+    rec.observed[j, v] = n_obs
+    rec.associations[j, v] = N * n_true_obs
     rec.updates[j, v] = updates
     rec.associations_correct[j, v] = correct
     rec.map_overflow[j, v] = overflow
+    rec.missed[j, v] = n_missed
+    rec.pruned[j, v] = n_pruned
+    rec.pruned_streak[j, v] = pruned_streak
 
 
 # --------------------------------------------------------------------------- weights and the estimate
@@ -1045,26 +1099,22 @@ def estimate(ps, v, j, settings, inputs, scratch, rec, snapshot):
 # --------------------------------------------------------------------------- resampling
 
 
-@njit(cache=True)
-def copy_particle(ps, b, dst, src, used):
-    """Particle ``src`` of row b, map included, overwrites particle ``dst``.
+@njit(cache=True, inline="always")
+def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, dst,
+                  src, used):
+    """Particle ``src`` of row b, map included, overwrites particle ``dst``: ``means``, ``covs`` and
+    ``sighting`` as the row's flat (N, 2 M), (N, 4 M), (N, 3 M) views, the rest as they are.
 
     Only the first ``used`` map slots are copied: no particle of the row holds an entry beyond
-    them, and an empty slot is never read before a new entry initialises it.  The arrays are
-    C-contiguous, so each particle's map is one contiguous block per array: copied through flat
-    views, which compile to block moves.
+    them, and an empty slot is never read before a new entry initialises it.  Each particle's map is
+    one contiguous block per array, which the flat views copy as block moves.
     """
-    poses, means, covs, exists, seen, missed, streak = ps.poses, ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak
-    logodds, origin, last_seen, sighting = ps.logodds, ps.origin, ps.last_seen, ps.sighting
-    M = exists.shape[2]
     for i in range(3):
         poses[b, dst, i] = poses[b, src, i]
-    flat_means = means[b].reshape(means.shape[1], 2 * M)
-    flat_covs = covs[b].reshape(covs.shape[1], 4 * M)
     for k in range(2 * used):
-        flat_means[dst, k] = flat_means[src, k]
+        means[dst, k] = means[src, k]
     for k in range(4 * used):
-        flat_covs[dst, k] = flat_covs[src, k]
+        covs[dst, k] = covs[src, k]
     for m in range(used):
         exists[b, dst, m] = exists[b, src, m]
         seen[b, dst, m] = seen[b, src, m]
@@ -1074,12 +1124,11 @@ def copy_particle(ps, b, dst, src, used):
         for m in range(used):
             logodds[b, dst, m] = logodds[b, src, m]
     if origin.shape == exists.shape:  # likewise when no row has unknown association
-        flat_sighting = sighting[b].reshape(sighting.shape[1], 3 * M)
         for m in range(used):
             origin[b, dst, m] = origin[b, src, m]
             last_seen[b, dst, m] = last_seen[b, src, m]
         for k in range(3 * used):
-            flat_sighting[dst, k] = flat_sighting[src, k]
+            sighting[dst, k] = sighting[src, k]
 
 
 @njit(cache=True)
@@ -1097,19 +1146,34 @@ def used_slots(exists, b):
 
 @njit(cache=True)
 def resample_row(ps, b, a):
-    """Particles of row b replaced in place by copies of their sorted ancestors ``a`` (N,)."""
+    """Particles of row b replaced in place by copies of their sorted ancestors ``a`` (N,).
+
+    The ancestors are sorted, which allows the copy in place, touching only the particles that
+    change: first, in increasing n, every n with ``a[n] > n`` (its source lies ahead and is still
+    unwritten), then, in decreasing n, every n with ``a[n] < n``.  A source of the second pass is
+    never a destination of the first (``n > s`` and ``a[n] = s < a[s]`` would contradict the order),
+    and particles with ``a[n] = n`` stay where they are.  Each particle owns its map, so a copy moves
+    its entries (Montemerlo's tree-structured maps would share them instead).
+    """
     N = a.shape[0]
     for n in range(1, N):
         if a[n] < a[n - 1]:
             raise ValueError("resample_row: ancestors must be sorted")
-    used = used_slots(ps.exists, b)
+    poses, exists, seen, missed, streak = ps.poses, ps.exists, ps.seen, ps.missed, ps.streak
+    logodds, origin, last_seen = ps.logodds, ps.origin, ps.last_seen
+    M = exists.shape[2]
+    means = ps.means[b].reshape(N, 2 * M)
+    covs = ps.covs[b].reshape(N, 4 * M)
+    sighting = ps.sighting[b].reshape(ps.sighting.shape[1], 3 * ps.sighting.shape[2])
+    used = used_slots(exists, b)
     for n in range(N):
         if a[n] > n:
-            copy_particle(ps, b, n, a[n], used)
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b,
+                          n, a[n], used)
     for n in range(N - 1, -1, -1):
         if a[n] < n:
-            copy_particle(ps, b, n, a[n], used)
-
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b,
+                          n, a[n], used)
 
 
 @njit(cache=True)
@@ -1180,7 +1244,7 @@ def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch
         draw_noise(motion_rng, scratch.noise, 2 * N * K)
         for v in range(V):
             predict_row(ps.poses, v, inputs.odometry, done, K, scratch.noise, settings, scratch.work)
-            expected, checks = expect_row(ps, v, settings, scratch.expect, scratch.cand, scratch.trig)
+            expected, checks = expect_row(ps, v, settings, scratch)
             rec.expected[j, v] = expected / N
             rec.checks[j, v] = checks
             if inputs.unknown[v]:
@@ -1191,7 +1255,7 @@ def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch
                     observed += inputs.detected[j, v, m]
                 rec.observed[j, v] = observed
                 update_known(ps, policies, v, inputs, j, settings, scratch, rec)
-            rec.missed[j, v] /= N
+            rec.missed[j, v] /= N  # the misses of the step's particles, per particle
             neff = normalise_weights(ps.logw, v, scratch)
             rec.neff[j, v] = neff
             estimate(ps, v, j, settings, inputs, scratch, rec, snapshot_of[j])

@@ -1,4 +1,6 @@
-"""TODO docstring (from stats, studies)."""
+"""The dynamic study: when does negative information help?  Its grid (6 environments x 25 and 75
+landmarks x five scenarios, :data:`DYNAMIC`) and its verdicts: each method against ``original`` with
+the same association, per scenario, pose and map (:func:`paired_frame`, :func:`helps_table`)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,8 @@
-"""TODO docstring (from studies)."""
+"""What a study is, as data: :class:`Axis` (one grid dimension), :class:`ReportStep` and
+:class:`ReportContext` (a notebook executed on a finished run set), :class:`Study` (a name, a
+configuration notebook, the axes, how its parameters become a configuration, the report steps).  A
+new study is one more :class:`Study` value in :mod:`fastslam_lite.study.studies`; the run-set,
+executor and sweep machinery take any study."""
 
 from __future__ import annotations
 

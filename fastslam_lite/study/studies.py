@@ -1,4 +1,4 @@
-"""TODO docstring (from studies)."""
+"""The registry of studies by name, which ``fastslam-lite sweep --study`` and ``status`` read."""
 
 from __future__ import annotations
 

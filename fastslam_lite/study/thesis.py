@@ -1,4 +1,6 @@
-"""TODO docstring (from stats, studies)."""
+"""The thesis study: its grid (6 environments x 3 densities x 3 miss rates, :data:`THESIS`), and its
+claims: table 1 in three pairings beside the thesis's p-values (:func:`table1`), each claim against the
+data (:func:`thesis_claims`) and what a single seed would have concluded (:func:`one_seed_protocol`)."""
 
 from __future__ import annotations
 

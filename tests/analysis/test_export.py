@@ -45,3 +45,16 @@ def test_tum_command(run, tmp_path, capsys):
     assert len(list((tmp_path / "tum").glob("*.tum"))) == 2
     assert main(["tum", str(path), "--variant", "counter", "--out-dir", str(tmp_path / "tum")]) == 2
     assert "no run 'counter'" in capsys.readouterr().err
+
+
+def test_a_file_with_both_associations_exports_the_one_asked_for(tmp_path):
+    both = run_configuration(ExperimentConfig(environment="1", landmarks=25, seeds=1, particles=5, laps=2,
+                                              variants=("original",), association="both", miss_rate=0.0))
+    with pytest.raises(ValueError, match="association: the table holds 'original', seed 0 with known and unknown"):
+        write_tum(both, tmp_path, "original", 0)
+    for mode in ("known", "unknown"):
+        _, est = write_tum(both, tmp_path, "original", 0, association=mode)
+        g = both[(both.variant == "original") & (both.association == mode)]
+        e = np.loadtxt(est)
+        assert len(e) == len(g) and mode in est.name
+        np.testing.assert_allclose(e[:, 1:3], g[["x_est", "y_est"]], atol=1e-8)
