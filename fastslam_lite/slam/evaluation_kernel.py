@@ -92,7 +92,7 @@ def gospa_parts(points, truth, order, cutoff):
     deg_i = np.zeros(K, dtype=np.int64)
     deg_j = np.zeros(T, dtype=np.int64)
     for i in range(K):
-        t = np.searchsorted(xs, points[i, 0] - cutoff)
+        t = _first_at_least(xs, points[i, 0] - cutoff)
         while t < T and xs[t] < points[i, 0] + cutoff:
             j = order[t]
             ex, ey = points[i, 0] - truth[j, 0], points[i, 1] - truth[j, 1]
@@ -100,7 +100,7 @@ def gospa_parts(points, truth, order, cutoff):
             if d < cutoff:
                 if n_edges == cap:
                     cap *= 2
-                    e_i, e_j, e_d = _grow(e_i, cap), _grow(e_j, cap), _grow(e_d, cap)
+                    e_i, e_j, e_d = _grown_int(e_i, cap), _grown_int(e_j, cap), _grown_float(e_d, cap)
                 e_i[n_edges], e_j[n_edges], e_d[n_edges] = i, j, d
                 deg_i[i] += 1
                 deg_j[j] += 1
@@ -124,19 +124,30 @@ def gospa_parts(points, truth, order, cutoff):
             if not (deg_i[e_i[e]] == 1 and deg_j[e_j[e]] == 1):
                 root[e_i[e]] = _root(parent, e_i[e])
                 root[K + e_j[e]] = _root(parent, K + e_j[e])
+        # Each node's place among its component's points (rows) or landmarks (columns), in order.
+        place = np.zeros(K + T, dtype=np.int64)
+        n_rows = np.zeros(K + T, dtype=np.int64)
+        n_cols = np.zeros(K + T, dtype=np.int64)
+        for i in range(K):
+            if root[i] >= 0:
+                place[i] = n_rows[root[i]]
+                n_rows[root[i]] += 1
+        for j in range(T):
+            if root[K + j] >= 0:
+                place[K + j] = n_cols[root[K + j]]
+                n_cols[root[K + j]] += 1
         for r in range(K + T):
             if root[r] != r:
                 continue
-            rows = np.array([i for i in range(K) if root[i] == r], dtype=np.int64)
-            cols = np.array([j for j in range(T) if root[K + j] == r], dtype=np.int64)
-            dist = np.full((len(rows), len(cols)), cutoff)
+            rows, cols = n_rows[r], n_cols[r]
+            dist = np.full((rows, cols), cutoff)
             for e in range(n_edges):
                 if root[e_i[e]] == r:
-                    dist[np.searchsorted(rows, e_i[e]), np.searchsorted(cols, e_j[e])] = e_d[e]
-            cost = dist * dist if len(rows) <= len(cols) else (dist * dist).T.copy()
+                    dist[place[e_i[e]], place[K + e_j[e]]] = e_d[e]
+            cost = dist * dist if rows <= cols else (dist * dist).T.copy()
             _, col = assignment_cost(cost)
             for a in range(cost.shape[0]):
-                d = dist[a, col[a]] if len(rows) <= len(cols) else dist[col[a], a]
+                d = dist[a, col[a]] if rows <= cols else dist[col[a], a]
                 if d < cutoff:
                     loc += d * d
                     pairs += 1
@@ -144,9 +155,31 @@ def gospa_parts(points, truth, order, cutoff):
 
 
 @njit(cache=True)
-def _grow(a, size):
-    out = np.empty(size, dtype=a.dtype)
-    out[:len(a)] = a
+def _first_at_least(xs, value):
+    """The first index of sorted ``xs`` whose value is not below ``value`` (``searchsorted``, left)."""
+    lo, hi = 0, xs.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if xs[mid] < value:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
+def _grown_int(a, size):
+    out = np.empty(size, dtype=np.int64)
+    for k in range(a.shape[0]):
+        out[k] = a[k]
+    return out
+
+
+@njit(cache=True)
+def _grown_float(a, size):
+    out = np.empty(size)
+    for k in range(a.shape[0]):
+        out[k] = a[k]
     return out
 
 

@@ -121,13 +121,19 @@ def block_sum(a, lo, n):
 def pairwise_sum(a, lo, n):
     """``sum(a[lo:lo + n])`` in the order of numpy's ``pairwise_sum``, so that it is the very double
     ``np.sum`` gives: blocks of up to 128 terms by :func:`block_sum`, longer runs split into halves
-    (the first a multiple of 8) summed separately.
+    (the first a multiple of 8) summed separately (:func:`pairwise_sum_long`, not inlined: rare)."""
+    if n <= 128:
+        return block_sum(a, lo, n)
+    return pairwise_sum_long(a, lo, n)
+
+
+@njit(cache=True)
+def pairwise_sum_long(a, lo, n):
+    """:func:`pairwise_sum` of more than 128 terms.
 
     The halving recursion is unrolled onto an explicit stack: numba cannot load recursive functions
     from its on-disk cache.
     """
-    if n <= 128:
-        return block_sum(a, lo, n)
     depth = 64
     f_lo = np.empty(depth, dtype=np.int64)
     f_n = np.empty(depth, dtype=np.int64)

@@ -12,8 +12,9 @@ import pytest
 from fastslam_lite.analysis.metrics import headline
 from fastslam_lite.experiment import records
 from fastslam_lite.experiment.config import ExperimentConfig, load_world
-from fastslam_lite.experiment.draws import draw_misses
+from fastslam_lite.experiment.draws import draw_misses, seed_streams
 from fastslam_lite.experiment.run import run_configuration
+from fastslam_lite.slam.filter import run_batch
 from fastslam_lite.model.environments import make_world
 from fastslam_lite.model.sensor import SensorParams
 from fastslam_lite.model.vehicle import VehicleParams, motion_model, simulate_truth
@@ -159,44 +160,36 @@ def test_misses_of_a_landmark_do_not_depend_on_other_landmarks():
     np.testing.assert_array_equal(a, b[:, :10])
 
 
-class _Recorder:
-    """A Generator stand-in that logs every request (method, size) and delegates."""
-
-    def __init__(self, rng, log):
-        self._rng, self._log = rng, log
-
-    def standard_normal(self, size=None, out=None):
-        self._log.append(("standard_normal", size if out is None else out.size))
-        return self._rng.standard_normal(size, out=out)
-
-    def random(self, size=None, out=None):
-        self._log.append(("random", size if out is None else out.size))
-        return self._rng.random(size, out=out)
-
-
-def test_no_random_draw_depends_on_the_map(monkeypatch):
+def test_no_random_draw_depends_on_the_map():
+    # The kernel draws from the seed's Generators itself; what it consumed shows in their states
+    # after the run.  Two policies with very different maps must consume the same prediction noise
+    # (2 N normals per control step) and, from each row's resampling stream, N uniforms per
+    # resampling: a fresh stream advanced by exactly that many draws is in the same state.
     load_world(ExperimentConfig())  # the layout's own draws (cached) are not the run's
 
     def draws(variant, threshold):
-        log = []
-        real = np.random.default_rng
-        monkeypatch.setattr(np.random, "default_rng", lambda seed=None: _Recorder(real(seed), log))
-        df = run_configuration(ExperimentConfig(seeds=1, first_seed=2, variants=(variant,), counter_threshold=threshold,
-                                                particles=30))
-        monkeypatch.undo()
-        return df, log
+        seen = {}
 
-    orig, log_orig = draws("original", 1.0)
+        def engine(inp, motion, resample, *args, **kwargs):
+            seen["motion"], seen["resample"] = motion, resample
+            return run_batch(inp, motion, resample, *args, **kwargs)
+
+        df = run_configuration(ExperimentConfig(seeds=1, first_seed=2, variants=(variant,), counter_threshold=threshold,
+                                                particles=30), engine=engine)
+        return df, seen
+
+    orig, used_orig = draws("original", 1.0)
     # A counter that prunes at every miss: very different maps.
-    cnt, log_cnt = draws("counter", 1e6)
+    cnt, used_cnt = draws("counter", 1e6)
     assert cnt["map_size"].iloc[-1] < orig["map_size"].iloc[-1]
-    # The prediction noise comes in flat chunks of whole (2, N, K) blocks: 2 N normals per control step.
-    motion = lambda log: [e for e in log if e[0] == "standard_normal" and isinstance(e[1], (int, np.integer))]
-    assert motion(log_orig) == motion(log_cnt)
-    assert sum(size for _, size in motion(log_orig)) == 2 * 30 * orig["step"].max()
-    resample = lambda log: [e for e in log if e[0] == "random" and e[1] == 30]
-    assert len(resample(log_orig)) == orig["resampled"].sum()
-    assert len(resample(log_cnt)) == cnt["resampled"].sum()
+    streams = seed_streams(2)
+    motion = np.random.default_rng(streams["motion"])
+    motion.standard_normal(2 * 30 * int(orig["step"].max()))
+    for used, df in ((used_orig, orig), (used_cnt, cnt)):
+        assert used["motion"][0].bit_generator.state == motion.bit_generator.state
+        resample = np.random.default_rng(streams["resample"])
+        resample.random(30 * int(df["resampled"].sum()))
+        assert used["resample"][0].bit_generator.state == resample.bit_generator.state
 
 
 def test_extra_landmarks_far_away_change_nothing(tmp_path):

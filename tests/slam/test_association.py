@@ -169,7 +169,7 @@ def test_unknown_association_on_the_six_environments_is_right_99_percent_and_cos
         config = ExperimentConfig(environment=environment, landmarks=50, miss_rate=0.0, seeds=10,
                                   variants=("original",), association="both")
         df = run_configuration(config)
-        unknown = df[df.variant == "original/unknown"]
+        unknown = df[df.association == "unknown"]
         lap1 = unknown[unknown.lap == 1]
         assert lap1["associations_correct"].sum() / lap1["associations"].sum() >= 0.99, environment
         assert not unknown["map_overflow"].any(), environment
@@ -177,10 +177,10 @@ def test_unknown_association_on_the_six_environments_is_right_99_percent_and_cos
         assert accuracy >= 0.98, (environment, accuracy)
         correct += unknown["associations_correct"].sum()
         total += unknown["associations"].sum()
-        last = df[df.lap == config.laps].groupby("variant")["position_error"].mean()
-        assert last["original/unknown"] <= 1.2 * last["original/known"], (environment, last)
+        last = df[df.lap == config.laps].groupby("association")["position_error"].mean()
+        assert last["unknown"] <= 1.2 * last["known"], (environment, last)
         for mode in err:
-            err[mode] += last[f"original/{mode}"]
+            err[mode] += last[mode]
     assert correct / total >= 0.99, correct / total
     assert err["unknown"] <= 1.1 * err["known"], err
 

@@ -58,8 +58,8 @@ def assert_identical(compiled, oracle):
 
 def both_configuration(config):
     _, compiled = run_configuration(config, return_result=True)
-    _, oracle = run_configuration(config, return_result=True, engine=oracle.run_batch)
-    return compiled, oracle
+    _, numpy_filter = run_configuration(config, return_result=True, engine=oracle.run_batch)
+    return compiled, numpy_filter
 
 
 @pytest.mark.slow
@@ -75,12 +75,12 @@ def test_compiled_filter_equals_numpy_filter_on_study_runs(environment, landmark
     config = ExperimentConfig(environment=environment, landmarks=landmarks, miss_rate=miss_rate,
                               miss_model=miss_model, particles=particles, resampler=resampler,
                               variants=variants, first_seed=first, seeds=seeds)
-    compiled, oracle = both_configuration(config)
+    compiled, numpy_filter = both_configuration(config)
     # The runs must exercise what they compare: resamplings and, for the pruning variants, prunes.
     assert compiled.records["resampled"].any()
     assert compiled.records["pruned"].sum() > 0 or set(variants) <= {"original", "original-nomiss",
                                                                      "ellipse-inflate-only"}
-    assert_identical(compiled, oracle)
+    assert_identical(compiled, numpy_filter)
 
 
 policies = st.one_of(
