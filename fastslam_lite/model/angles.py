@@ -1,4 +1,6 @@
-"""Angle helpers shared by every model: one wrap, used everywhere."""
+"""Angle helpers shared by every model: one wrap, used everywhere (and its scalar twin)."""
+
+import math
 
 import numpy as np
 
@@ -19,6 +21,13 @@ def wrap_angle(angle):
     wrapped = (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
     # For inputs a hair below -pi the modulo rounds up to 2 pi and gives +pi: fold it back.
     return np.where(wrapped >= np.pi, -np.pi, wrapped)
+
+
+def wrap_scalar(angle: float) -> float:
+    """:func:`wrap_angle` of one float, the very double (Python's float modulo is numpy's), without
+    numpy's per-call cost: for the step-by-step loops of the true path."""
+    wrapped = (angle + math.pi) % (2.0 * math.pi) - math.pi
+    return -math.pi if wrapped >= math.pi else wrapped
 
 
 def circular_mean(angles, weights, axis=-1):

@@ -19,7 +19,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from fastslam_lite.model.angles import wrap_angle
+from fastslam_lite.model.angles import wrap_angle, wrap_scalar
 from fastslam_lite.model.world import World
 
 
@@ -175,7 +175,7 @@ def steer_towards(pose, steer, target, params: VehicleParams):
     ``max_steer``.  Returns the new steering angle (rad).
     """
     bearing = math.atan2(target[1] - pose[1], target[0] - pose[0])
-    dg = float(wrap_angle(bearing - pose[2] - steer))
+    dg = wrap_scalar(bearing - pose[2] - steer)
     max_dg = params.max_steer_rate * params.dt
     dg = min(max(dg, -max_dg), max_dg)
     return min(max(steer + dg, -params.max_steer), params.max_steer)
@@ -208,13 +208,14 @@ def _simulate_truth_cached(wp_bytes, wp_shape, laps, params, max_steps):
     if max_steps is None:
         max_steps = int(10 * laps * loop / (params.speed * params.dt)) + 1000
     heading = math.atan2(wp[1, 1] - wp[0, 1], wp[1, 0] - wp[0, 0])
-    pose = np.array([wp[0, 0], wp[0, 1], heading])
+    wp = wp.tolist()  # Python floats: the loop below steps one pose at a time
+    pose = (wp[0][0], wp[0][1], heading)
     steer, target, lap, finished = 0.0, 1, 1, False
     poses, controls, lap_index = [pose], [], [1]
     tol2 = params.waypoint_tolerance ** 2
     while True:
         # Bailey's order: advance the target when it is reached, then steer, then move.
-        d2 = (wp[target, 0] - pose[0]) ** 2 + (wp[target, 1] - pose[1]) ** 2
+        d2 = (wp[target][0] - pose[0]) ** 2 + (wp[target][1] - pose[1]) ** 2
         hold = False
         if d2 < tol2:
             if target == 0:
@@ -229,7 +230,7 @@ def _simulate_truth_cached(wp_bytes, wp_shape, laps, params, max_steps):
             target = (target + 1) % w
         if not hold:
             steer = steer_towards(pose, steer, wp[target], params)
-        pose = motion_model(pose, params.speed, steer, params.dt, params.wheelbase)
+        pose = _step(pose, params.speed, steer, params.dt, params.wheelbase)
         poses.append(pose)
         controls.append((params.speed, steer))
         lap_index.append(lap)
@@ -244,6 +245,14 @@ def _simulate_truth_cached(wp_bytes, wp_shape, laps, params, max_steps):
     for a in (out.poses, out.controls, out.lap):
         a.setflags(write=False)
     return out
+
+
+def _step(pose, speed, steer, dt, wheelbase):
+    """:func:`motion_model` of one pose as Python floats (the same arithmetic, libm's sin and cos)."""
+    x, y, phi = pose
+    step = speed * dt
+    return (x + step * math.cos(phi + steer), y + step * math.sin(phi + steer),
+            wrap_scalar(phi + step * math.sin(steer) / wheelbase))
 
 
 def odometry(controls, params: VehicleParams, rng: np.random.Generator):

@@ -8,7 +8,6 @@ the in-place resampling copy, the random streams drawn inside the kernel and num
 """
 
 import math
-import os
 import subprocess
 import sys
 
@@ -211,20 +210,18 @@ def test_the_kernels_draws_continue_numpys_streams():
         assert np.array_equal(ours.standard_normal(5), theirs.standard_normal(5))
 
 
-@pytest.mark.slow
-def test_kernels_load_from_the_on_disk_cache_in_a_fresh_process(tmp_path):
-    # Guards the cache itself: a recursive kernel compiled fine but crashed when loaded from the
-    # cache; the second process must load (not recompile) and give the same run.
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
-    code = ("import time; t = time.perf_counter(); from fastslam_lite.slam.filter import warm_up; warm_up(); "
-            "from fastslam_lite.experiment.config import ExperimentConfig; from fastslam_lite.experiment.run import run_configuration; "
+def test_the_kernel_loads_from_the_on_disk_cache_in_a_fresh_process():
+    # Guards the cache itself (a recursive kernel once compiled fine but crashed when loaded from
+    # the cache): a fresh process must load the kernel from the cache the tests already filled (make
+    # warms it), compile nothing, and give the run of this process bit for bit.
+    config = ExperimentConfig(seeds=1, variants=("ellipse",), laps=2)
+    here = run_configuration(config)["x_est"].sum().hex()
+    code = ("from fastslam_lite.experiment.config import ExperimentConfig; "
+            "from fastslam_lite.experiment.run import run_configuration; from fastslam_lite.slam import kernel; "
             "df = run_configuration(ExperimentConfig(seeds=1, variants=('ellipse',), laps=2)); "
-            "print(time.perf_counter() - t, df['x_est'].sum().hex())")
-    first = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
-    assert first.returncode == 0, first.stderr
-    assert any((tmp_path / "cache").rglob("*.nbi"))
-    second = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
-    assert second.returncode == 0, second.stderr
-    (t1, x1), (t2, x2) = first.stdout.split(), second.stdout.split()
-    assert x1 == x2
-    assert float(t2) < float(t1) / 3  # loaded, not compiled again
+            "print(df['x_est'].sum().hex(), sum(kernel.run_group.stats.cache_hits.values()), "
+            "sum(kernel.run_group.stats.cache_misses.values()))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    there, hits, misses = out.stdout.split()
+    assert there == here and int(hits) >= 1 and int(misses) == 0
