@@ -24,13 +24,13 @@ from fastslam_lite.experiment import parameters
 from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.study.executors import SCHEDULER_ENV
 from fastslam_lite.study.notebooks import parse_assignments
-from fastslam_lite.study.runsets import STATES, load_plan, make_plan, move_aside, run_set_names, status
 from fastslam_lite.study.spec import value_text
 from fastslam_lite.study.studies import STUDIES, get_study
-from fastslam_lite.study.sweep import run_sweep
 from fastslam_lite.study.thesis import THESIS
 
 EXIT_USAGE = 2
+#: The states of a configuration (``fastslam_lite.study.runsets.STATES``), in the order ``status`` counts them.
+STATES = ("done", "missing", "failed", "stale")
 EXIT_INTERRUPTED = 130
 #: 128 + SIGPIPE, what a shell reports for a command killed by writing into a closed pipe.
 EXIT_BROKEN_PIPE = 141
@@ -206,7 +206,17 @@ def _add_sweep(sub):
                    interrupted="interrupted; finished configurations are kept: rerun the same command to resume")
 
 
+def run_sweep(plan, **kwargs):
+    """:func:`fastslam_lite.study.sweep.run_sweep`, imported when a sweep runs (it brings numba,
+    papermill and nbconvert, which the other commands and ``--help`` do without)."""
+    from fastslam_lite.study.sweep import run_sweep as run
+
+    return run(plan, **kwargs)
+
+
 def _cmd_sweep(args) -> int:
+    from fastslam_lite.study.runsets import make_plan, move_aside
+
     study = get_study(args.study)
     scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV) or None
     if scheduler is not None and scheduler != "local" and not re.match(r"^(tcp|tls|inproc|ucx)://", scheduler):
@@ -253,6 +263,8 @@ def _add_status(sub):
 
 
 def _cmd_status(args) -> int:
+    from fastslam_lite.study.runsets import load_plan, run_set_names, status
+
     root = Path(args.root).resolve()
     if args.name is not None:
         names = [args.name]

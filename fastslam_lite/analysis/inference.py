@@ -26,8 +26,6 @@ import numpy as np
 import pandas as pd
 from scipy import stats as _st
 
-
-
 #: Columns that identify a configuration.
 CONFIG_KEYS = ("environment", "landmarks", "miss_rate")
 

@@ -23,8 +23,8 @@ from fastslam_lite.model.environments import DENSITIES, ENVIRONMENTS, make_world
 from fastslam_lite.model.scenarios import DEFAULT_SEVERITY, SCENARIOS, WORLD_CHANGES
 from fastslam_lite.model.sensor import SensorParams
 from fastslam_lite.model.world import World
-from fastslam_lite.slam.filter import RESAMPLERS
 from fastslam_lite.slam.policies import Counter, Ellipse, Existence, Original, false_alarm_probability
+from fastslam_lite.slam.state import RESAMPLERS
 
 VARIANTS = ("original-nomiss", "original", "counter", "ellipse")
 #: Ablations of method 2: its two effects separately.

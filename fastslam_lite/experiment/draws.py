@@ -19,10 +19,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.stats import poisson
 
 from fastslam_lite.errors import ConfigError
-from fastslam_lite.experiment.config import ExperimentConfig
+from fastslam_lite.experiment.config import ExperimentConfig, check_memory, load_world
 from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.scenarios import WORLD_CHANGES, WorldChange, draw_world_change
 from fastslam_lite.model.sensor import SensorParams, in_view, observe
@@ -99,6 +98,8 @@ class Clutter:
 
 def _clutter_counts(u, rate: float):
     """Poisson(rate) counts by the inverse CDF of the uniforms ``u``; refuses a count above the pool."""
+    from scipy.stats import poisson  # scipy.stats takes most of a second to import: only when drawing
+
     # ppf(0) is -1 (one below the support); the smallest k with F(k) >= 0 is 0.
     counts = np.maximum(poisson.ppf(u, rate), 0).astype(np.int64)
     if counts.size and counts.max() > CLUTTER_POOL:
@@ -216,3 +217,14 @@ def seed_data(config: ExperimentConfig, seed: int, world: World, truth, obs_step
         clutter=draw_clutter(np.random.default_rng(st["clutter"]), config.sensor_clutter_rate, J, sensor),
     )
 
+
+def check_configurations(configs) -> None:
+    """Load every distinct world once (a broken map file is refused) and check the memory estimate,
+    with the ids of the configuration's false detections."""
+    worlds = {}
+    for config in configs:
+        key = (config.environment, config.landmarks, config.map_path)
+        if key not in worlds:
+            worlds[key] = load_world(config)
+        world = worlds[key]
+        check_memory(config, world.n_landmarks, n_false=count_false_detections(config, world))

@@ -12,8 +12,6 @@ import subprocess
 from functools import lru_cache
 from pathlib import Path
 
-import pandas as pd
-
 from fastslam_lite import __version__
 from fastslam_lite.errors import ConfigError
 from fastslam_lite.experiment.config import ExperimentConfig
@@ -124,7 +122,7 @@ def check_writable(path) -> Path:
     return path
 
 
-def write_parquet(df: pd.DataFrame, path, extra: dict | None = None) -> Path:
+def write_parquet(df, path, extra: dict | None = None) -> Path:
     """Write a run table with its metadata, atomically (temporary name, then rename).
 
     The metadata (key ``fastslam_lite``) holds the configuration, the seeds, :func:`provenance` and
@@ -152,7 +150,9 @@ def read_metadata(path) -> dict:
     return json.loads(meta[METADATA_KEY])
 
 
-def read_run(path) -> tuple[pd.DataFrame, dict]:
+def read_run(path) -> tuple:
     """Read a run file: the table and its metadata."""
+    import pandas as pd
+
     return pd.read_parquet(path), read_metadata(path)
 

@@ -21,7 +21,7 @@ import pandas as pd
 from fastslam_lite.errors import ConfigError
 from fastslam_lite.experiment.baselines import dead_reckoning, localise
 from fastslam_lite.experiment.config import ExperimentConfig, check_memory, load_world, policy_for
-from fastslam_lite.experiment.draws import SeedData, _visibility, count_false_detections, seed_data, seed_streams
+from fastslam_lite.experiment.draws import SeedData, _visibility, seed_data, seed_streams
 from fastslam_lite.experiment.records import DECLARED_COLUMNS, SCHEMA
 from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.scenarios import WORLD_CHANGES
@@ -313,15 +313,3 @@ def _tidy(config, rows, truth, obs_step, obs_lap, result, visible, detected, clu
                        + np.tile(np.repeat(np.arange(S), V), J) * J, kind="stable")
     df = df.iloc[order].reset_index(drop=True)
     return df
-
-
-def check_configurations(configs) -> None:
-    """Load every distinct world once (a broken map file is refused) and check the memory estimate,
-    with the ids of the configuration's false detections."""
-    worlds = {}
-    for config in configs:
-        key = (config.environment, config.landmarks, config.map_path)
-        if key not in worlds:
-            worlds[key] = load_world(config)
-        world = worlds[key]
-        check_memory(config, world.n_landmarks, n_false=count_false_detections(config, world))

@@ -69,7 +69,6 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from fastslam_lite.model.sensor import SensorParams, in_view
 from fastslam_lite.model.vehicle import VehicleParams, simulate_truth
@@ -244,6 +243,8 @@ def _place_landmarks(environment, n):
     sensor, vehicle = SensorParams(), VehicleParams()
     road = World(_waypoints(environment), np.zeros((0, 2)), name=environment)
     truth = simulate_truth(road, laps=_LAPS, params=vehicle)
+    from scipy.spatial import cKDTree  # scipy.spatial takes 0.3 s to import: only when placing
+
     positions = cKDTree(truth.poses[:, :2])
     obs = truth.poses[sensor.every::sensor.every]
     obs_lap = truth.lap[sensor.every::sensor.every]
@@ -352,6 +353,8 @@ def visibility_stats(world: World, laps: int = _LAPS, sensor: SensorParams = Sen
     positions = truth.poses[:, :2]
     step_length = np.linalg.norm(np.diff(positions, axis=0), axis=1)
     counts = visible.sum(axis=1)
+    from scipy.spatial import cKDTree
+
     distance = cKDTree(positions).query(world.landmarks)[0] if world.n_landmarks else np.zeros(0)
     return {
         "mean_in_view": float(counts.mean()),

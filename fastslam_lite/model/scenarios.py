@@ -32,7 +32,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from fastslam_lite.model.environments import (
     _SEAM_MARGINS,
@@ -128,6 +127,8 @@ def draw_world_change(rng: np.random.Generator, scenario: str, fraction: float, 
     after = landmarks.copy()
     laps = int(np.max(obs_lap))
     ref, s, left = _reference_lap(truth.poses, truth.lap)
+    from scipy.spatial import cKDTree  # scipy.spatial takes 0.3 s to import: only when drawing
+
     path = cKDTree(truth.poses[:, :2])
     for m in changed:
         for _ in range(MAX_DRAWS):

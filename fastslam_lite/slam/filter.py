@@ -35,9 +35,7 @@ from fastslam_lite.model.sensor import SensorParams, chi2_gate
 from fastslam_lite.model.vehicle import VehicleParams
 from fastslam_lite.slam import kernel, state
 from fastslam_lite.slam.evaluation import EVALUATION_FIELDS, TrueMaps, evaluate_maps, nees
-from fastslam_lite.slam.state import ParticleSet
-
-RESAMPLERS = ("stratified", "systematic")
+from fastslam_lite.slam.state import RESAMPLERS, ParticleSet
 
 
 @dataclass(frozen=True)

@@ -25,8 +25,8 @@ from fastslam_lite.model.sensor import SensorParams, in_view_offsets
 from fastslam_lite.model.vehicle import VehicleParams, propagate
 from fastslam_lite.slam.evaluation import TrueMaps, cloud_covariance, evaluate_maps, nees
 from fastslam_lite.slam.filter import ASSOCIATION_FIELDS, RECORD_FIELDS, BatchInput, BatchResult, FilterParams
-from fastslam_lite.slam.state import ParticleSet
 from fastslam_lite.slam.policies import Counter, Ellipse, Original
+from fastslam_lite.slam.state import ParticleSet
 
 LOG_2PI = math.log(2.0 * math.pi)
 

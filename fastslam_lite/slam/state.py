@@ -118,6 +118,8 @@ class ParticleSet(namedtuple("ParticleSet", _PARTICLE_FIELDS)):
         return self.exists.sum(axis=2)
 
 
+#: Resampling schemes (``Settings.stratified``: stratified, else systematic).
+RESAMPLERS = ("stratified", "systematic")
 #: The kernel's policy codes (``Policy.code`` of :mod:`fastslam_lite.slam.policies`).
 ORIGINAL, COUNTER, ELLIPSE, EXISTENCE = 0, 1, 2, 3
 #: Columns of ``Policies.par``, per policy: what each number means to the kernel's rules.

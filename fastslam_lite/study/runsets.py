@@ -42,8 +42,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import pandas as pd
-
 from fastslam_lite import __version__
 from fastslam_lite.errors import ConfigError
 from fastslam_lite.experiment import records
@@ -53,7 +51,7 @@ from fastslam_lite.study.spec import OUT_PARAMETER, Study
 from fastslam_lite.study.studies import get_study
 from fastslam_lite.study.thesis import THESIS
 
-STATES = ("done", "missing", "failed", "stale")
+STATES = ("done", "missing", "failed", "stale")  # the command line's status repeats them (it imports no runsets)
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
@@ -415,13 +413,15 @@ def configuration_state(plan: SweepPlan, c: Configuration, code: str | None = No
     return "missing", ""
 
 
-def status(plan: SweepPlan) -> pd.DataFrame:
+def status(plan: SweepPlan):
     """One row per configuration: ``config_id``, ``state``, ``detail``."""
     code = records.code_hash()
     rows = []
     for c in plan.configurations:
         state, detail = configuration_state(plan, c, code)
         rows.append({"config_id": c.config_id, "state": state, "detail": detail})
+    import pandas as pd
+
     return pd.DataFrame(rows, columns=["config_id", "state", "detail"])
 
 

@@ -11,7 +11,7 @@ from hypothesis import strategies as hst
 from scipy import stats as st
 
 from fastslam_lite.analysis.inference import holm, normalise, paired_table
-from fastslam_lite.study.thesis import one_seed_protocol
+from fastslam_lite.study.thesis_claims import one_seed_protocol
 
 ENVS = ("loop-a", "loop-b")
 LANDMARKS = (25, 50)
@@ -457,7 +457,7 @@ def _claims_frame(counter_ratio, ellipse_ratio, seeds=2):
 
 
 def test_thesis_claims_follow_the_data():
-    from fastslam_lite.study.thesis import thesis_claims
+    from fastslam_lite.study.thesis_claims import thesis_claims
 
     worse = thesis_claims(_claims_frame(1.10, 1.0), n_resamples=199)
     verdict = dict(zip(worse["claim"].str[:8], worse["reproduction"]))
@@ -656,7 +656,7 @@ def test_first_difference_refuses_unmatched_runs():
 
 def test_thesis_claims_words_the_first_difference():
     from fastslam_lite.analysis.divergence import first_difference
-    from fastslam_lite.study.thesis import thesis_claims
+    from fastslam_lite.study.thesis_claims import thesis_claims
 
     first = first_difference(pd.concat([_steps(diff_at=5, prune_at=9), _steps(diff_at=6).assign(seed=1)]))
     claims = thesis_claims(_claims_frame(1.10, 1.0), n_resamples=199, first=first)

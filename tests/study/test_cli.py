@@ -198,3 +198,11 @@ def test_sweep_help_gives_an_example_that_changes_the_result():
     text = " ".join(sub.format_help().split())
     assert "--set ellipse_threshold=0.05" in text and "ellipse_threshold=0.3" not in text
     assert "not the grid's own parameters" in text and "--miss-rates" in text
+
+
+def test_the_command_lines_states_are_the_run_sets():
+    # cli keeps its own copy so that --help imports no run-set machinery; they must agree.
+    from fastslam_lite import cli
+    from fastslam_lite.study import runsets
+
+    assert cli.STATES == runsets.STATES

@@ -20,7 +20,7 @@ from scipy import stats as st
 from fastslam_lite.analysis import metrics, tables
 from fastslam_lite.experiment import records
 from fastslam_lite.experiment.config import VARIANTS, ExperimentConfig
-from fastslam_lite.study import notebooks, thesis
+from fastslam_lite.study import notebooks, thesis, thesis_claims
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[2] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
@@ -140,7 +140,7 @@ def test_aggregate_notebook_writes_figure_and_tables(executed):
     assert not list(out.rglob(".*.tmp*")), "a temporary file was left behind"
     md = (out / "tables" / "table1.md").read_text()
     assert md.startswith("| pairing | method |") and "0.002" in md and "0.422" in md
-    assert thesis.CLUSTER_PAIRING in md and "gm ratio [95 % CI]" in md
+    assert thesis_claims.CLUSTER_PAIRING in md and "gm ratio [95 % CI]" in md
     # Every p-value cell of the Markdown is the CSV's value written as tables.format_p writes it.
     csv = pd.read_csv(out / "tables" / "table1.csv")
     rows = [line.split(" | ") for line in md.splitlines()[2:]]
@@ -161,14 +161,14 @@ def test_table1_equals_scipy_ttest_rel(executed):
     wide = head.pivot_table(index=["environment", "landmarks", "miss_rate", "seed"], columns="variant",
                             values="last_lap_error")
     by_config = wide.groupby(level=["environment", "landmarks", "miss_rate"]).mean()
-    for pairing, data in ((thesis.PAIRINGS["seed"], wide), (thesis.PAIRINGS["configuration"], by_config)):
+    for pairing, data in ((thesis_claims.PAIRINGS["seed"], wide), (thesis_claims.PAIRINGS["configuration"], by_config)):
         for method in ("counter", "ellipse"):
             row = table[(table["pairing"] == pairing) & (table["method"] == method)].iloc[0]
             with np.errstate(all="ignore"):
                 ref = st.ttest_rel(data[method], data["original"])
             assert row["n"] == len(data)
             np.testing.assert_allclose([row["t_stat"], row["t_p"]], [ref.statistic, ref.pvalue], rtol=1e-12)
-            assert row["thesis_p"] == thesis.THESIS_P[method]
+            assert row["thesis_p"] == thesis_claims.THESIS_P[method]
 
 
 def test_environments_notebook(tmp_path):

@@ -53,13 +53,19 @@ def default_folder(name: str) -> Path:
 
 
 # The public names, importable from the package (after default_folder, which report.py imports).
-from fastslam_lite.model.datasets.recording import Recording  # noqa: E402
+from fastslam_lite.model.datasets.calibration import (  # noqa: E402
+    Calibration,
+    CalibrationSettings,
+    DetectionTable,
+    FieldOfView,
+    NoiseEstimate,
+    calibrate,
+)
+from fastslam_lite.model.datasets.gps import GpsRule  # noqa: E402
 from fastslam_lite.model.datasets.motion import AckermannParams, ackermann, dead_reckoning, unicycle  # noqa: E402
 from fastslam_lite.model.datasets.mrclam import DEFAULT_COMMAND_LAG, load_mrclam  # noqa: E402
-from fastslam_lite.model.datasets.gps import GpsRule  # noqa: E402
+from fastslam_lite.model.datasets.recording import Recording  # noqa: E402
 from fastslam_lite.model.datasets.victoria_park import load_victoria_park  # noqa: E402
-from fastslam_lite.model.datasets.calibration import (  # noqa: E402
-    Calibration, CalibrationSettings, DetectionTable, FieldOfView, NoiseEstimate, calibrate)
 
 __all__ = ["DATASETS_ENV", "default_folder", "Recording", "AckermannParams", "ackermann", "dead_reckoning",
            "unicycle", "DEFAULT_COMMAND_LAG", "load_mrclam", "GpsRule", "load_victoria_park", "Calibration",

@@ -15,7 +15,12 @@ import pandas as pd
 
 from fastslam_lite.model.datasets import DATASETS_ENV, default_folder
 from fastslam_lite.model.datasets.calibration import (
-    CalibrationSettings, calibrate, command_residuals, command_windows, truth_velocities)
+    CalibrationSettings,
+    calibrate,
+    command_residuals,
+    command_windows,
+    truth_velocities,
+)
 from fastslam_lite.model.datasets.gps import GpsRule, check_gps
 from fastslam_lite.model.datasets.motion import dead_reckoning, dead_reckoning_from
 from fastslam_lite.model.datasets.mrclam import load_mrclam, robots_of
