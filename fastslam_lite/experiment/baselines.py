@@ -101,11 +101,15 @@ def localise(start_pose, odometry, obs_step, z, detected, landmarks, truth_poses
         steers = odometry[:, None, done:step, 1] + sigma[1] * noise[:, 1]
         poses = propagate(poses, speeds, steers, vehicle.dt, vehicle.wheelbase)
         done = step
-        h = observe(poses[:, :, None, :], landmarks[j][:, None, :, :])              # (S, N, M, 2)
-        v = z[j][:, None] - h
+        # Only the detected landmarks are scored; the others add exact zeros to the same sum (over
+        # M, in numpy's order), so that the weights do not depend on how many are undetected.
+        runs, ids = np.nonzero(detected[j])
+        h = observe(poses[runs], landmarks[j, runs, ids][:, None, :])                # (D, N, 2)
+        v = z[j, runs, ids][:, None, :] - h
         v[..., 1] = wrap_angle(v[..., 1])
-        ll = log_norm - 0.5 * (v ** 2 * R_inv).sum(axis=-1)                         # (S, N, M)
-        logw = logw + np.where(detected[j][:, None, :], ll, 0.0).sum(axis=-1)
+        ll = np.zeros((S, N, detected.shape[2]))
+        ll[runs, :, ids] = log_norm - 0.5 * (v ** 2 * R_inv).sum(axis=-1)
+        logw = logw + ll.sum(axis=-1)
         logw -= logw.max(axis=1, keepdims=True)
         logw -= np.log(np.exp(logw).sum(axis=1, keepdims=True))
         w = np.exp(logw)

@@ -105,6 +105,9 @@ class ExperimentConfig:
         None, "p0, weight factor of an observation that starts a landmark; None: 1 (known association) or "
         "the likelihood of a re-observation at the gate's edge (unknown)", "filter", kind=float, optional=True,
         low=0.0, low_open=True)
+    evaluate_every: int = parameter(1, "the costly evaluation records (GOSPA and its parts, spurious and missing "
+                                    "entries, NEES) at every this many observation steps and at every lap's end, NaN "
+                                    "between; 1: every step", "filter", low=1)
     # ----------------------------------------------------------------------- method 1
     counter_threshold: float = parameter(1.0, "method 1 (counter): prune when seen / missed < this",
                                          "counter (method 1)", low=0.0, low_open=True)

@@ -62,6 +62,7 @@ SCHEMA = {
     "gospa_false": "GOSPA's false part: best-map entries not assigned to a true landmark",
     "gospa_missed": "GOSPA's missed part: true landmarks not assigned to an entry",
     "nees": "NEES of the weighted particle cloud's pose against the truth (3 dof; NaN if its covariance is singular)",
+    # The evaluation records (spurious .. nees) are NaN at the steps not evaluated (evaluate_every > 1).
     "scenario": "the world's scenario: static, vanish, relocate, clutter or dropout (fastslam_lite.model.scenarios)",
 }
 #: Every other parameter declared as a column (``parameter(..., column=True)``): its value in every row.

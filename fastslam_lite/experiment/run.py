@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from functools import lru_cache
 
 import numpy as np
 import pandas as pd
@@ -105,6 +106,8 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
             truth_kw = ({"truth_landmarks": world.landmarks} if not len(chunk[0].change.changed) else
                         {"truth_landmarks": chunk[0].change.positions(obs_lap),
                          "truth_present": chunk[0].change.exists(obs_lap)})
+            if config.evaluate_every != 1:  # the numpy oracle evaluates every step and takes no such option
+                truth_kw["evaluate_every"] = config.evaluate_every
             results.append(engine(inp, motion_rngs, resample_rngs, vehicle, sensor, fparams, **truth_kw))
             seconds += time.perf_counter() - tic
             order.extend(s * V + v for s in seeds for v in subset)
@@ -116,18 +119,20 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     df = _tidy(config, [(label, mode) for label, _, _, mode in rows], truth, obs_step, obs_lap, result,
                visible_rows, detected, clutter_counts, vehicle)
     if config.references:
-        df = pd.concat([df, *_reference_runs(config, data, truth, obs_step, obs_lap, vehicle, sensor, engine)],
+        df = pd.concat([df, *_reference_runs(config, df, data, truth, obs_step, obs_lap, vehicle, sensor, engine)],
                        ignore_index=True)
     df.attrs["config"] = config.to_dict()
     df.attrs["seconds"] = seconds
     return (df, result) if return_result else df
 
 
-def _reference_runs(config, data, truth, obs_step, obs_lap, vehicle, sensor, engine):
-    """The tidy tables of the configuration's ``references`` (the rows after the variants').
+def _reference_runs(config, df, data, truth, obs_step, obs_lap, vehicle, sensor, engine):
+    """The tidy tables of the configuration's ``references`` (the rows after the variants' ``df``).
 
     ``unchanged``: ``original`` with known association in the world without the scenario (the
-    same seeds, so the same odometry, noise and filter draws).  ``true-map``:
+    same seeds, so the same odometry, noise and filter draws): in a static world the variants' own
+    ``original``/known rows when the configuration runs them, else a run of its own
+    (:func:`_unchanged`, remembered for the other scenarios of the layout).  ``true-map``:
     :func:`~fastslam_lite.experiment.baselines.localise` with the current true map and the detections of
     the ``original`` variant.  ``dead-reckoning``: :func:`~fastslam_lite.experiment.baselines.dead_reckoning`.
     The references have no map: their map and association columns are NaN (counts 0).
@@ -138,10 +143,12 @@ def _reference_runs(config, data, truth, obs_step, obs_lap, vehicle, sensor, eng
         if ref == "unchanged":
             static = dataclasses.replace(config, scenario="static", severity=None, association="known",
                                          variants=("original",), references=())
-            df = run_configuration(static, vehicle, engine=engine)
-            df["variant"] = "unchanged"
-            df["scenario"] = config.scenario
-            frames.append(df)
+            if static == dataclasses.replace(config, association="known", variants=("original",), references=()) \
+                    and "original" in config.variants and "known" in config.associations:
+                own = df[(df["variant"] == "original") & (df["association"] == "known")]
+                frames.append(own.assign(variant="unchanged").reset_index(drop=True))
+            else:
+                frames.append(_unchanged(static, vehicle, engine).assign(scenario=config.scenario))
             continue
         odo = np.stack([d.odometry for d in data])
         if ref == "dead-reckoning":
@@ -157,6 +164,19 @@ def _reference_runs(config, data, truth, obs_step, obs_lap, vehicle, sensor, eng
                            landmarks, truth.poses[obs_step], rngs, config.particles, vehicle, sensor)
         frames.append(_pose_table(config, ref, data, truth, obs_step, obs_lap, est, detected, vehicle))
     return frames
+
+
+@lru_cache(maxsize=4)
+def _unchanged_table(static, vehicle, engine):
+    df = run_configuration(static, vehicle, engine=engine)
+    df["variant"] = "unchanged"
+    return df
+
+
+def _unchanged(static, vehicle, engine):
+    """The ``unchanged`` reference: ``original``/known in the static world ``static``, the same for
+    every scenario of a layout, so a worker that runs several of them computes it once (a copy)."""
+    return _unchanged_table(static, vehicle, engine).copy()
 
 
 def _pose_table(config, label, data, truth, obs_step, obs_lap, est, detected, vehicle):
@@ -299,9 +319,11 @@ def _tidy(config, rows, truth, obs_step, obs_lap, result, visible, detected, clu
     cols["missed"] = rec["missed"].ravel()
     cols["neff"] = rec["neff"].ravel()
     cols["resampled"] = rec["resampled"].ravel()
-    for name in ("associations", "associations_correct", "map_overflow", "spurious", "missing", "gospa_false",
-                 "gospa_missed"):
+    for name in ("associations", "associations_correct", "map_overflow"):
         cols[name] = rec[name].ravel().astype(np.int64)
+    for name in ("spurious", "missing", "gospa_false", "gospa_missed"):
+        # Counts, but NaN at the steps not evaluated (evaluate_every > 1).
+        cols[name] = rec[name].ravel().astype(np.int64) if config.evaluate_every == 1 else rec[name].ravel()
     for name in ("gospa", "gospa_localisation", "nees"):
         cols[name] = rec[name].ravel()
     cols["scenario"] = np.full(J * B, config.scenario, dtype=object)

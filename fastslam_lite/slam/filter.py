@@ -207,6 +207,15 @@ def policy_arrays(policies, n_steps, log_new):
     return state.Policies(kind, par, virtual, np.asarray(log_new, dtype=float))
 
 
+def evaluation_steps(obs_lap, every: int):
+    """The snapshot each step's evaluation goes to, -1 for a step not evaluated: every ``every``-th
+    step (the ``every``-th, the ``2 every``-th, ...) and the last step of every lap."""
+    J = len(obs_lap)
+    last_of_lap = np.r_[obs_lap[1:] != obs_lap[:-1], True] if J else np.zeros(0, dtype=bool)
+    evaluated = ((np.arange(J) + 1) % int(every) == 0) | last_of_lap
+    return np.where(evaluated, np.cumsum(evaluated) - 1, -1).astype(np.int64)
+
+
 def make_settings(vehicle: VehicleParams, sensor: SensorParams, params: FilterParams, n_true: int,
                   has_truth: bool) -> state.Settings:
     """The kernel's :class:`~fastslam_lite.slam.state.Settings` of a run."""
@@ -257,7 +266,7 @@ def _with_slots(rec: state.Records, M):
 
 def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParams = VehicleParams(),
               sensor: SensorParams = SensorParams(), params: FilterParams = FilterParams(),
-              truth_landmarks=None, truth_present=None, map_capacity=None) -> BatchResult:
+              truth_landmarks=None, truth_present=None, map_capacity=None, evaluate_every: int = 1) -> BatchResult:
     """Run FastSLAM 1.0 for every row of a batch.
 
     Parameters
@@ -278,6 +287,10 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     map_capacity : int, optional
         Unknown association: the map slots allocated at the start (default: the true landmarks
         plus the largest scan); the maps grow as they fill, and the results do not depend on it.
+    evaluate_every : int
+        The evaluation records (:data:`ASSOCIATION_FIELDS` but the association counts: GOSPA, its
+        parts, spurious and missing entries, NEES) at every this many steps and at the last step of
+        every lap, NaN at the others (1: every step).  The filter never reads them.
 
     Neither stream's use depends on the size or content of any map.  The estimate of a step is taken
     from the weighted particles just before the resampling test: after a resampling every weight is
@@ -304,8 +317,9 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         raise ValueError(f"truth_landmarks: expected shape ({n_true}, 2) or ({J}, {n_true}, 2), got "
                          f"{truth_steps.shape}")
     maps = TrueMaps.of(truth_steps, np.ones((J, n_true), dtype=bool) if truth_present is None else truth_present)
-    # Every step is evaluated; its best map goes to the snapshot of the same number.
-    snapshot_of = np.arange(J, dtype=np.int64)
+    snapshot_of = evaluation_steps(np.asarray(inp.obs_lap), evaluate_every)
+    evaluated = snapshot_of >= 0
+    n_snapshots = int(evaluated.sum())
     truth_poses = None if inp.truth_poses is None else np.asarray(inp.truth_poses, dtype=float)
     travelled = np.cumsum(np.abs(inp.odometry[:, :, 0]) * vehicle.dt, axis=1)[:, obs_step - 1] \
         if unknown.any() else np.zeros((G, J))
@@ -337,7 +351,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             truth_index=maps.state_of)
         group_policies = state.Policies(*(np.ascontiguousarray(a[rows]) for a in policies))
         scratch = make_scratch(N, M, I, int(intervals.max(initial=1)), int(scan_size.max(initial=0)))
-        rec = make_records(J, len(rows), M, J, I)
+        rec = make_records(J, len(rows), M, n_snapshots, I)
         rngs = typed.List([resample_rngs[b] for b in rows])
         j, done = 0, 0
         while True:
@@ -352,13 +366,16 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             rec = _with_slots(rec, M)
         for name in state.RECORD_FIELDS:
             records[name][:, rows] = getattr(rec, name)
-        evaluated = evaluate_maps(rec.snapshot_means, rec.snapshot_exists, rec.snapshot_origin,
-                                  maps.state_of[snapshot_of >= 0], maps, settings.has_truth)
-        for name, value in evaluated.items():
-            records[name][:, rows] = value
+        maps_of = evaluate_maps(rec.snapshot_means, rec.snapshot_exists, rec.snapshot_origin,
+                                maps.state_of[evaluated], maps, settings.has_truth)
+        for name, value in maps_of.items():
+            records[name][:, rows] = np.nan
+            records[name][np.ix_(evaluated, rows)] = value
         mean = np.stack([rec.x_mean, rec.y_mean, rec.heading_mean], axis=-1)
-        records["nees"][:, rows] = (np.full((J, len(rows)), np.nan) if truth_poses is None
-                                    else nees(rec.cloud, mean, truth_poses[:, None, :]))
+        records["nees"][:, rows] = np.nan
+        if truth_poses is not None:
+            records["nees"][np.ix_(evaluated, rows)] = nees(rec.cloud[evaluated], mean[evaluated],
+                                                            truth_poses[evaluated][:, None, :])
         pruned_ids[rows] = rec.pruned_ids
         finals.append(ps)
         rows_done.append(rows)

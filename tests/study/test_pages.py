@@ -18,7 +18,7 @@ from urllib.parse import unquote, urlparse
 import nbformat
 import pytest
 
-from fastslam_lite.study import pages, runsets, sweep
+from fastslam_lite.study import pages
 
 KERNELSPEC = {"name": "python3", "display_name": "Python 3", "language": "python"}
 # A 1x1 PNG.
@@ -140,17 +140,12 @@ def test_the_offline_check_catches_nbconverts_stock_page(tmp_path):
 # --------------------------------------------------------------------------- a sweep's pages
 
 
-NAME = "pages"
+from conftest import NAME  # noqa: E402  (the shared tiny run set, swept once)
 
 
 @pytest.fixture(scope="module")
-def swept(tmp_path_factory):
-    root = tmp_path_factory.mktemp("pages")
-    plan = runsets.make_plan(name=NAME, root=root, seeds=2, particles=6, overrides={"laps": 2},
-                             grid={"environments": ["1", "2"], "landmarks": [25], "miss_rates": [0.5]})
-    summary = sweep.run_sweep(plan, workers=2, progress=False, log=lambda *a: None)
-    assert summary.exit_code == 0, summary.failed
-    return root, plan, summary
+def swept(tiny_sweep):
+    return tiny_sweep
 
 
 def test_every_page_of_a_sweep_is_offline_with_its_images_inline(swept):

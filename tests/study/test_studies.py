@@ -146,7 +146,7 @@ def test_the_dynamic_study_runs_end_to_end_on_a_small_grid(tmp_path, capsys):
     for every (scenario, association, method, metric), and status and resume know the set."""
     root = tmp_path / "root"
     args = ["sweep", "--study", "dynamic", "--root", str(root), "--environments", "1,2", "--landmarks", "25",
-            "--scenarios", "static,vanish", "--seeds", "2", "--particles", "8", "--workers", "1"]
+            "--scenarios", "static,vanish", "--seeds", "2", "--particles", "8", "--workers", "2"]
     assert cli.main(args) == 0
     out = capsys.readouterr().out
     assert "4 configurations: 4 done, 0 skipped, 0 failed" in out

@@ -28,9 +28,7 @@ from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
 from fastslam_lite.study import executors, notebooks, runsets, spec, sweep, thesis
 
-NAME = "tiny"
-GRID = {"environments": ["1", "2"], "landmarks": [25], "miss_rates": [0.5]}
-SETTINGS = {"seeds": 2, "particles": 6, "overrides": {"laps": 2}}
+from conftest import GRID, NAME, SETTINGS  # noqa: E402  (the shared tiny run set's)
 CLI_ARGS = ["--seeds", "2", "--particles", "6", "--set", "laps=2", "--environments", "1,2", "--landmarks", "25",
             "--miss-rates", "0.5"]
 IDS = ["e1-l25-p0.5", "e2-l25-p0.5"]
@@ -56,11 +54,8 @@ def _files(root):
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    root = tmp_path_factory.mktemp("sweep")
-    plan = _plan(root)
-    summary = sweep.run_sweep(plan, workers=2, progress=False, log=lambda *a: None)
-    return root, plan, summary
+def tiny(tiny_sweep):
+    return tiny_sweep
 
 
 def test_layout_and_summary(tiny):
