@@ -650,10 +650,11 @@ def update_known(ps, policies, v, inputs, j, settings, scratch, rec):
 # --------------------------------------------------------------------------- unknown association
 #
 # The steps of one particle's scan (place_detections .. apply_associations) are inlined into
-# associate_scan, their only caller, so that the per-particle calls pass no arrays.
+# associate_scan, their only caller, which takes every array out of the named tuples once: the
+# steps name the arrays they read and write, and a particle's step costs no reference counting.
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sighting_distance(poses, sighting, v, n, m, zr, zb, R, pose_cov, q_xy, q_h, gate):
     """Squared Mahalanobis distance of observation ``(zr, zb)`` from slot m's last sighting, or
     ``inf`` beyond ``gate``.
@@ -717,10 +718,9 @@ def place_sighting(poses, sighting, v, n, m, zr, zb, travelled):
 
 
 @njit(cache=True, inline="always")
-def place_detections(poses, v, n, zj, scratch, n_obs):
-    """Where particle (v, n) places each detection, ``(at_x, at_y)``, from its heading's and the
-    detection bearing's cosines and sines (no atan2)."""
-    obs, cos_zb, sin_zb, at_x, at_y = scratch.obs, scratch.cos_zb, scratch.sin_zb, scratch.at_x, scratch.at_y
+def place_detections(poses, v, n, zj, obs, n_obs, cos_zb, sin_zb, at_x, at_y):
+    """Where particle (v, n) places each detection ``zj[obs[o]]``, ``(at_x[o], at_y[o])``, from its
+    heading's and the detection bearing's cosines and sines (no atan2)."""
     cos_h, sin_h = math.cos(poses[v, n, 2]), math.sin(poses[v, n, 2])
     for o in range(n_obs):
         zr = zj[obs[o], 0]
@@ -729,15 +729,13 @@ def place_detections(poses, v, n, zj, scratch, n_obs):
 
 
 @njit(cache=True, inline="always")
-def near_entries(ps, v, n, zj, n_obs, n_cand, settings, travelled, scratch):
+def near_entries(poses, means, covs, exists, last_seen, v, n, zj, obs, n_obs, slots, n_cand, at_x, at_y, geo, near,
+                 opened, pose_cov, settings, travelled):
     """The candidate entries of particle (v, n) that some detection can reach: the range and the
     distance to where the particle places the detection against upper bounds of the gate
     covariance (:func:`gate_bounds`, :func:`near_detection`), tests that every pair in the gate
     passes.  Their geometry goes into ``scratch.geo`` (columns ``GEO_R`` .. ``GEO_X11``), their
     candidate index into ``scratch.near``; returns how many."""
-    poses, means, covs, exists, last_seen = ps.poses, ps.means, ps.covs, ps.exists, ps.last_seen
-    obs, slots, geo, pose_cov = scratch.obs, scratch.slots, scratch.geo, scratch.pose_cov
-    at_x, at_y, opened, near = scratch.at_x, scratch.at_y, scratch.opened, scratch.near
     R, drift = settings.R, settings.drift
     loose = 2.0 * settings.gate
     pose_skew = math.sqrt(pose_cov[0, 2] * pose_cov[0, 2] + pose_cov[1, 2] * pose_cov[1, 2])
@@ -770,7 +768,8 @@ def near_entries(ps, v, n, zj, n_obs, n_cand, settings, travelled, scratch):
 
 
 @njit(cache=True, inline="always")
-def gate_pairs(ps, v, n, zj, n_obs, n_near, settings, travelled, scratch):
+def gate_pairs(poses, means, sighting, v, n, zj, obs, n_obs, slots, near, n_near, at_x, at_y, geo, opened, pose_cov,
+               pair_ok, pair_d2, pair_ll, taken_obs, settings, travelled):
     """Which (detection, near entry) pairs of particle (v, n) are in the gate, and their likelihood.
 
     A pair is in the gate when its innovation passes ``v^T (S + H_x Sigma H_x^T)^-1 v <= gate``
@@ -781,10 +780,6 @@ def gate_pairs(ps, v, n, zj, n_obs, n_near, settings, travelled, scratch):
     ``pair_ok``, ``pair_d2`` (``v^T S^-1 v``) and ``pair_ll`` (the particle's own likelihood,
     ``S`` alone) and sets every ``taken_obs`` to -1.
     """
-    poses, means, sighting = ps.poses, ps.means, ps.sighting
-    obs, slots, geo, near, pose_cov = scratch.obs, scratch.slots, scratch.geo, scratch.near, scratch.pose_cov
-    at_x, at_y, opened, taken_obs = scratch.at_x, scratch.at_y, scratch.opened, scratch.taken_obs
-    pair_ok, pair_d2, pair_ll = scratch.pair_ok, scratch.pair_d2, scratch.pair_ll
     R, gate, drift = settings.R, settings.gate, settings.drift
     loose = 2.0 * gate
     for o in range(n_obs):
@@ -821,12 +816,10 @@ def gate_pairs(ps, v, n, zj, n_obs, n_near, settings, travelled, scratch):
 
 
 @njit(cache=True, inline="always")
-def assign_greedy(n_obs, n_near, n_cand, scratch):
+def assign_greedy(n_obs, n_near, n_cand, slots, near, slot_used, taken_obs, taken_k, pair_ok, pair_ll):
     """Pairs taken greedily by likelihood over the gated ones, each entry and each detection at most
     once: ``taken_obs[o]`` the slot given to detection o (-1 none), ``taken_k[o]`` its near entry,
     ``slot_used[m]`` the slots taken."""
-    slots, near, slot_used = scratch.slots, scratch.near, scratch.slot_used
-    taken_obs, taken_k, pair_ok, pair_ll = scratch.taken_obs, scratch.taken_k, scratch.pair_ok, scratch.pair_ll
     for c in range(n_cand):
         slot_used[slots[c]] = False
     while True:
@@ -845,7 +838,9 @@ def assign_greedy(n_obs, n_near, n_cand, scratch):
 
 
 @njit(cache=True, inline="always")
-def apply_associations(ps, policies, v, n, zj, n_obs, n_cand, settings, travelled, scratch):
+def apply_associations(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting,
+                       anchor, spread, kind, par, log_new, v, n, zj, obs, n_obs, slots, n_cand, geo, taken_obs, taken_k,
+                       pair_d2, settings, travelled):
     """Particle (v, n) takes its scan: an associated entry is weighted by its likelihood and
     EKF-updated (its last consistent sighting renewed when ``v^T S^-1 v <= gate``); a detection left
     over starts a landmark in the first free slot, with the weight factor ``log p0``.  For evaluation
@@ -853,12 +848,6 @@ def apply_associations(ps, policies, v, n, zj, n_obs, n_cand, settings, travelle
     detection), and a true landmark's detection is *correct* when it goes to the entry its landmark
     created, or starts one when no candidate entry of that landmark existed.  A full map drops the
     new landmark (an overflow).  Returns ``(updates, correct, overflow)``."""
-    poses, logw, means, covs, exists = ps.poses, ps.logw, ps.means, ps.covs, ps.exists
-    seen, missed, streak, logodds, origin = ps.seen, ps.missed, ps.streak, ps.logodds, ps.origin
-    last_seen, sighting, anchor, spread = ps.last_seen, ps.sighting, ps.anchor, ps.spread
-    kind, par = policies.kind[v], policies.par[v]
-    obs, slots, geo, taken_obs, taken_k, pair_d2 = (scratch.obs, scratch.slots, scratch.geo, scratch.taken_obs,
-                                                    scratch.taken_k, scratch.pair_d2)
     M = exists.shape[2]
     R, n_true = settings.R, settings.n_true
     updates, correct, overflow = 0, 0, 0
@@ -898,7 +887,7 @@ def apply_associations(ps, policies, v, n, zj, n_obs, n_cand, settings, travelle
             overflow += 1
             continue
         initialise_landmark(poses, means, covs, v, n, free, zr, zb, R)
-        logw[v, n] += policies.log_new[v]
+        logw[v, n] += log_new
         seen[v, n, free] = 1
         missed[v, n, free] = 0
         streak[v, n, free] = 0
@@ -939,11 +928,15 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
     within two sensor noises; the looser test on the mean keeps a sighting from following a landmark
     onto a neighbour's entry.
     """
-    poses, covs, exists, seen, missed, streak = ps.poses, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak
-    logodds, origin = ps.logodds, ps.origin
-    kind, par, virtual = policies.kind[v], policies.par[v], policies.virtual[v]
+    # Every array taken out of the named tuples once: the per-particle steps below are inlined.
+    poses, logw, means, covs, exists = ps.poses, ps.logw, ps.means, ps.covs, ps.exists
+    seen, missed, streak, logodds, origin = ps.seen, ps.missed, ps.streak, ps.logodds, ps.origin
+    last_seen, sighting, anchor, spread = ps.last_seen, ps.sighting, ps.anchor, ps.spread
+    kind, par, virtual, log_new = policies.kind[v], policies.par[v], policies.virtual[v], policies.log_new[v]
     obs, slots, cand, expect, slot_used = scratch.obs, scratch.slots, scratch.cand, scratch.expect, scratch.slot_used
-    cos_zb, sin_zb, pruned_ids = scratch.cos_zb, scratch.sin_zb, rec.pruned_ids
+    cos_zb, sin_zb, at_x, at_y, pose_cov = scratch.cos_zb, scratch.sin_zb, scratch.at_x, scratch.at_y, scratch.pose_cov
+    geo, near, opened, taken_obs, taken_k = scratch.geo, scratch.near, scratch.opened, scratch.taken_obs, scratch.taken_k
+    pair_ok, pair_d2, pair_ll, pruned_ids = scratch.pair_ok, scratch.pair_d2, scratch.pair_ll, rec.pruned_ids
     N, M = exists.shape[1], exists.shape[2]
     zj = inputs.z[j]
     travelled = inputs.travelled[j]
@@ -965,11 +958,15 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
     updates, correct, overflow = 0, 0, 0
     n_missed, n_pruned, pruned_streak = 0, 0, 0
     for n in range(N):
-        place_detections(poses, v, n, zj, scratch, n_obs)
-        n_near = near_entries(ps, v, n, zj, n_obs, n_cand, settings, travelled, scratch)
-        gate_pairs(ps, v, n, zj, n_obs, n_near, settings, travelled, scratch)
-        assign_greedy(n_obs, n_near, n_cand, scratch)
-        u, right, f = apply_associations(ps, policies, v, n, zj, n_obs, n_cand, settings, travelled, scratch)
+        place_detections(poses, v, n, zj, obs, n_obs, cos_zb, sin_zb, at_x, at_y)
+        n_near = near_entries(poses, means, covs, exists, last_seen, v, n, zj, obs, n_obs, slots, n_cand, at_x, at_y,
+                              geo, near, opened, pose_cov, settings, travelled)
+        gate_pairs(poses, means, sighting, v, n, zj, obs, n_obs, slots, near, n_near, at_x, at_y, geo, opened, pose_cov,
+                   pair_ok, pair_d2, pair_ll, taken_obs, settings, travelled)
+        assign_greedy(n_obs, n_near, n_cand, slots, near, slot_used, taken_obs, taken_k, pair_ok, pair_ll)
+        u, right, f = apply_associations(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin,
+                                         last_seen, sighting, anchor, spread, kind, par, log_new, v, n, zj, obs, n_obs,
+                                         slots, n_cand, geo, taken_obs, taken_k, pair_d2, settings, travelled)
         updates += u
         correct += right
         overflow += f
@@ -1121,10 +1118,14 @@ def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, ori
         means[dst, k] = means[src, k]
     for k in range(4 * used):
         covs[dst, k] = covs[src, k]
+    # One loop per array: each is then a block move.
     for m in range(used):
         exists[b, dst, m] = exists[b, src, m]
+    for m in range(used):
         seen[b, dst, m] = seen[b, src, m]
+    for m in range(used):
         missed[b, dst, m] = missed[b, src, m]
+    for m in range(used):
         streak[b, dst, m] = streak[b, src, m]
     if logodds.shape == exists.shape:  # a (1, 1, 1) placeholder when no row tracks existence
         for m in range(used):
@@ -1132,6 +1133,7 @@ def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, ori
     if origin.shape == exists.shape:  # likewise when no row has unknown association
         for m in range(used):
             origin[b, dst, m] = origin[b, src, m]
+        for m in range(used):
             last_seen[b, dst, m] = last_seen[b, src, m]
         for k in range(3 * used):
             sighting[dst, k] = sighting[src, k]
