@@ -16,7 +16,7 @@ $(STAMP): environment.lock pyproject.toml
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --require-hashes -r environment.lock
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	$(BIN)/python -m ipykernel install --prefix $(VENV) --name python3 > /dev/null
-	@# Compile the numba filter kernels into their on-disk cache once (about 15 s).
+	@# Compile the numba filter kernels into their on-disk cache once (about 90 s).
 	$(BIN)/python -c "from fastslam_lite.slam.filter import warm_up; warm_up()"
 	touch $(STAMP)
 

@@ -23,7 +23,7 @@ Bit for bit: every expression is evaluated in the order of the vectorised-numpy 
 (:mod:`fastslam_lite.slam.oracle`) - no ``fastmath``, sums of K control steps and of the weights in
 numpy's pairwise order (:func:`pairwise_sum`), the weighted means in ``einsum``'s order - and the
 transcendental functions (``exp``, ``log``, ``atan2``, ``sin``, ``cos``) are the C library's, as the
-oracle's (:mod:`fastslam_lite.slam.libm`).  The Generators' streams are numpy's own.
+oracle's numpy calls on a machine without AVX-512 (``docs/architecture.md``).  The Generators' streams are numpy's own.
 
 All compiled code of the filter lives in this one module on purpose: numba's on-disk cache
 (``cache=True``) is invalidated by changes to the file of the function compiled, not to the files of

@@ -6,11 +6,10 @@ from __future__ import annotations
 
 from types import MappingProxyType
 
-from fastslam_lite.experiment.config import REFERENCES, ExperimentConfig
-from fastslam_lite.experiment.draws import check_configurations
-from fastslam_lite.experiment.parameters import neutral_values
+from fastslam_lite.experiment.config import REFERENCES
 from fastslam_lite.model.environments import ENVIRONMENTS
 from fastslam_lite.model.scenarios import SCENARIOS
+from fastslam_lite.study.simulated import SIMULATED_CONFIGURATION
 from fastslam_lite.study.spec import CANONICAL_SEEDS, NOTEBOOKS, Axis, ReportContext, ReportStep, Study
 
 DYNAMIC_DENSITIES = (25, 75)
@@ -36,10 +35,8 @@ def _dynamic_parameters(ctx: ReportContext) -> dict:
 #: so that the scenario is the only cause of negative information.
 DYNAMIC = Study(
     name="dynamic",
-    notebook=NOTEBOOKS / "10_configuration.ipynb",
+    **SIMULATED_CONFIGURATION,
     axes=DYNAMIC_AXES,
-    configure=ExperimentConfig.from_parameters,
-    neutral=MappingProxyType(neutral_values(ExperimentConfig)),
     defaults=MappingProxyType({"seeds": CANONICAL_SEEDS, "miss_rate": 0.0, "association": "both",
                                "variants": list(DYNAMIC_METHODS),
                                "references": list(REFERENCES)}),
@@ -48,6 +45,5 @@ DYNAMIC = Study(
                    needs_every_configuration=True),
     ),
     front_page="dynamic",
-    check=check_configurations,
 )
 

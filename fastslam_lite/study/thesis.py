@@ -8,10 +8,8 @@ from pathlib import Path
 from types import MappingProxyType
 
 from fastslam_lite.errors import ConfigError
-from fastslam_lite.experiment.config import ExperimentConfig
-from fastslam_lite.experiment.draws import check_configurations
-from fastslam_lite.experiment.parameters import neutral_values
 from fastslam_lite.model.environments import DENSITIES, ENVIRONMENTS
+from fastslam_lite.study.simulated import SIMULATED_CONFIGURATION
 from fastslam_lite.study.spec import CANONICAL_SEEDS, NOTEBOOKS, Axis, ReportContext, ReportStep, Study, value_text
 
 THESIS_MISS_RATES = (0.10, 0.25, 0.50)
@@ -61,10 +59,8 @@ def _sensitivity_parameters(ctx: ReportContext) -> dict:
 
 THESIS = Study(
     name="thesis",
-    notebook=NOTEBOOKS / "10_configuration.ipynb",
+    **SIMULATED_CONFIGURATION,
     axes=THESIS_AXES,
-    configure=ExperimentConfig.from_parameters,
-    neutral=MappingProxyType(neutral_values(ExperimentConfig)),
     defaults=MappingProxyType({"seeds": CANONICAL_SEEDS}),
     reports=(
         ReportStep("environments", NOTEBOOKS / "00_environments.ipynb", "environments", _environments_parameters),
@@ -76,7 +72,6 @@ THESIS = Study(
     ),
     front_page="aggregate",
     prepare=_thesis_prepare,
-    check=check_configurations,
     stem=_thesis_stem,
 )
 

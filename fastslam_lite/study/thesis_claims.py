@@ -37,16 +37,8 @@ def one_seed_protocol(
 
     Parameters
     ----------
-    df : pandas.DataFrame
-        Tidy headline metrics (see the module docstring).
-    methods : sequence of str
-        Variants to compare with ``reference``.
-    reference : str
-        Reference variant.
-    value : str
-        Column holding the metric (> 0).
-    alpha : float
-        Significance level.
+    df, methods, reference, value, alpha
+        As in :func:`fastslam_lite.analysis.inference.paired_table`.
 
     Returns
     -------
