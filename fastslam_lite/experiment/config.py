@@ -19,6 +19,7 @@ from pathlib import Path
 from fastslam_lite.errors import ConfigError
 from fastslam_lite.experiment import parameters
 from fastslam_lite.experiment.parameters import parameter
+from fastslam_lite.model.detection import DETECTION_MODELS, DetectionModel
 from fastslam_lite.model.environments import DENSITIES, ENVIRONMENTS, make_world
 from fastslam_lite.model.scenarios import DEFAULT_SEVERITY, SCENARIOS, WORLD_CHANGES
 from fastslam_lite.model.sensor import SensorParams
@@ -29,8 +30,11 @@ from fastslam_lite.slam.state import RESAMPLERS
 VARIANTS = ("original-nomiss", "original", "counter", "ellipse")
 #: Ablations of method 2: its two effects separately.
 ABLATIONS = ("ellipse-inflate-only", "ellipse-prune-only")
-#: Methods beyond the thesis: method 3, the log-odds existence filter.
-EXTRA_METHODS = ("existence",)
+#: Methods beyond the thesis: method 3, the log-odds existence filter; the likelihood of what was not
+#: seen in the particle weight, on its own (``weigh``: original + the term) and with method 3.
+EXTRA_METHODS = ("existence", "weigh", "existence+weigh")
+#: The variants that weigh their particles by what they did not see whatever ``miss_likelihood`` is.
+WEIGHED_VARIANTS = ("weigh", "existence+weigh")
 ALL_VARIANTS = VARIANTS + ABLATIONS + EXTRA_METHODS
 ASSOCIATIONS = ("known", "unknown")
 #: ``association="both"`` runs every variant with each mode on the same data (the run tables' column
@@ -108,6 +112,27 @@ class ExperimentConfig:
     evaluate_every: int = parameter(1, "the costly evaluation records (GOSPA and its parts, spurious and missing "
                                     "entries, NEES) at every this many observation steps and at every lap's end, NaN "
                                     "between; 1: every step", "filter", low=1)
+    # ----------------------------------------------------------------------- the miss likelihood
+    miss_likelihood: bool = parameter(False, "weigh every variant's particles by what they did and did not "
+                                      "detect: r Pd per detected entry, 1 - r Pd per expected entry not detected "
+                                      "(the variants weigh and existence+weigh always do)", "miss likelihood")
+    detection_model: str = parameter("constant", "Pd(x, m) the weight assumes: constant (detection_pd), range "
+                                     "(detection_pd (1 - r / r_max)) or table (detection_table)", "miss likelihood",
+                                     choices=DETECTION_MODELS)
+    detection_pd: float | None = parameter(None, "Pd of the constant model, at range 0 of the range model; None: "
+                                           "the detection probability in effect times 1 - miss_rate",
+                                           "miss likelihood", kind=float, optional=True, low=0.0, high=1.0)
+    detection_edge: float = parameter(0.5, "width of the edge buffer in which Pd falls smoothly to 0 at the "
+                                      "border of the field of view (0: a hard border)", "miss likelihood",
+                                      low=0.0, unit="m")
+    detection_table: str | None = parameter(None, "the table model's CSV range_lo,range_hi,bearing_lo,bearing_hi,pd "
+                                            "(metres, radians), or None", "miss likelihood", kind=str, optional=True)
+    existence_probability: float = parameter(1.0, "r, the probability that a map entry exists, for the variants "
+                                             "without an existence filter (method 3 takes its own)",
+                                             "miss likelihood", low=0.0, high=1.0)
+    miss_floor: float = parameter(1e-3, "epsilon: r Pd and 1 - r Pd are clamped below by it, so that one miss "
+                                  "costs at most log(epsilon) (-6.9 for 1e-3)", "miss likelihood", low=0.0,
+                                  low_open=True, high=1.0, high_open=True)
     # ----------------------------------------------------------------------- method 1
     counter_threshold: float = parameter(1.0, "method 1 (counter): prune when seen / missed < this",
                                          "counter (method 1)", low=0.0, low_open=True)
@@ -136,13 +161,17 @@ class ExperimentConfig:
     def __post_init__(self):
         parameters.validate(self)
         self._check_scenario()
-        if "existence" in self.variants:
+        if "existence" in self.variants or "existence+weigh" in self.variants:
             try:
                 self.existence_policy()
             except ValueError as e:
                 raise ConfigError(f"{e} (derived from detection_probability and clutter_rate unless set)") from None
         if self.map_path is not None and not Path(self.map_path).is_file():
             raise ConfigError(f"map_path: no such file {self.map_path!r}")
+        if (self.detection_model == "table") != (self.detection_table is not None):
+            raise ConfigError("detection_table: give a table file exactly when detection_model is 'table' "
+                              f"(detection_model {self.detection_model!r}, detection_table {self.detection_table!r})")
+        self.detection()
 
     @classmethod
     def from_parameters(cls, values: dict) -> "ExperimentConfig":
@@ -221,6 +250,18 @@ class ExperimentConfig:
         # Replaced together, so that a clamp is checked against the initial log odds in effect.
         return dataclasses.replace(derived, **{k: v for k, v in given.items() if v is not None})
 
+    def detection(self) -> DetectionModel:
+        """The detection model of the weight's miss term (checked against the sensor's field of view)."""
+        if self.detection_model == "table":
+            return DetectionModel.from_csv(self.detection_table, edge=self.detection_edge).check(SensorParams())
+        pd = (self.sensor_detection_probability * (1.0 - self.miss_rate) if self.detection_pd is None
+              else self.detection_pd)
+        return DetectionModel(self.detection_model, float(pd), float(self.detection_edge)).check(SensorParams())
+
+    def weighs(self, variant: str) -> bool:
+        """Whether a variant's particles are weighed by what they did not see."""
+        return self.miss_likelihood or variant in WEIGHED_VARIANTS
+
     def p0_for(self, association: str) -> float:
         """The new-landmark weight factor of one association mode."""
         if self.new_landmark_likelihood is not None:
@@ -257,8 +298,10 @@ def policy_for(variant: str, config: ExperimentConfig):
         return Ellipse(config.ellipse_factor, math.inf), True
     if variant == "ellipse-prune-only":
         return Ellipse(config.ellipse_factor, config.ellipse_threshold, inflate=False), True
-    if variant == "existence":
+    if variant in ("existence", "existence+weigh"):
         return config.existence_policy(), True
+    if variant == "weigh":
+        return Original(), True
     raise ConfigError(f"variants: unknown {variant!r}; allowed: {', '.join(ALL_VARIANTS)}")
 
 

@@ -78,7 +78,8 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     world = load_world(config)
     sensor = SensorParams(every=config.sensor_every)
     fparams = FilterParams(n_particles=config.particles, resampler=config.resampler,
-                           gate_probability=config.gate_probability, gate_drift=float(config.gate_drift))
+                           gate_probability=config.gate_probability, gate_drift=float(config.gate_drift),
+                           detection=config.detection(), miss_floor=float(config.miss_floor))
     truth, obs_step, visible, z_true = _visibility(world, config.laps, vehicle, sensor)
     obs_lap = truth.lap[obs_step]
     M, S, V = world.n_landmarks, config.seeds, len(rows)
@@ -257,6 +258,8 @@ def _batch_input(chunk, rows, detected, truth, obs_step, obs_lap, M, C, config):
         new_landmark_likelihood=np.array([config.p0_for(mode) for _ in chunk for _, _, _, mode in rows]),
         unknown_association=np.array([mode == "unknown" for _ in chunk for _, _, _, mode in rows]),
         truth_poses=truth.poses[obs_step],
+        miss_likelihood=np.array([config.weighs(label) for _ in chunk for label, _, _, _ in rows]),
+        presence=float(config.existence_probability),
     )
     motion = [np.random.default_rng(st["motion"]) for st in streams]
     resample = [np.random.default_rng(st["resample"]) for st in streams for _ in rows]

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import typed
 
+from fastslam_lite.model.detection import DetectionModel
 from fastslam_lite.model.sensor import SensorParams, chi2_gate
 from fastslam_lite.model.vehicle import VehicleParams
 from fastslam_lite.slam import kernel, state
@@ -58,6 +59,12 @@ class FilterParams:
         Unknown association: the gate of a landmark also allows for the dead-reckoning drift since
         the particle last saw it where its own S expected it, and the sighting test for the drift
         since its last sighting (:func:`drift_rates` times this factor; 0 leaves both out).
+    detection : DetectionModel
+        ``Pd(x, m)`` of the weight's miss term (:mod:`fastslam_lite.model.detection`), for the rows
+        that weigh what they did not see (``BatchInput.miss_likelihood``).
+    miss_floor : float
+        epsilon in (0, 1): ``r Pd`` and ``1 - r Pd`` are clamped below by it, so that a miss at
+        ``Pd = r = 1`` (or a detection at ``Pd = 0``) costs ``log epsilon`` instead of ``-inf``.
     """
 
     n_particles: int = 100
@@ -66,6 +73,8 @@ class FilterParams:
     resample_from_lap: int = 2
     gate_probability: float = 0.99
     gate_drift: float = 1.0
+    detection: DetectionModel = DetectionModel()
+    miss_floor: float = 1e-3
 
     def __post_init__(self):
         if isinstance(self.n_particles, bool) or not isinstance(self.n_particles, (int, np.integer)) or self.n_particles < 1:
@@ -82,6 +91,11 @@ class FilterParams:
         d = self.gate_drift
         if isinstance(d, bool) or not isinstance(d, (int, float)) or not (math.isfinite(d) and d >= 0):
             raise ValueError(f"gate_drift: must be a finite number >= 0, got {d!r}")
+        e = self.miss_floor
+        if isinstance(e, bool) or not isinstance(e, (int, float)) or not 0.0 < e < 1.0:
+            raise ValueError(f"miss_floor: must be in (0, 1), got {e!r}")
+        if not isinstance(self.detection, DetectionModel):
+            raise ValueError(f"detection: must be a DetectionModel, got {self.detection!r}")
 
     @property
     def gate(self) -> float:
@@ -142,6 +156,12 @@ class BatchInput:
         it per particle (:func:`fastslam_lite.slam.kernel.associate_row`); default none.
     truth_poses : (J, 3) ndarray, optional
         True pose at each observation step, only to score the particle cloud's consistency (NEES).
+    miss_likelihood : (B,) bool array, optional
+        Rows whose weights take the likelihood of what was and was not detected (``r Pd`` per
+        detected entry, ``1 - r Pd`` per expected one not detected; ``FilterParams.detection``);
+        default none.
+    presence : float or (B,) array
+        ``r``, the probability that an entry exists, for those rows without an existence filter.
     """
 
     start_pose: np.ndarray
@@ -156,6 +176,8 @@ class BatchInput:
     new_landmark_likelihood: float | np.ndarray = 1.0
     unknown_association: np.ndarray | None = None
     truth_poses: np.ndarray | None = None
+    miss_likelihood: np.ndarray | None = None
+    presence: float | np.ndarray = 1.0
 
 
 #: The records of every run (the filter's and the evaluation's), each (J, B).
@@ -185,9 +207,10 @@ class BatchResult:
 
 
 
-def policy_arrays(policies, n_steps, log_new):
+def policy_arrays(policies, n_steps, log_new, weigh=None, presence=1.0):
     """The kernel's encoding of B policies (:class:`~fastslam_lite.slam.state.Policies`): codes,
-    parameters, the ``factor^(2k)`` tables and ``log p0`` of a new landmark.
+    parameters, the ``factor^(2k)`` tables, ``log p0`` of a new landmark, which rows weigh their
+    misses (default none) and their ``r``.
 
     The table (B, n_steps + 2) serves the prune-only ellipse ablation, whose bound is
     ``P00 P11 factor^(2 streak)``; it is computed with numpy's ``power`` and is all ones for every
@@ -204,7 +227,13 @@ def policy_arrays(policies, n_steps, log_new):
         for b, p in enumerate(policies):
             if p.code == state.ELLIPSE and par[b, state.ELLIPSE_INFLATES] == 0.0:
                 virtual[b] = par[b, state.ELLIPSE_FACTOR] ** exponents
-    return state.Policies(kind, par, virtual, np.asarray(log_new, dtype=float))
+    weigh = np.zeros(B, dtype=bool) if weigh is None else np.asarray(weigh, dtype=bool)
+    presence = np.asarray(presence, dtype=float) * np.ones(B)
+    if weigh.shape != (B,):
+        raise ValueError(f"miss_likelihood: one flag per row ({B}), got shape {weigh.shape}")
+    if not np.all((presence >= 0) & (presence <= 1)):
+        raise ValueError(f"presence: must be in [0, 1], got {presence}")
+    return state.Policies(kind, par, virtual, np.asarray(log_new, dtype=float), weigh, presence)
 
 
 def evaluation_steps(obs_lap, every: int):
@@ -226,7 +255,11 @@ def make_settings(vehicle: VehicleParams, sensor: SensorParams, params: FilterPa
         R=np.ascontiguousarray(sensor.R), gate=float(params.gate),
         drift=drift_rates(vehicle) * params.gate_drift, neff_fraction=float(params.neff_fraction),
         resample_from_lap=int(params.resample_from_lap), stratified=params.resampler == "stratified",
-        n_true=int(n_true), has_truth=bool(has_truth), log_n=math.log(params.n_particles))
+        n_true=int(n_true), has_truth=bool(has_truth), log_n=math.log(params.n_particles),
+        pd_kind=params.detection.code, pd0=float(params.detection.pd), pd_edge=float(params.detection.edge),
+        sin_fov=math.sin(sensor.fov_half_angle), miss_floor=float(params.miss_floor),
+        pd_range_edges=params.detection.arrays()[0], pd_bearing_edges=params.detection.arrays()[1],
+        pd_table=params.detection.arrays()[2])
 
 
 def make_scratch(N, M, n_ids, K, D):
@@ -302,7 +335,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     unknown = (np.zeros(B, dtype=bool) if inp.unknown_association is None
                else np.asarray(inp.unknown_association, dtype=bool))
     n_true = I if inp.n_true is None else int(inp.n_true)
-    policies = policy_arrays(inp.policies, J, np.log(np.asarray(inp.new_landmark_likelihood, dtype=float) * np.ones(B)))
+    policies = policy_arrays(inp.policies, J, np.log(np.asarray(inp.new_landmark_likelihood, dtype=float) * np.ones(B)),
+                             inp.miss_likelihood, inp.presence)
     existence = bool(np.any(policies.kind == state.EXISTENCE))
     group = np.asarray(inp.group, dtype=np.int64)
     detected = np.asarray(inp.detected, dtype=bool)

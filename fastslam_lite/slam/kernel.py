@@ -40,6 +40,8 @@ import math
 import numpy as np
 from numba import njit
 
+from fastslam_lite.model.detection import CONSTANT as PD_CONSTANT
+from fastslam_lite.model.detection import RANGE as PD_RANGE
 from fastslam_lite.slam.state import (
     COUNTER,
     COUNTER_THRESHOLD,
@@ -194,6 +196,73 @@ def in_view(dx, dy, cos_h, sin_h, max_range, cos_fov, half_disc):
     if half_disc:
         return along > 0.0
     return along > math.sqrt(q) * cos_fov
+
+
+@njit(cache=True, inline="always")
+def detection_probability(dx, dy, cos_h, sin_h, settings):
+    """``Pd`` of a landmark at world offset ``(dx, dy)`` from a particle with heading cosine and sine
+    ``(cos_h, sin_h)``: the detection model times the edge taper, 0 outside the field of view
+    (:meth:`fastslam_lite.model.detection.DetectionModel.probability`, whose arithmetic this is)."""
+    along = dx * cos_h + dy * sin_h
+    lateral = dy * cos_h - dx * sin_h
+    r = math.hypot(along, lateral)
+    d = settings.max_range - r
+    if settings.cos_fov != -1.0:  # a full circle has no bearing edge
+        side = settings.sin_fov * along - settings.cos_fov * abs(lateral)
+        if settings.cos_fov * along + settings.sin_fov * abs(lateral) < 0.0:
+            side = r
+        d = min(d, side)
+    if not d > 0.0:
+        return 0.0
+    if settings.pd_kind == PD_CONSTANT:
+        pd = settings.pd0
+    elif settings.pd_kind == PD_RANGE:
+        pd = settings.pd0 * (1.0 - r / settings.max_range)
+    else:
+        pd = 0.0
+        edges_r, edges_b = settings.pd_range_edges, settings.pd_bearing_edges
+        bearing = math.atan2(lateral, along)
+        if edges_r[0] <= r < edges_r[-1] and edges_b[0] <= bearing < edges_b[-1]:
+            i = 0
+            while edges_r[i + 1] <= r:
+                i += 1
+            k = 0
+            while edges_b[k + 1] <= bearing:
+                k += 1
+            pd = settings.pd_table[i, k]
+    pd = min(max(pd, 0.0), 1.0)
+    if settings.pd_edge > 0.0:
+        u = d / settings.pd_edge
+        if u < 1.0:
+            pd *= u * u * (3.0 - 2.0 * u)
+    return pd
+
+
+@njit(cache=True, inline="always")
+def presence_of(kind, presence, logodds, v, n, m):
+    """``r``, the probability that entry m of particle (v, n) exists: from the existence filter's log
+    odds where the row has one, else the row's constant."""
+    if kind == EXISTENCE:
+        return 1.0 / (1.0 + math.exp(-logodds[v, n, m]))
+    return presence
+
+
+@njit(cache=True, inline="always")
+def log_detection(detected, poses, means, logodds, trig, kind, presence, v, n, m, settings):
+    """The weight's detection factor of entry m for particle (v, n), before the entry is updated::
+
+        detected:      log max(r Pd, epsilon)
+        not detected:  log max(1 - r Pd, epsilon)
+
+    the Bernoulli likelihood of the detection given the particle's pose and map (``r`` from
+    :func:`presence_of`, ``Pd`` from :func:`detection_probability`, epsilon ``settings.miss_floor``).
+    """
+    pd = detection_probability(means[v, n, m, 0] - poses[v, n, 0], means[v, n, m, 1] - poses[v, n, 1],
+                               trig[n, 0], trig[n, 1], settings)
+    r_pd = presence_of(kind, presence, logodds, v, n, m) * pd
+    if detected:
+        return math.log(max(r_pd, settings.miss_floor))
+    return math.log(max(1.0 - r_pd, settings.miss_floor))
 
 
 @njit(cache=True)
@@ -575,14 +644,17 @@ def update_known(ps, policies, v, inputs, j, settings, scratch, rec):
     """Known association for row v at step j: each detected id is weighted by its innovation
     likelihood (``logw += log l``) and EKF-updated where a particle holds it, started there otherwise
     (``seen = 1``, ``missed = 0``, weight factor ``log p0``, none for the thesis's p0 = 1), and its
-    candidate bound widened; then every expected but undetected entry is missed.  Particle by
-    particle (each particle's ids in increasing order, as the weights' sums need), so that each map
-    is read in order."""
+    candidate bound widened; then every expected but undetected entry is missed.  A row that weighs
+    what it did not see also takes :func:`log_detection` of each updated and each missed entry.
+    Particle by particle (each particle's ids in increasing order, as the weights' sums need), so
+    that each map is read in order."""
     poses, logw, means, covs, exists = ps.poses, ps.logw, ps.means, ps.covs, ps.exists
     seen, missed, streak, logodds, anchor, spread = ps.seen, ps.missed, ps.streak, ps.logodds, ps.anchor, ps.spread
     kind, par, virtual, log_new = policies.kind[v], policies.par[v], policies.virtual[v], policies.log_new[v]
+    weigh, presence = policies.weigh[v], policies.presence[v]
     z, detected, R = inputs.z, inputs.detected, settings.R
     cand, expect, slots, ids, pruned_ids = scratch.cand, scratch.expect, scratch.slots, scratch.obs, rec.pruned_ids
+    trig = scratch.trig
     N, M = exists.shape[1], exists.shape[2]
     n_ids = detected.shape[2]
     n_det = 0
@@ -596,7 +668,11 @@ def update_known(ps, policies, v, inputs, j, settings, scratch, rec):
             m = ids[k]
             zr, zb = z[j, m, 0], z[j, m, 1]
             if exists[v, n, m]:
+                term = log_detection(True, poses, means, logodds, trig, kind, presence, v, n, m, settings) \
+                    if weigh else 0.0
                 logw[v, n] += ekf_update(poses, means, covs, v, n, m, zr, zb, R)
+                if weigh:
+                    logw[v, n] += term
                 seen[v, n, m] += 1
                 on_observe(kind, par, logodds, v, n, m)
                 updates += 1
@@ -634,6 +710,8 @@ def update_known(ps, policies, v, inputs, j, settings, scratch, rec):
             if m >= n_ids or detected[j, v, m] or not expect[n, m]:
                 continue
             n_missed += 1
+            if weigh:
+                logw[v, n] += log_detection(False, poses, means, logodds, trig, kind, presence, v, n, m, settings)
             k = miss(kind, par, virtual, covs, exists, seen, missed, streak, logodds, v, n, m)
             if k:
                 n_pruned += 1
@@ -839,17 +917,20 @@ def assign_greedy(n_obs, n_near, n_cand, slots, near, slot_used, taken_obs, take
 
 @njit(cache=True, inline="always")
 def apply_associations(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting,
-                       anchor, spread, kind, par, log_new, v, n, zj, obs, n_obs, slots, n_cand, geo, taken_obs, taken_k,
+                       anchor, spread, policies, trig, v, n, zj, obs, n_obs, slots, n_cand, geo, taken_obs, taken_k,
                        pair_d2, settings, travelled):
     """Particle (v, n) takes its scan: an associated entry is weighted by its likelihood and
     EKF-updated (its last consistent sighting renewed when ``v^T S^-1 v <= gate``); a detection left
-    over starts a landmark in the first free slot, with the weight factor ``log p0``.  For evaluation
+    over starts a landmark in the first free slot, with the weight factor ``log p0``; a row that
+    weighs what it did not see also takes :func:`log_detection` of each associated entry.  For evaluation
     only, an entry keeps the true id of the detection that created it (``origin``, -1 for a false
     detection), and a true landmark's detection is *correct* when it goes to the entry its landmark
     created, or starts one when no candidate entry of that landmark existed.  A full map drops the
     new landmark (an overflow).  Returns ``(updates, correct, overflow)``."""
     M = exists.shape[2]
     R, n_true = settings.R, settings.n_true
+    kind, par, log_new = policies.kind[v], policies.par[v], policies.log_new[v]
+    weigh, presence = policies.weigh[v], policies.presence[v]
     updates, correct, overflow = 0, 0, 0
     for o in range(n_obs):
         s = obs[o]
@@ -858,9 +939,12 @@ def apply_associations(poses, logw, means, covs, exists, seen, missed, streak, l
         if m >= 0:
             k = taken_k[o]
             g = geo[k]
+            term = log_detection(True, poses, means, logodds, trig, kind, presence, v, n, m, settings) if weigh else 0.0
             logw[v, n] += ekf_apply(poses, means, covs, v, n, m, zr, zb, g[GEO_BEARING], g[GEO_LOGDET], R, g[GEO_R],
                                     g[GEO_A], g[GEO_B], g[GEO_C], g[GEO_D], g[GEO_HP00], g[GEO_HP01], g[GEO_HP10],
                                     g[GEO_HP11], g[GEO_I00], g[GEO_I01], g[GEO_I11])
+            if weigh:
+                logw[v, n] += term
             seen[v, n, m] += 1
             streak[v, n, m] = 0
             if pair_d2[o, k] <= settings.gate:
@@ -932,7 +1016,8 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
     poses, logw, means, covs, exists = ps.poses, ps.logw, ps.means, ps.covs, ps.exists
     seen, missed, streak, logodds, origin = ps.seen, ps.missed, ps.streak, ps.logodds, ps.origin
     last_seen, sighting, anchor, spread = ps.last_seen, ps.sighting, ps.anchor, ps.spread
-    kind, par, virtual, log_new = policies.kind[v], policies.par[v], policies.virtual[v], policies.log_new[v]
+    kind, par, virtual = policies.kind[v], policies.par[v], policies.virtual[v]
+    weigh, presence, trig = policies.weigh[v], policies.presence[v], scratch.trig
     obs, slots, cand, expect, slot_used = scratch.obs, scratch.slots, scratch.cand, scratch.expect, scratch.slot_used
     cos_zb, sin_zb, at_x, at_y, pose_cov = scratch.cos_zb, scratch.sin_zb, scratch.at_x, scratch.at_y, scratch.pose_cov
     geo, near, opened, taken_obs, taken_k = scratch.geo, scratch.near, scratch.opened, scratch.taken_obs, scratch.taken_k
@@ -965,7 +1050,7 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
                    pair_ok, pair_d2, pair_ll, taken_obs, settings, travelled)
         assign_greedy(n_obs, n_near, n_cand, slots, near, slot_used, taken_obs, taken_k, pair_ok, pair_ll)
         u, right, f = apply_associations(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin,
-                                         last_seen, sighting, anchor, spread, kind, par, log_new, v, n, zj, obs, n_obs,
+                                         last_seen, sighting, anchor, spread, policies, trig, v, n, zj, obs, n_obs,
                                          slots, n_cand, geo, taken_obs, taken_k, pair_d2, settings, travelled)
         updates += u
         correct += right
@@ -976,6 +1061,8 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
             if slot_used[m] or not expect[n, m] or not exists[v, n, m]:
                 continue
             n_missed += 1
+            if weigh:
+                logw[v, n] += log_detection(False, poses, means, logodds, trig, kind, presence, v, n, m, settings)
             o = origin[v, n, m]
             k = miss(kind, par, virtual, covs, exists, seen, missed, streak, logodds, v, n, m)
             if k:

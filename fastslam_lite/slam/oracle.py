@@ -450,6 +450,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
               truth_landmarks=None) -> BatchResult:
     """:func:`fastslam_lite.slam.filter.run_batch` (same arguments, the same records bit for bit) in
     whole-array numpy, for the thesis's policies and known association only."""
+    if inp.miss_likelihood is not None and np.any(inp.miss_likelihood):
+        raise ValueError("miss_likelihood: the numpy oracle has no miss term; use the compiled filter")
     G, T, _ = inp.odometry.shape
     J, B, M = inp.detected.shape
     N = params.n_particles

@@ -128,7 +128,7 @@ ELLIPSE_FACTOR, ELLIPSE_THRESHOLD, ELLIPSE_INFLATES = 0, 1, 2
 EXISTENCE_INITIAL, EXISTENCE_HIT, EXISTENCE_MISS, EXISTENCE_PRUNE, EXISTENCE_CLAMP = 0, 1, 2, 3, 4
 N_PARAMETERS = 5
 
-Policies = namedtuple("Policies", ("kind", "par", "virtual", "log_new"))
+Policies = namedtuple("Policies", ("kind", "par", "virtual", "log_new", "weigh", "presence"))
 Policies.__doc__ = """Each row's negative-information policy as the kernel applies it.
 
 kind : (V,) int64
@@ -139,6 +139,12 @@ virtual : (V, J + 2)
     ``factor^(2k)`` of the prune-only ellipse ablation (numpy's ``power``; ones for every other row).
 log_new : (V,)
     ``log p0``, the weight factor of a detection that starts a landmark.
+weigh : (V,) bool
+    Rows whose weights take the likelihood of what was and was not detected: ``r Pd`` per detected
+    entry, ``1 - r Pd`` per expected and undetected one (:func:`fastslam_lite.slam.kernel.log_detection`).
+presence : (V,)
+    ``r``, the probability that an entry exists, for the rows without an existence filter (whose ``r``
+    comes from its log odds).
 """
 
 Inputs = namedtuple("Inputs", ("odometry", "intervals", "obs_lap", "z", "detected", "unknown", "travelled",
@@ -169,12 +175,17 @@ truth_index : (J,) int64
 
 Settings = namedtuple("Settings", ("n_particles", "sigma_speed", "sigma_steer", "dt", "wheelbase", "max_range",
                                    "cos_fov", "half_disc", "R", "gate", "drift", "neff_fraction",
-                                   "resample_from_lap", "stratified", "n_true", "has_truth", "log_n"))
+                                   "resample_from_lap", "stratified", "n_true", "has_truth", "log_n",
+                                   "pd_kind", "pd0", "pd_edge", "sin_fov", "miss_floor", "pd_range_edges",
+                                   "pd_bearing_edges", "pd_table"))
 Settings.__doc__ = """The scalars of one run of the kernel: N; the vehicle's prediction noise, control step and
 wheelbase; the sensor's range, ``cos`` of its half field of view (``half_disc`` when that is 90 deg)
 and noise ``R`` (2, 2); the association gate on d^2 and the drift rates ``(q_s, q_phi)`` per metre;
 the resampling threshold ``neff_fraction * N`` applies from lap ``resample_from_lap``, stratified or
-systematic; ids below ``n_true`` are true landmarks; ``log_n = log N``."""
+systematic; ids below ``n_true`` are true landmarks; ``log_n = log N``.  The detection model of the
+weight's miss term (:mod:`fastslam_lite.model.detection`): its code ``pd_kind``, ``Pd`` (``pd0``), the
+edge buffer in metres, ``sin`` of the half field of view, the floor ``epsilon`` of ``r Pd`` and
+``1 - r Pd``, and the table's bins (Br + 1,), (Bb + 1,) and values (Br, Bb)."""
 
 RECORD_FIELDS = ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "map_size",
                  "map_rmse", "pruned", "pruned_streak", "observed", "missed", "expected", "updates", "checks", "neff",

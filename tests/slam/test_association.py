@@ -16,6 +16,7 @@ from fastslam_lite.model.vehicle import VehicleParams, propagate
 from fastslam_lite.slam import filter as flt
 from fastslam_lite.slam import kernel, state
 from fastslam_lite.slam.filter import FilterParams, ParticleSet, drift_rates, run_batch
+from fastslam_lite.slam.policies import Original
 
 SENSOR = SensorParams()
 R = SENSOR.R
@@ -39,8 +40,7 @@ def _associate(ps, z, detected, gate=FilterParams().gate, log_new=0.0, pose_cov=
     ``z`` (I, 2) and ``detected`` (I,) by id.  Returns the kernel's records of the step."""
     N, M = ps.exists.shape[1:]
     I = len(z)
-    policies = state.Policies(np.array([state.ORIGINAL]), np.zeros((1, state.N_PARAMETERS)), np.ones((1, 4)),
-                              np.array([log_new]))
+    policies = flt.policy_arrays([Original()], 2, [log_new])
     inputs = state.Inputs(odometry=np.zeros((1, 2)), intervals=np.ones(1, dtype=np.int64),
                           obs_lap=np.ones(1, dtype=np.int64), z=np.asarray(z, float)[None],
                           detected=np.asarray(detected, bool)[None, None], unknown=np.ones(1, dtype=bool),

@@ -57,6 +57,12 @@ BAD = [
     (["--association", "maybe"], "association"),
     (["--references", "oracle"], "references"),
     (["--gate-drift", "-1"], "gate_drift"),
+    (["--detection-pd", "1.5"], "detection_pd"),
+    (["--existence-probability", "-0.5"], "existence_probability"),
+    (["--miss-floor", "0"], "miss_floor"),
+    (["--detection-model", "sigmoid"], "detection_model"),
+    (["--detection-edge", "3"], "detection_edge"),
+    (["--detection-model", "table"], "detection_table"),
 ]
 
 
