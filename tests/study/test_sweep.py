@@ -352,13 +352,14 @@ def test_a_reused_kernel_gives_a_fresh_kernels_notebook(tmp_path):
     src = tmp_path / "probe.ipynb"
     nbformat.write(nb, src)
     session = notebooks.KernelSession()
+    pids = []
     try:
         for i in range(2):
             cwd = tmp_path / f"cwd{i}"
             cwd.mkdir()
             session.execute(src, tmp_path / f"out{i}.ipynb", {"x": i}, cwd)
             assert (cwd / "here.txt").read_text() == str(cwd)
-            pids = [session._km.provisioner.pid] if i == 0 else pids + [session._km.provisioner.pid]
+            pids.append(session._km.provisioner.pid)
         assert pids[0] == pids[1]  # one kernel for both
         pid = pids[0]
         # A dead kernel is replaced by a new one at the next execution.
