@@ -187,7 +187,8 @@ def test_no_page_shows_a_temporary_or_absolute_path(swept):
     # The configuration notebook names the run file where the sweep stored it.
     nb = nbformat.read(plan.executed(plan.configurations[0]), as_version=4)
     injected = next(c for c in nb.cells if "injected-parameters" in c.metadata.get("tags", []))
-    assert 'out = "data/runs/pages/e1-l25-p0.5.parquet"  # as stored by the sweep' in injected.source
+    stored = f'out = "data/runs/{plan.name}/{plan.configurations[0].config_id}.parquet"  # as stored by the sweep'
+    assert stored in injected.source
     # The report notebooks get folders relative to the root, where their kernel runs.
     nb = nbformat.read(plan.reports_dir / "summary.ipynb", as_version=4)
     injected = next(c for c in nb.cells if "injected-parameters" in c.metadata.get("tags", []))
