@@ -41,14 +41,14 @@ lab: $(STAMP)
 parameters: $(STAMP)
 	$(BIN)/python -m fastslam_lite.study.derived
 
-# Timings go to benchmarks/results.md (about 8 minutes; bench-study runs the whole study, minutes more).
+# Timings go to benchmarks/results.md: bench, the filter's benchmark table (a few minutes);
+# bench-study, what make reproduce and make reproduce-dynamic run, in a temporary folder (many minutes).
 bench: $(STAMP)
-	$(BIN)/python benchmarks/bench_filter.py
-	$(BIN)/python benchmarks/bench_configuration.py
-	$(BIN)/python benchmarks/bench_scaling.py
+	$(BIN)/python benchmarks/bench.py
 
 bench-study: $(STAMP)
 	$(BIN)/python benchmarks/bench_study.py
+	$(BIN)/python benchmarks/bench_study.py --study dynamic
 
 # Regenerate the pinned, hashed lock from pyproject.toml (needs uv: pip install uv).
 # uv keeps the versions already in the output file, so start from the current pins: adding a

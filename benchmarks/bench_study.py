@@ -1,35 +1,35 @@
-"""The whole canonical study: ``fastslam-lite sweep --name bench-study --seeds 10 --workers 2``
-(``--study dynamic``: the second study, ``make reproduce-dynamic``).
+"""``make bench-study``: the wall time of what ``make reproduce`` and ``make reproduce-dynamic`` run.
 
-Runs the sweep from this venv (the equivalent of ``make reproduce`` with an existing venv) in a
-fresh root folder (default: a new temporary folder, removed afterwards; a resumed run set would
-skip its finished configurations and time nothing), and records
+``bench_study.py`` runs ``fastslam-lite sweep --name bench-study --seeds 10 --workers 2
+--sensitivity`` (the canonical study with its reports, as ``make reproduce``; target 120 s) and
+``bench_study.py --study dynamic`` runs ``fastslam-lite sweep --study dynamic --name bench-dynamic
+--seeds 10 --workers 2`` (``make reproduce-dynamic``; target 360 s), from this venv, in a fresh root
+folder (default: a new temporary folder, removed afterwards; a resumed run set would skip its
+finished configurations and time nothing), and records
 
-* the wall time, split as the sweep's last line reports it (sweep / environments / aggregate /
-  html at the time of writing); the total alone if it prints no split;
+* the wall time, split as the sweep's last line reports it (sweep, then each report step and html);
 * per configuration notebook: papermill's wall time (``metadata.papermill.duration`` of the
   executed notebook, kernel start to shutdown), the filter's seconds (the ``seconds`` field of the
-  parquet metadata, :func:`fastslam_lite.experiment.read_metadata`) and their difference, papermill's
-  overhead, split into kernel start/shutdown (duration - sum of cell durations), the run cell
-  beyond the filter (simulated measurements, tidy table, parquet) and the other cells (plots,
+  parquet metadata, :func:`fastslam_lite.experiment.records.read_metadata`) and their difference,
+  papermill's overhead, split into kernel start/shutdown (duration - sum of cell durations), the run
+  cell beyond the filter (simulated measurements, tidy table, parquet) and the other cells (plots,
   tables, provenance).
 
-    .venv/bin/python benchmarks/bench_study.py                # the canonical study (minutes)
+    .venv/bin/python benchmarks/bench_study.py                # make reproduce's sweep (minutes)
+    .venv/bin/python benchmarks/bench_study.py --study dynamic   # make reproduce-dynamic's (minutes more)
     .venv/bin/python benchmarks/bench_study.py --environments 1 --landmarks 25 --miss-rates 0.5 \\
-        --seeds 1 --particles 8                               # a smoke run; printed, not written
+        --seeds 1 --particles 8 --no-sensitivity              # a smoke run; printed, not written
     .venv/bin/python benchmarks/bench_study.py --existing --name thesis   # overhead of a finished set
 
-Only the canonical grid (all 54 configurations, 10 seeds, the notebook's particles; the dynamic
-study's 60) writes the ``bench_study`` (``bench_study_dynamic``) section of benchmarks/results.md,
-unless ``--write`` is given.
-
-    .venv/bin/python benchmarks/bench_study.py --study dynamic   # the dynamic study (about 14 minutes)
+Only the canonical grid (every configuration, 10 seeds, the notebook's particles) writes the
+``bench_study`` (``bench_study_dynamic``) section of benchmarks/results.md, unless ``--write`` is
+given.  The sweep and papermill's kernels import the package beside this script
+(``_common.child_env``).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import shutil
 import statistics
@@ -39,16 +39,14 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+HERE = Path(__file__).resolve().parent
+sys.path[:0] = [str(HERE), str(HERE.parent)]  # _common, and the package beside this script
 
 import _common as C  # noqa: E402
 
-#: Issue 11's targets: the sweep of the canonical study, and everything make reproduce runs.
-TARGET_SWEEP_S = 90.0
-TARGET_S = 150.0
-#: Issue 14's aim for the whole dynamic study.
-TARGET_DYNAMIC_S = 600.0
-CANONICAL_CONFIGURATIONS = 54
+#: Issue 22's targets: everything make reproduce runs (sweep and reports), and make reproduce-dynamic.
+TARGET_S = 120.0
+TARGET_DYNAMIC_S = 360.0
 SUMMARY_RE = re.compile(r"sweep (?P<name>\S+): (?P<total>\d+) configurations: (?P<done>\d+) done, "
                         r"(?P<skipped>\d+) skipped, (?P<failed>\d+) failed in (?P<seconds>\S+)(?: \((?P<phases>.*)\))?\s*$")
 
@@ -129,6 +127,9 @@ def main(argv=None) -> int:
     ap.add_argument("--landmarks", default=None, help="passed to the sweep (smoke runs)")
     ap.add_argument("--miss-rates", default=None, help="passed to the sweep (smoke runs; thesis)")
     ap.add_argument("--scenarios", default=None, help="passed to the sweep (smoke runs; dynamic)")
+    ap.add_argument("--no-sensitivity", action="store_true",
+                    help="thesis: leave out the sensitivity report, which make reproduce runs (smoke runs; it "
+                         "runs its own grid, about 2 minutes whatever the sweep's)")
     ap.add_argument("--root", default=None, help="run in this folder (must not hold the run set yet); "
                                                  "default: a fresh temporary folder")
     ap.add_argument("--keep", action="store_true", help="keep the temporary root folder")
@@ -151,13 +152,10 @@ def main(argv=None) -> int:
                           ("max", "max"), ("sum", "sum")]))
         return 0
 
-    exe = Path(sys.executable).parent / "fastslam-lite"
-    if not exe.exists():
-        sys.exit(f"bench_study: {exe} not found; install the package in this venv (make test builds it)")
-    probe = subprocess.run([str(exe), "sweep", "--help"], capture_output=True, text=True)
+    exe = C.command("fastslam-lite")
+    probe = subprocess.run([str(exe), "sweep", "--help"], capture_output=True, text=True, env=C.child_env())
     if probe.returncode != 0:
-        sys.exit(f"bench_study: `fastslam-lite sweep --help` failed (exit {probe.returncode}); the sweep command "
-                 f"is not available yet:\n{probe.stderr[-2000:]}")
+        sys.exit(f"bench_study: `fastslam-lite sweep --help` failed (exit {probe.returncode}):\n{probe.stderr[-2000:]}")
 
     info = C.machine_info()
     temporary = args.root is None
@@ -166,20 +164,22 @@ def main(argv=None) -> int:
         sys.exit(f"bench_study: {root / 'data' / 'runs' / args.name} exists; a resumed sweep skips finished "
                  "configurations and would time nothing.  Remove it or choose another --root/--name")
     root.mkdir(parents=True, exist_ok=True)
+    # What the Makefile's target runs: make reproduce adds the sensitivity report to the thesis study.
     cmd = [str(exe), "sweep", "--study", args.study, "--name", args.name, "--seeds", str(args.seeds),
-           "--workers", str(args.workers)]
+           "--workers", str(args.workers)] + ([] if dynamic or args.no_sensitivity else ["--sensitivity"])
     for flag, value in (("--particles", args.particles), ("--environments", args.environments),
                         ("--landmarks", args.landmarks), ("--miss-rates", args.miss_rates),
                         ("--scenarios", args.scenarios)):
         if value is not None:
             cmd += [flag, str(value)]
     canonical = all(v is None for v in (args.particles, args.environments, args.landmarks, args.miss_rates,
-                                        args.scenarios)) and args.seeds == 10
+                                        args.scenarios)) and args.seeds == 10 and not args.no_sensitivity
     print(f"bench_study: running {' '.join(cmd[1:])} in {root}", flush=True)
     try:
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, cwd=str(root), capture_output=True, text=True)
+        proc = subprocess.run(cmd, cwd=str(root), capture_output=True, text=True, env=C.child_env())
         wall = time.perf_counter() - t0
+        C.sample_load()
         (root / "bench-study.stdout.txt").write_text(proc.stdout)
         (root / "bench-study.stderr.txt").write_text(proc.stderr)
         summary = parse_summary(proc.stdout)
@@ -192,41 +192,31 @@ def main(argv=None) -> int:
     if proc.returncode != 0:
         print(f"bench_study: the sweep exited with {proc.returncode}:\n{proc.stderr[-3000:]}", file=sys.stderr)
 
+    target = TARGET_DYNAMIC_S if dynamic else TARGET_S
+    total = summary["total_s"] if summary else wall
+    phases = ", ".join(f"{k} {v:.1f} s" for k, v in summary["phases"].items()) if summary else "no phase split printed"
+    verdict = "**met**" if total <= target and proc.returncode == 0 else "**not met**"
+    what = ("`make reproduce-dynamic`: the dynamic study's sweep and reports" if dynamic else
+            f"`make reproduce`: the thesis study's sweep and reports (`--sensitivity` "
+            f"{'left out' if args.no_sensitivity else 'included'})")
+    out = [f"## Whole {'dynamic ' if dynamic else ''}study (`bench_study.py{' --study dynamic' if dynamic else ''}`)\n\n",
+           C.machine_header(info), "\n",
+           f"Command: `fastslam-lite {' '.join(cmd[1:])}` from the existing venv, in a fresh root folder "
+           f"({'a temporary folder' if temporary else root}); exit status {proc.returncode}.  One run, not "
+           "repeated (it takes minutes); *measured* is the total the sweep reports (its own clock, the sum of "
+           "its phases), the wall time around the command adds interpreter start-up and planning.\n\n"]
+    if not canonical:
+        out.append("**Not the canonical study** (a smoke run on a reduced grid).\n\n")
+    out.append(C.md_table([{"workload": what, "measured": f"{total:.1f} s ({phases}; {wall:.1f} s around the command)",
+                            "target": f"≤ {target:.0f} s", "met": verdict}],
+                          [("workload", "workload"), ("measured", "measured"), ("target", "target"), ("met", "met")]))
+    if summary:
+        out.append(f"\n- sweep's summary: `{summary['line']}`; the sweep phase includes starting the worker "
+                   "processes.\n")
     keys = [("notebook_s", "notebook (papermill duration)"), ("filter_s", "filter (parquet `seconds`)"),
             ("overhead_s", "overhead = notebook - filter"), ("kernel_s", "of it: kernel start/shutdown, papermill"),
             ("run_cell_extra_s", "of it: run cell beyond the filter"), ("other_cells_s", "of it: other cells")]
-    table = []
-    for key, label in keys:
-        st = stats(rows, key)
-        table.append({"what": label, **st})
-
-    out = [f"## Whole {'dynamic ' if dynamic else ''}study (`bench_study.py{' --study dynamic' if dynamic else ''}`)\n\n",
-           C.machine_header(info), "\n"]
-    out.append(f"Command: `fastslam-lite {' '.join(cmd[1:])}` from the existing venv, in a fresh root folder "
-               f"({'a temporary folder' if temporary else root}); exit status {proc.returncode}.  One run, "
-               "not repeated (it takes minutes); other engineers' tests may have run at the same time.\n\n")
-    if not canonical:
-        out.append("**Not the canonical study** (a smoke run on a reduced grid).\n\n")
-    tot = summary["total_s"] if summary else wall
-    if summary:
-        ph = summary["phases"]
-        out.append(
-            f"- sweep's summary: `{summary['line']}`\n"
-            f"- wall time: **{tot:.1f} s total** ({wall:.1f} s measured around the command, including interpreter "
-            f"start-up and planning); "
-            + ", ".join(f"{k} {v:.1f} s" for k, v in ph.items())
-            + (" (this sweep's \"aggregate\" includes the environments notebook)" if "environments" not in ph else "")
-            + "; the sweep phase includes starting the worker processes.\n")
-    else:
-        out.append(f"- wall time: **{wall:.1f} s total** (the sweep printed no phase split).\n")
-    target = TARGET_DYNAMIC_S if dynamic else TARGET_S
-    verdict = "met" if tot <= target and proc.returncode == 0 else "not met"
-    out.append(f"- target {target / 60:g} minutes ({target:.0f} s) for the {'dynamic' if dynamic else 'canonical'} "
-               f"study with its reports: **{verdict}** ({tot:.1f} s).\n")
-    if summary and "sweep" in summary["phases"] and not dynamic:
-        sweep_s = summary["phases"]["sweep"]
-        out.append(f"- target {TARGET_SWEEP_S:.0f} s for its sweep: **{'met' if sweep_s <= TARGET_SWEEP_S else 'not met'}** "
-                   f"({sweep_s:.1f} s).\n")
+    table = [{"what": label, **stats(rows, key)} for key, label in keys]
     if rows and table[0]["n"]:
         filt, nb = stats(rows, "filter_s"), stats(rows, "notebook_s")
         sweep_s = (summary or {}).get("phases", {}).get("sweep", wall)
@@ -241,15 +231,10 @@ def main(argv=None) -> int:
     else:
         out.append("- no executed notebooks or run files to measure papermill's overhead.\n")
     body = "".join(out)
+    print(body)
     if canonical or args.write:
-        C.write_section("bench_study_dynamic" if dynamic else "bench_study", body)
-        print(f"wrote {C.RESULTS}")
-    else:
-        print(body)
-    if rows:
-        print(json.dumps(stats(rows, "overhead_s")))
+        print(f"wrote {C.write_section('bench_study_dynamic' if dynamic else 'bench_study', body)}")
     return 0 if proc.returncode == 0 else 1
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,0 +1,45 @@
+"""``benchmarks/bench.py --quick`` (the smoke run of ``make bench``) produces every row of the table with
+finite numbers and writes nothing.  A structure and sanity check: no speed is asserted."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks" / "bench.py"
+RESULTS = ROOT / "benchmarks" / "results.md"
+#: Row key -> the values it reports.
+ROWS = {
+    "run": {"compiled_us", "numpy_us", "ratio"},
+    "configuration": {"compiled_s", "numpy_s", "ratio"},
+    "process": {"compiled_s", "numpy_s", "ratio"},
+    "memory": {"peak_rss_mib", "before_run_mib", "run_s", "estimate_mib"},
+    "association": {"known_us", "unknown_us", "ratio"},
+}
+
+
+def test_quick_bench_gives_every_row(tmp_path):
+    before = RESULTS.read_bytes() if RESULTS.exists() else None
+    out = tmp_path / "rows.json"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    proc = subprocess.run([sys.executable, str(BENCH), "--quick", "--json", str(out)], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = json.loads(out.read_text())
+    assert [r["key"] for r in rows] == list(ROWS)
+    for r in rows:
+        assert set(r["values"]) == ROWS[r["key"]], r["key"]
+        assert all(isinstance(v, float) and math.isfinite(v) and v > 0 for v in r["values"].values()), r
+        assert r["workload"] and r["target"]
+        assert r["met"] in (True, False, None)
+        if r["key"] in ("run", "configuration", "process"):
+            assert r["identical"] is True, r["key"]  # both engines gave the same numbers
+    memory = next(r for r in rows if r["key"] == "memory")["values"]
+    assert memory["before_run_mib"] <= memory["peak_rss_mib"]
+    # The section it prints has the table's five rows; --quick writes nothing.
+    for i in range(1, len(ROWS) + 1):
+        assert f"\n| {i}. " in proc.stdout
+    assert (RESULTS.read_bytes() if RESULTS.exists() else None) == before
