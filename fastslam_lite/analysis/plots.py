@@ -53,6 +53,8 @@ VARIANT_COLOURS = {
     "ellipse-inflate-only": "#98df8a",
     "ellipse-prune-only": "#17becf",
     "existence": "#ff7f0e",
+    "weigh": "#8c564b",
+    "existence+weigh": "#e377c2",
 }
 #: The variants of the thesis's figure 4, in its order.
 FIGURE4_VARIANTS = ("original-nomiss", "counter", "ellipse")
@@ -519,12 +521,14 @@ def miss_model_figure(models, variants=FIGURE4_VARIANTS, panel_size=4.0):
 
 
 def scenario_boxes(frame, value="ratio", ylabel="method / original", log=True, scenarios=None,
-                   methods=("counter", "ellipse", "existence"), associations=("known", "unknown"), panel_size=2.6):
+                   methods=None, associations=("known", "unknown"), panel_size=2.6):
     """Boxplots of ``value`` per method, one panel per (association, scenario): rows the association
     modes, columns the scenarios.  ``frame`` has columns ``scenario``, ``association``, ``method``
-    and ``value`` (one row per run); a dashed line marks no change (1 on a log axis, else 0)."""
+    and ``value`` (one row per run), ``methods`` None: those of ``frame`` in their order; a dashed
+    line marks no change (1 on a log axis, else 0)."""
     import seaborn as sns
 
+    methods = list(dict.fromkeys(frame["method"])) if methods is None else list(methods)
     scenarios = list(dict.fromkeys(frame["scenario"])) if scenarios is None else list(scenarios)
     fig, axes = plt.subplots(len(associations), len(scenarios), figsize=(panel_size * len(scenarios),
                              panel_size * len(associations)), sharey=True, squeeze=False)

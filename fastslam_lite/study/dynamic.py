@@ -15,7 +15,9 @@ from fastslam_lite.study.spec import CANONICAL_SEEDS, NOTEBOOKS, Axis, ReportCon
 DYNAMIC_DENSITIES = (25, 75)
 
 
-DYNAMIC_METHODS = ("original", "counter", "ellipse", "existence")
+#: The thesis's two map edits and the existence filter, the miss term in the weight on its own
+#: (``weigh``) and with the existence filter (``existence+weigh``), each against ``original``.
+DYNAMIC_METHODS = ("original", "counter", "ellipse", "existence", "weigh", "existence+weigh")
 
 
 DYNAMIC_AXES = (
@@ -30,7 +32,7 @@ def _dynamic_parameters(ctx: ReportContext) -> dict:
             "reports_dir": ctx.relative(ctx.reports_dir.parent)}
 
 
-#: When does negative information help?  The four methods with known and unknown association in five
+#: When does negative information help?  The methods with known and unknown association in five
 #: worlds (:mod:`fastslam_lite.model.scenarios`), with the references; the thesis's misses are off (p = 0)
 #: so that the scenario is the only cause of negative information.
 DYNAMIC = Study(

@@ -28,11 +28,12 @@ def paired_frame(df, value, reference="original", by="scenario", kind="ratio"):
     return out.reset_index()
 
 
-def helps_table(df, methods=("counter", "ellipse", "existence"), reference="original",
+def helps_table(df, methods=None, reference="original",
                 values=("last_lap_error", "last_lap_gospa"), by="scenario", n_resamples=9999, rng=0,
                 alpha=0.05, confidence_level=0.95):
     """When does negative information help?  Each method against ``reference`` with the same
-    association, per ``by`` value (scenario) and association mode, for each metric.
+    association, per ``by`` value (scenario) and association mode, for each metric; ``methods``
+    None: every variant of ``df`` but the reference and the references for context, in their order.
 
     Rows come from :func:`cluster_table` on the ``by`` value's runs of one association mode (each
     method against ``reference`` with that mode): the geometric-mean ratio of the configurations' seed means, its
@@ -52,6 +53,8 @@ def helps_table(df, methods=("counter", "ellipse", "existence"), reference="orig
     """
     # One association mode at a time.
     frame = df[~df["variant"].isin(REFERENCES)]
+    if methods is None:
+        methods = [m for m in pd.unique(frame["variant"]) if m != reference]
     modes = sorted(set(frame["association"]))
     rows = []
     seeds = np.random.SeedSequence(rng)

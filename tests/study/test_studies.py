@@ -21,6 +21,7 @@ from fastslam_lite.errors import ConfigError
 from fastslam_lite.experiment import records
 from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.study import runsets, spec, studies, thesis
+from fastslam_lite.study.dynamic import DYNAMIC_METHODS
 
 KERNELSPEC = {"name": "python3", "display_name": "Python 3", "language": "python"}
 
@@ -152,7 +153,9 @@ def test_the_dynamic_study_runs_end_to_end_on_a_small_grid(tmp_path, capsys):
     assert "4 configurations: 4 done, 0 skipped, 0 failed" in out
     assert (root / "reports" / "dynamic" / "summary.html").is_file()
     helps = pd.read_csv(root / "reports" / "dynamic" / "tables" / "when_it_helps.csv")
-    assert len(helps) == 2 * 2 * 2 * 3  # metrics x scenarios x associations x methods
+    methods = len(DYNAMIC_METHODS) - 1  # each against original
+    assert len(helps) == 2 * 2 * 2 * methods  # metrics x scenarios x associations x methods
+    assert set(helps["method"]) == set(DYNAMIC_METHODS) - {"original"}
     assert set(helps["verdict"]) <= {"helps", "no difference", "hurts"}
     refs = pd.read_csv(root / "reports" / "dynamic" / "tables" / "references.csv")
     assert list(refs["scenario"]) == ["static", "vanish"]
