@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from concurrent.futures import ProcessPoolExecutor
 
+import numpy as np
 import pandas as pd
 
 from fastslam_lite.analysis.inference import normalise
@@ -28,6 +29,7 @@ from fastslam_lite.experiment.config import MISS_MODELS, ExperimentConfig, polic
 from fastslam_lite.experiment.run import run_configuration
 from fastslam_lite.model.environments import ENVIRONMENTS
 from fastslam_lite.slam.policies import Counter, Ellipse, Original
+from fastslam_lite.study.weight_hypotheses import little_effect
 
 COUNTER_THRESHOLDS = (0.25, 0.5, 1.0, 2.0, 4.0)
 ELLIPSE_THRESHOLDS = (1e-3, 1e-2, 0.1, 0.5, 2.0, 10.0)
@@ -98,6 +100,52 @@ def miss_model_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0
                 jobs.append((cfg, [(v, *policy_for(v, cfg), "variant", math.nan) for v in cfg.variants]))
     parts = [normalise(part, reference="original").assign(miss_model=cfg.miss_model) for part, (cfg, _) in zip(_map(jobs, workers), jobs)]
     return pd.concat(parts, ignore_index=True)
+
+
+#: The miss term's variants, each beside the variant it adds the term to (H1 of
+#: :mod:`fastslam_lite.study.weight_hypotheses`).
+WEIGHT_PAIRS = (("weigh", "original"), ("existence+weigh", "existence"))
+
+
+def weight_term_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0.1, 0.25, 0.5), seeds=3,
+                           particles=100, workers=1) -> pd.DataFrame:
+    """The miss term under the thesis's protocol: ``original``, ``existence`` and their weighed twins
+    (:data:`WEIGHT_PAIRS`) on common random numbers, per environment and miss rate.
+
+    Returns
+    -------
+    DataFrame
+        Headline rows plus ``twin`` (the variant without the term; None for the twins themselves)
+        and ``ratio``: the last-lap error over the same seed's twin's (NaN for the twins).
+    """
+    variants = [v for pair in WEIGHT_PAIRS for v in (pair[1], pair[0])]
+    jobs = []
+    for e in environments:
+        for p in miss_rates:
+            cfg = ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=p, seeds=seeds,
+                                   particles=particles, variants=variants)
+            jobs.append((cfg, [(v, *policy_for(v, cfg), "variant", math.nan) for v in variants]))
+    head = pd.concat(_map(jobs, workers), ignore_index=True)
+    twins = dict(WEIGHT_PAIRS)
+    keys = ["environment", "landmarks", "miss_rate", "seed"]
+    base = head.set_index([*keys, "variant"])["last_lap_error"]
+    head["twin"] = head["variant"].map(twins).astype(object).where(head["variant"].isin(twins), None)
+    index = pd.MultiIndex.from_frame(head[keys].assign(variant=head["twin"]))
+    head["ratio"] = head["last_lap_error"].to_numpy() / base.reindex(index).to_numpy()
+    return head
+
+
+def weight_term_verdict(frame: pd.DataFrame, margin: float = 0.05) -> pd.DataFrame:
+    """H1 on a :func:`weight_term_comparison`: per weighed variant, the geometric mean of its
+    environments' ratios to the twin (each environment's mean log ratio over seeds and miss rates:
+    the environments are the independent units) with the t-interval, and whether the whole interval
+    lies within 1 +- ``margin`` (:func:`~fastslam_lite.study.weight_hypotheses.little_effect`)."""
+    rows = []
+    for method, twin in WEIGHT_PAIRS:
+        sub = frame[frame["variant"] == method]
+        per_env = np.exp(np.log(sub["ratio"]).groupby(sub["environment"]).mean())
+        rows.append({"method": method, "twin": twin, "runs": len(sub), **little_effect(per_env, margin)})
+    return pd.DataFrame(rows)
 
 
 def summarise(grid: pd.DataFrame) -> pd.DataFrame:

@@ -9,7 +9,14 @@ import pytest
 from fastslam_lite.analysis.metrics import headline
 from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.study.sensitivity import miss_model_comparison, parameter_sweep, policy_grid
+from fastslam_lite.study.sensitivity import (
+    WEIGHT_PAIRS,
+    miss_model_comparison,
+    parameter_sweep,
+    policy_grid,
+    weight_term_comparison,
+    weight_term_verdict,
+)
 
 
 @pytest.fixture(scope="module")
@@ -58,3 +65,26 @@ def test_miss_models_are_normalised_within_their_own_model():
     m = miss_model_comparison(environments=("1",), miss_rates=(0.5,), seeds=1, particles=10)
     assert set(m["miss_model"]) == {"per-pass", "per-observation"}
     assert np.all(m.loc[m["variant"] == "original", "normalised"] == 1.0)
+
+
+def test_the_weight_term_comparison_pairs_each_weighed_run_with_its_twin():
+    frame = weight_term_comparison(environments=("1", "3"), landmarks=25, miss_rates=(0.25,), seeds=2, particles=12)
+    # The twins are the runs of the same configuration without the weighed variants.
+    alone = headline(run_configuration(ExperimentConfig(environment="3", landmarks=25, miss_rate=0.25, seeds=2,
+                                                        particles=12, variants=("original", "existence"))))
+    for twin in ("original", "existence"):
+        got = frame[(frame["environment"] == "3") & (frame["variant"] == twin)].sort_values("seed")
+        want = alone[alone["variant"] == twin].sort_values("seed")
+        np.testing.assert_array_equal(got["last_lap_error"].to_numpy(), want["last_lap_error"].to_numpy())
+    keys = ["environment", "miss_rate", "seed"]
+    for method, twin in WEIGHT_PAIRS:
+        m = frame[frame["variant"] == method].merge(frame[frame["variant"] == twin], on=keys, suffixes=("", "_twin"))
+        assert len(m) == 4 and (m["twin"] == twin).all()
+        np.testing.assert_allclose(m["ratio"], m["last_lap_error"] / m["last_lap_error_twin"], rtol=1e-12)
+    assert frame.loc[frame["variant"].isin(["original", "existence"]), "ratio"].isna().all()
+    verdict = weight_term_verdict(frame)
+    assert list(verdict["method"]) == ["weigh", "existence+weigh"] and (verdict["n"] == 2).all()
+    for method, row in verdict.set_index("method").iterrows():
+        sub = frame[frame["variant"] == method]
+        per_env = np.log(sub["ratio"]).groupby(sub["environment"]).mean()
+        assert row["estimate"] == pytest.approx(math.exp(per_env.mean()), rel=1e-12)

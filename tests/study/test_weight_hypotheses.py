@@ -1,0 +1,113 @@
+"""The miss term's hypotheses are decided by the data: synthetic headline rows with a known effect."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+from fastslam_lite.analysis.inference import holm
+from fastslam_lite.study import weight_hypotheses as wh
+
+
+def _head(effects, layouts=8, seeds=3, rng=0):
+    """Headline rows for every check's scenario and association: each layout's reference value
+    is random, the method's is the reference times ``exp(effects[metric] + small noise)`` for ratio
+    metrics or plus ``effects[metric] + noise`` for differences."""
+    gen = np.random.default_rng(rng)
+    rows = []
+    combos = {(c.scenario, c.association) for c in wh.CHECKS}
+    variants = {v for c in wh.CHECKS for v in (c.method, c.reference)}
+    for scenario, association in sorted(combos):
+        for g in range(layouts):
+            base = {"last_lap_error": gen.uniform(0.5, 2.0), "last_lap_gospa": gen.uniform(3, 8),
+                    "spurious": gen.uniform(5, 20), "association_accuracy": gen.uniform(0.7, 0.9)}
+            for seed in range(seeds):
+                for variant in sorted(variants):
+                    row = {"scenario": scenario, "association": association, "environment": str(g + 1),
+                           "landmarks": 25, "seed": seed, "variant": variant}
+                    for metric, value in base.items():
+                        effect = 0.0 if variant in ("original", "existence") else effects.get(metric, 0.0)
+                        noise = gen.normal(0, 0.01)
+                        kind = "difference" if metric in ("spurious", "association_accuracy") else "ratio"
+                        row[metric] = value * math.exp(effect + noise) if kind == "ratio" else value + effect + noise
+                    rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def test_a_clear_effect_in_every_predicted_direction_makes_every_hypothesis_hold():
+    head = _head({"last_lap_error": -0.3, "last_lap_gospa": -0.3, "spurious": -2.0, "association_accuracy": 0.05})
+    checks = wh.checks_table(head)
+    assert len(checks) == len(wh.CHECKS)
+    assert (checks["outcome"] == "as predicted").all()
+    table = wh.hypotheses_table(checks)
+    assert list(table["hypothesis"]) == ["H2", "H3", "H4"]
+    assert (table["held"] == "held").all()
+    # A ratio's estimate is the geometric mean of the layouts' ratios: close to exp(-0.3).
+    ratio = checks[checks["kind"] == "ratio"]
+    assert np.allclose(ratio["estimate"], math.exp(-0.3), rtol=0.02)
+
+
+def test_the_opposite_effect_contradicts_and_no_effect_is_not_shown():
+    worse = wh.checks_table(_head({"last_lap_error": 0.3, "last_lap_gospa": 0.3, "spurious": 2.0,
+                                   "association_accuracy": -0.05}))
+    assert (worse["outcome"] == "opposite").all()
+    assert (wh.hypotheses_table(worse)["held"] == "contradicted").all()
+    none = wh.checks_table(_head({}))
+    assert (none["outcome"] == "not shown").all()
+    assert (wh.hypotheses_table(none)["held"] == "did not hold").all()
+
+
+def test_a_significant_effect_inside_the_margin_is_not_shown_and_a_mixed_hypothesis_is_partly():
+    # 2 % better pose everywhere (significant with this little noise, but inside +-5 %), a much
+    # cleaner map in clutter: H3 partly (its GOSPA check), H4 not (pose only).
+    head = _head({"last_lap_error": -0.02, "last_lap_gospa": -0.3})
+    checks = wh.checks_table(head)
+    pose = checks[checks["metric"] == "last_lap_error"]
+    assert (pose["holm_p"] < 0.05).all() and (pose["outcome"] == "not shown").all()
+    held = wh.hypotheses_table(checks).set_index("hypothesis")["held"]
+    assert held["H3"] == "partly" and held["H4"] == "did not hold"
+
+
+def test_p_values_are_the_t_test_of_the_layout_means_and_holm_over_the_checks():
+    head = _head({"last_lap_error": -0.1, "spurious": -1.0}, rng=3)
+    checks = wh.checks_table(head)
+    # Recompute one ratio check and one difference check independently.
+    for metric, reference_variant, scenario in (("last_lap_error", "original", "vanish"),
+                                                ("spurious", "original", "static")):
+        sub = head[(head["scenario"] == scenario)]
+        means = sub.groupby(["environment", "variant"])[metric].mean().unstack()
+        if metric == "spurious":
+            d = means["weigh"] - means[reference_variant]
+        else:
+            d = np.log(means["weigh"] / means[reference_variant])
+        p = stats.ttest_1samp(d, 0.0).pvalue
+        row = checks[(checks["metric"] == metric) & (checks["scenario"] == scenario)].iloc[0]
+        assert row["p"] == pytest.approx(p, rel=1e-12)
+        assert row["n"] == 8
+    assert np.allclose(checks["holm_p"], holm(checks["p"].to_numpy()))
+    assert (checks["holm_p"] >= checks["p"]).all()
+
+
+def test_missing_scenarios_or_methods_leave_their_checks_out():
+    head = _head({"last_lap_error": -0.3})
+    only = head[head["scenario"] == "static"]
+    checks = wh.checks_table(only)
+    assert set(checks["hypothesis"]) == {"H2"}
+    no_weigh = head[head["variant"] != "weigh"]
+    assert set(wh.checks_table(no_weigh)["hypothesis"]) == {"H3"}
+
+
+def test_little_effect_needs_the_whole_interval_inside_the_margin():
+    gen = np.random.default_rng(1)
+    close = np.exp(gen.normal(0.0, 0.01, 30))
+    assert wh.little_effect(close)["held"] == "held"
+    wide = np.exp(gen.normal(0.0, 0.2, 30))  # centred on 1 but too uncertain to call small
+    res = wh.little_effect(wide)
+    assert res["held"] == "did not hold" and res["ci_low"] < 0.95
+    shifted = np.exp(gen.normal(0.1, 0.01, 30))
+    assert wh.little_effect(shifted)["held"] == "did not hold"
+    assert wh.little_effect(shifted)["estimate"] == pytest.approx(math.exp(np.mean(np.log(shifted))))
