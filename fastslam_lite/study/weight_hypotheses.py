@@ -201,3 +201,35 @@ def little_effect(normalised: pd.Series, margin: float = 0.05, confidence_level:
     low, high = math.exp(low), math.exp(high)
     held = "held" if (1 - margin <= low and high <= 1 + margin) else "did not hold"
     return {"n": len(d), "estimate": est, "ci_low": low, "ci_high": high, "held": held}
+
+
+#: The three uses of negative information and the dynamic study's methods that make them.
+USES = (("edit the map", ("counter", "ellipse", "existence")), ("weigh the particles", ("weigh",)),
+        ("both", ("existence+weigh",)))
+
+#: The "when it helps" metrics, by what they measure.
+QUANTITIES = (("pose", "last_lap_error"), ("map", "last_lap_gospa"))
+
+
+def uses_table(helps: pd.DataFrame, by: str = "scenario") -> pd.DataFrame:
+    """Which use of negative information helps the pose and which the map, per scenario and
+    association: one row per (``by``, association, quantity) and a column per use of :data:`USES`,
+    each cell the verdicts of that use's methods in a "when it helps" table ``helps`` (columns
+    ``metric``, ``by``, ``association``, ``method``, ``verdict``), grouped: e.g.
+    ``helps (existence); no difference (counter, ellipse)``; methods the table lacks are left out."""
+    rows = []
+    for (key, mode), group in helps.groupby([by, "association"], sort=False):
+        for quantity, metric in QUANTITIES:
+            sub = group[group["metric"] == metric].set_index("method")["verdict"]
+            if sub.empty:
+                continue
+            row = {by: key, "association": mode, "quantity": quantity}
+            for use, methods in USES:
+                present = [m for m in methods if m in sub.index]
+                verdicts = {}
+                for m in present:
+                    verdicts.setdefault(sub[m], []).append(m)
+                row[use] = "; ".join(f"{v} ({', '.join(ms)})" if len(present) > 1 else v
+                                     for v, ms in verdicts.items()) if present else ""
+            rows.append(row)
+    return pd.DataFrame(rows)

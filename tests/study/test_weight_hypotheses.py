@@ -111,3 +111,21 @@ def test_little_effect_needs_the_whole_interval_inside_the_margin():
     shifted = np.exp(gen.normal(0.1, 0.01, 30))
     assert wh.little_effect(shifted)["held"] == "did not hold"
     assert wh.little_effect(shifted)["estimate"] == pytest.approx(math.exp(np.mean(np.log(shifted))))
+
+
+def test_the_uses_table_groups_each_use_of_negative_information_by_its_verdict():
+    rows = []
+    verdicts = {("last_lap_error", "counter"): "hurts", ("last_lap_error", "ellipse"): "no difference",
+                ("last_lap_error", "existence"): "hurts", ("last_lap_error", "weigh"): "helps",
+                ("last_lap_gospa", "counter"): "helps", ("last_lap_gospa", "ellipse"): "helps",
+                ("last_lap_gospa", "existence"): "helps", ("last_lap_gospa", "existence+weigh"): "helps"}
+    for (metric, method), verdict in verdicts.items():
+        rows.append({"metric": metric, "scenario": "clutter", "association": "unknown", "method": method,
+                     "verdict": verdict})
+    table = wh.uses_table(pd.DataFrame(rows)).set_index("quantity")
+    assert table.loc["pose", "edit the map"] == "hurts (counter, existence); no difference (ellipse)"
+    assert table.loc["pose", "weigh the particles"] == "helps"
+    assert table.loc["pose", "both"] == ""  # not in the table
+    assert table.loc["map", "edit the map"] == "helps (counter, ellipse, existence)"
+    assert table.loc["map", "weigh the particles"] == "" and table.loc["map", "both"] == "helps"
+    assert set(table["scenario"]) == {"clutter"} and set(table["association"]) == {"unknown"}
