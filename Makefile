@@ -6,6 +6,8 @@ STAMP  := $(VENV)/.installed
 NAME   ?= thesis
 SEEDS  ?= 10
 WORKERS ?= 2
+# pytest's processes (pytest-xdist); each test file runs in one of them, so its fixtures are built once.
+TEST_WORKERS ?= 2
 
 .PHONY: test reproduce reproduce-dynamic reproduce-all lab lock bench bench-study parameters clean-venv
 
@@ -21,7 +23,7 @@ $(STAMP): environment.lock pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 reproduce: $(STAMP)
 	$(BIN)/fastslam-lite sweep --name $(NAME) --seeds $(SEEDS) --workers $(WORKERS) --sensitivity
