@@ -9,7 +9,7 @@ WORKERS ?= 2
 # pytest's processes (pytest-xdist); each test file runs in one of them, so its fixtures are built once.
 TEST_WORKERS ?= 2
 
-.PHONY: test reproduce reproduce-dynamic reproduce-all lab lock bench bench-study parameters clean-venv
+.PHONY: test reproduce reproduce-dynamic reproduce-all lab lock bench bench-study parameters answers clean-venv
 
 # The venv is rebuilt whenever environment.lock or pyproject.toml is newer than it.
 $(STAMP): environment.lock pyproject.toml
@@ -27,10 +27,12 @@ test: $(STAMP)
 
 reproduce: $(STAMP)
 	$(BIN)/fastslam-lite sweep --name $(NAME) --seeds $(SEEDS) --workers $(WORKERS) --sensitivity
+	$(BIN)/python -m fastslam_lite.study.answers
 
 # The second study (when does negative information help?): data/runs/dynamic, reports/dynamic.
 reproduce-dynamic: $(STAMP)
 	$(BIN)/fastslam-lite sweep --study dynamic --seeds $(SEEDS) --workers $(WORKERS)
+	$(BIN)/python -m fastslam_lite.study.answers
 
 reproduce-all: reproduce reproduce-dynamic
 
@@ -42,6 +44,11 @@ lab: $(STAMP)
 # docs/parameters.md and docs/run-records.md (a test fails while they differ).
 parameters: $(STAMP)
 	$(BIN)/python -m fastslam_lite.study.derived
+
+# The answer sections of README.md and docs/results.md, made from the committed tables under
+# reports/ (run after make reproduce / reproduce-dynamic; a test fails while they differ).
+answers: $(STAMP)
+	$(BIN)/python -m fastslam_lite.study.answers
 
 # Timings go to benchmarks/results.md: bench, the filter's benchmark table (a few minutes);
 # bench-study, what make reproduce and make reproduce-dynamic run, in a temporary folder (many minutes).

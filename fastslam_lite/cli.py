@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shlex
 import sys
 from pathlib import Path
 
@@ -241,7 +242,7 @@ def _cmd_sweep(args) -> int:
         shape += f", {plan.settings['particles']} particles"
     print(f"sweep {plan.name}: {shape}, on {where} with {args.workers} worker(s)", flush=True)
     summary = run_sweep(plan, workers=args.workers, scheduler=scheduler, reports=not args.no_reports,
-                        allow_mixed=args.allow_mixed, optional_reports=asked)
+                        allow_mixed=args.allow_mixed, optional_reports=asked, command=args.command_line)
     for cid, error in summary.failed.items():
         print(f"FAILED {cid}: {error}", file=sys.stderr)
     print(summary.line(), flush=True)
@@ -301,6 +302,8 @@ def _run_command(argv) -> int:
     args, unknown = parser.parse_known_args(argv)
     if unknown:  # the top-level parser would show its own usage; the sub-command's is the useful one
         args.parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+    # The command as typed, for the provenance line of the pages a sweep writes.
+    args.command_line = shlex.join(["fastslam-lite", *(sys.argv[1:] if argv is None else argv)])
     try:
         return args.func(args)
     except (ConfigError, MapFormatError) as e:

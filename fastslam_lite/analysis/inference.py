@@ -26,6 +26,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats as _st
 
+from fastslam_lite.analysis import verdicts
+
 #: Columns that identify a configuration.
 CONFIG_KEYS = ("environment", "landmarks", "miss_rate")
 
@@ -61,13 +63,10 @@ _TABLE_COLUMNS = [
     "share_diverged",
     "cohen_dz",
     "share_worse",
-    "tost_p_lower",
-    "tost_p_upper",
-    "tost_p",
-    "equivalent",
-    "holm_p",
-    "holm_log_t_p",
-    "conclusion",
+    "holm_t_p",
+    "log_mean",
+    "log_sd",
+    *verdicts.COLUMNS,
 ]
 
 
@@ -281,7 +280,7 @@ def _pair_stats(ref, met, *, margin, n_resamples, rng, confidence_level, ci_meth
     }
     nan_keys = (
         "t_stat", "t_p", "log_t_stat", "log_t_p", "wilcoxon_stat", "wilcoxon_p",
-        "cohen_dz", "tost_p_lower", "tost_p_upper", "tost_p",
+        "cohen_dz",
     )
     if n < 2:
         row.update({k: np.nan for k in nan_keys})
@@ -294,9 +293,6 @@ def _pair_stats(ref, met, *, margin, n_resamples, rng, confidence_level, ci_meth
         except ValueError:
             w_stat, w_p = np.nan, np.nan
         sd = float(np.std(diff, ddof=1))
-        delta = float(np.log1p(margin))
-        p_lower = float(_st.ttest_1samp(log_ratio, -delta, alternative="greater").pvalue)
-        p_upper = float(_st.ttest_1samp(log_ratio, delta, alternative="less").pvalue)
         row.update(
             t_stat=float(t.statistic),
             t_p=float(t.pvalue),
@@ -305,10 +301,12 @@ def _pair_stats(ref, met, *, margin, n_resamples, rng, confidence_level, ci_meth
             wilcoxon_stat=w_stat,
             wilcoxon_p=w_p,
             cohen_dz=float(np.mean(diff)) / sd if sd > 0 else np.nan,
-            tost_p_lower=p_lower,
-            tost_p_upper=p_upper,
-            tost_p=max(p_lower, p_upper),
         )
+    # The verdict rule's inputs (analysis.verdicts): the units' log ratios, summarised.
+    summary = verdicts.log_ratio_summary(log_ratio)
+    row.update(log_mean=summary["log_mean"], log_sd=summary["log_sd"])
+    if n >= 2:  # the same test; NaN where every log ratio is the same (no t-test, the interval decides)
+        row["log_t_p"] = summary["log_t_p"]
     low, high, used = _bootstrap_gm(log_ratio, n_resamples, rng, confidence_level, ci_method)
     row.update(gm_ci_low=low, gm_ci_high=high, gm_ci_method=used,
                median_ratio=float(np.median(met / ref)) if n else np.nan)
@@ -391,21 +389,18 @@ def paired_table(
         standardised mean difference of the pairs, mean(d) / sd(d, ddof=1).
     ``share_worse``
         fraction of pairs with x_i > r_i (ties count as not worse).
-    ``tost_p_lower``, ``tost_p_upper``, ``tost_p``, ``equivalent``
-        two one-sided t-tests (TOST) on l with the equivalence region symmetric on the log
-        scale, |mean(l)| < delta with delta = log(1 + margin), i.e. a geometric-mean ratio in
-        (1 / (1 + margin), 1 + margin) = (0.952, 1.05) for margin 0.05: "at most 5 % worse and
-        at most 5 % better" in the multiplicative sense. p_lower = ``ttest_1samp(l, -delta,
-        alternative='greater')``, p_upper = ``ttest_1samp(l, delta, alternative='less')``,
-        tost_p = max(p_lower, p_upper); ``equivalent`` = tost_p < alpha. Reported for every
-        row; it is meaningful mainly where the difference is not significant.
-    ``holm_p``, ``holm_log_t_p``
-        Holm-corrected ``t_p`` and ``log_t_p``, see :func:`holm`; the family is all rows of the
-        returned table (every method and group).
-    ``conclusion``
-        from the log-ratio test: ``'worse'`` / ``'better'`` if holm_log_t_p < alpha (direction
-        from gm_ratio), otherwise ``'equivalent (±5 %)'`` (with the actual margin) if
-        ``equivalent``, otherwise ``'inconclusive'``.
+    ``holm_t_p``
+        Holm-corrected ``t_p`` (the thesis's test), see :func:`holm`; the family is all rows of
+        the returned table (every method and group).
+    ``log_mean``, ``log_sd``
+        mean and sample standard deviation of l.
+    ``ratio``, ``ratio_low``, ``ratio_high``, ``ci_level``, ``holm_p``, ``tost_p``,
+    ``equivalence_p``, ``p_verdict``, ``verdict``
+        the verdict rule of :func:`fastslam_lite.analysis.verdicts.decide` on the pairs' log
+        ratios, the family all rows of the table: ``ratio`` = ``gm_ratio`` with the t-interval
+        that matches its Holm-corrected log-ratio t-test (``holm_p``), the equivalence test
+        against ``margin`` (``tost_p``, at the same level ``equivalence_p``) and the verdict
+        *helps* / *hurts* / *equivalent* / *inconclusive* with the p that decides it.
 
     Parameters
     ----------
@@ -430,7 +425,7 @@ def paired_table(
         Source of the bootstrap draws. An int (default 0) makes the table reproducible; a
         Generator is consumed row by row in table order; None draws fresh entropy.
     alpha : float
-        Level for ``equivalent`` and ``conclusion``.
+        Level of the verdicts.
     confidence_level : float
         Level of the bootstrap interval.
     ci_method : {'BCa', 'percentile', 'basic'}
@@ -487,19 +482,8 @@ def paired_table(
             rows.append(row)
 
     table = pd.DataFrame(rows)
-    table["equivalent"] = (table["tost_p"] < alpha).astype(bool)
-    table["holm_p"] = holm(table["t_p"].to_numpy(dtype=float))
-    table["holm_log_t_p"] = holm(table["log_t_p"].to_numpy(dtype=float))
-    equiv_label = f"equivalent (±{margin * 100:g} %)"
-
-    def verdict(r):
-        if r["holm_log_t_p"] < alpha:
-            return "worse" if r["gm_ratio"] > 1 else "better"
-        if r["equivalent"]:
-            return equiv_label
-        return "inconclusive"
-
-    table["conclusion"] = table.apply(verdict, axis=1)
+    table["holm_t_p"] = holm(table["t_p"].to_numpy(dtype=float))
+    table = verdicts.decide(table, alpha=alpha, margin=margin)
     order = ["method"] + group_cols + [c for c in _TABLE_COLUMNS if c != "method"]
     return table[order].reset_index(drop=True)
 
@@ -622,12 +606,14 @@ def cluster_table(
         only, ``gm_ci_method = 'layout bootstrap'``).
     ``share_diverged``, ``share_worse``
         share of runs with x / r > ``divergence``; share of layouts with x_g > r_g.
-    ``tost_p``, ``equivalent``
-        the equivalence test of :func:`paired_table` on the layout log ratios, margin ``margin``.
-    ``holm_p``, ``holm_log_t_p``, ``conclusion``
-        Holm-corrected ``t_p`` and ``log_t_p`` over the rows of the table; ``'worse'`` /
-        ``'better'`` if ``holm_log_t_p`` < ``alpha`` (direction from ``gm_ratio``), else
-        ``'equivalent (±5 %)'`` if ``equivalent``, else ``'inconclusive'``.
+    ``holm_t_p``
+        Holm-corrected ``t_p`` over the rows of the table.
+    ``log_mean``, ``log_sd``, ``ratio``, ``ratio_low``, ``ratio_high``, ``ci_level``, ``holm_p``,
+    ``tost_p``, ``equivalence_p``, ``p_verdict``, ``verdict``
+        the verdict rule (:func:`fastslam_lite.analysis.verdicts.decide`) on the G layouts' log
+        ratios log(x_g / r_g), the family all rows of the table: ``ratio`` = exp(mean_g
+        log(x_g / r_g)) with the t-interval that matches the Holm-corrected test, the equivalence
+        test against ``margin`` and the verdict with the p that decides it.
 
     Parameters
     ----------
@@ -647,7 +633,7 @@ def cluster_table(
     rng : numpy.random.Generator, int or None
         Source of the bootstrap draws (``numpy.random.default_rng(rng)``); consumed row by row.
     alpha, confidence_level : float
-        Level of the conclusion and of the intervals.
+        Level of the verdicts; ``confidence_level`` is the level of the bootstrap intervals.
     resample_seeds : bool
         Resample seeds within the drawn layouts (the second stage).
     divergence : float
@@ -690,30 +676,23 @@ def cluster_table(
             row = {"method": method, **dict(zip(group_cols, key)), "n": ref.shape[0],
                    "configurations": int(np.isfinite(ref).any(axis=2).sum()), "seeds": int(n_seeds.max()),
                    "mean_reference": float(r_g.mean()), "mean_method": float(x_g.mean()),
-                   "t_stat": np.nan, "t_p": np.nan, "log_t_stat": np.nan, "log_t_p": np.nan, "tost_p": np.nan,
+                   "t_stat": np.nan, "t_p": np.nan, "log_t_stat": np.nan, "log_t_p": np.nan,
                    "gm_ratio": float(gm), "gm_ci_low": float(gm_ci[0]), "gm_ci_high": float(gm_ci[1]),
                    "gm_ci_method": "cluster bootstrap" if resample_seeds else "layout bootstrap",
                    "median_ratio": float(med), "median_ci_low": float(med_ci[0]),
                    "median_ci_high": float(med_ci[1]), "share_diverged": float(np.mean(ratios > divergence)),
                    "share_worse": float(np.mean(x_g > r_g))}
+            log_ratio = np.log(x_g / r_g)
             if len(x_g) >= 2:
-                log_ratio = np.log(x_g / r_g)
-                t, lt = _st.ttest_rel(x_g, r_g), _st.ttest_1samp(log_ratio, 0.0)
-                delta = float(np.log1p(margin))
-                tost = max(_st.ttest_1samp(log_ratio, -delta, alternative="greater").pvalue,
-                           _st.ttest_1samp(log_ratio, delta, alternative="less").pvalue)
-                row.update(t_stat=float(t.statistic), t_p=float(t.pvalue), log_t_stat=float(lt.statistic),
-                           log_t_p=float(lt.pvalue), tost_p=float(tost))
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)  # identical pairs: no t-test
+                    t, lt = _st.ttest_rel(x_g, r_g), _st.ttest_1samp(log_ratio, 0.0)
+                row.update(t_stat=float(t.statistic), t_p=float(t.pvalue), log_t_stat=float(lt.statistic))
+            summary = verdicts.log_ratio_summary(log_ratio)
+            row.update(log_t_p=summary["log_t_p"], log_mean=summary["log_mean"], log_sd=summary["log_sd"])
             rows.append(row)
     table = pd.DataFrame(rows)
-    table["holm_p"] = holm(table["t_p"].to_numpy(dtype=float))
-    table["holm_log_t_p"] = holm(table["log_t_p"].to_numpy(dtype=float))
-    table["equivalent"] = (table["tost_p"] < alpha).astype(bool)
-    equiv_label = f"equivalent (±{margin * 100:g} %)"
-    table["conclusion"] = [("worse" if gm > 1 else "better") if p < alpha else (equiv_label if eq else "inconclusive")
-                           for gm, p, eq in zip(table["gm_ratio"], table["holm_log_t_p"], table["equivalent"])]
-    return table
+    table["holm_t_p"] = holm(table["t_p"].to_numpy(dtype=float))
+    return verdicts.decide(table, alpha=alpha, margin=margin)
 
-
-VERDICTS = ("helps", "no difference", "hurts")
 

@@ -44,24 +44,63 @@ from matplotlib.patches import Wedge  # noqa: E402
 from fastslam_lite.files import atomic_target  # noqa: E402
 from fastslam_lite.model.sensor import SensorParams  # noqa: E402
 
-#: One colour per variant, the same in every figure.
-VARIANT_COLOURS = {
-    "original-nomiss": "#7f7f7f",
-    "original": "#1f77b4",
-    "counter": "#d62728",
-    "ellipse": "#2ca02c",
-    "ellipse-inflate-only": "#98df8a",
-    "ellipse-prune-only": "#17becf",
-    "existence": "#ff7f0e",
-    "weigh": "#8c564b",
-    "existence+weigh": "#e377c2",
+#: The Okabe-Ito palette (Okabe & Ito 2008): eight colours told apart under every common colour-vision
+#: deficiency; every figure's colours come from here or are greys.
+OKABE_ITO = {"black": "#000000", "orange": "#E69F00", "sky blue": "#56B4E9", "bluish green": "#009E73",
+             "yellow": "#F0E442", "blue": "#0072B2", "vermillion": "#D55E00", "reddish purple": "#CC79A7"}
+
+#: One colour and one marker per variant, the same in every figure (a colour never carries a
+#: distinction alone: the marker, or the line style, tells the same).
+VARIANT_STYLES = {
+    "original": (OKABE_ITO["blue"], "o"),
+    "counter": (OKABE_ITO["vermillion"], "s"),
+    "ellipse": (OKABE_ITO["bluish green"], "^"),
+    "existence": (OKABE_ITO["reddish purple"], "D"),
+    "original-nomiss": (OKABE_ITO["orange"], "v"),
+    "ellipse-inflate-only": (OKABE_ITO["sky blue"], "P"),
+    "ellipse-prune-only": (OKABE_ITO["yellow"], "X"),
+    # The miss term's variants (dynamic study; the two above are the sensitivity page's only).
+    "weigh": (OKABE_ITO["orange"], "h"),
+    "existence+weigh": (OKABE_ITO["sky blue"], "*"),
 }
+#: Variants a study adds later get one of these, by a stable hash of the name.
+SPARE_STYLES = ((OKABE_ITO["black"], "p"), (OKABE_ITO["blue"], "<"), (OKABE_ITO["bluish green"], ">"),
+                (OKABE_ITO["vermillion"], "8"))
+#: The runs for context are greys, each with its own line style.
+REFERENCE_STYLES = {"unchanged": ("#4d4d4d", (0, (6, 2, 1, 2))), "true-map": ("#808080", ":"),
+                    "dead-reckoning": ("#a6a6a6", (0, (8, 3)))}
+#: Known association solid, unknown dashed (lines); unknown hatched (boxes).
+ASSOCIATION_LINES = {"known": "-", "unknown": "--"}
+ASSOCIATION_HATCH = {"known": None, "unknown": "////"}
+#: A marker per verdict (analysis.verdicts): filled for a decided row, open for inconclusive.
+VERDICT_MARKERS = {"helps": ("v", True), "hurts": ("^", True), "equivalent": ("D", True), "inconclusive": ("o", False)}
 #: The variants of the thesis's figure 4, in its order.
 FIGURE4_VARIANTS = ("original-nomiss", "counter", "ellipse")
+#: Font sizes: figures are drawn about 10 inches wide, so at 1,024 px text stays at 9 px or more.
+TITLE_SIZE, LABEL_SIZE = 12, 10
+
+
+def _style(variant):
+    if variant in VARIANT_STYLES:
+        return VARIANT_STYLES[variant]
+    if variant in REFERENCE_STYLES:
+        return REFERENCE_STYLES[variant][0], "."
+    import zlib
+
+    return SPARE_STYLES[zlib.crc32(variant.encode()) % len(SPARE_STYLES)]
 
 
 def _colour(variant):
-    return VARIANT_COLOURS.get(variant, "#9467bd")
+    return _style(variant)[0]
+
+
+def _marker(variant):
+    return _style(variant)[1]
+
+
+def _title(fig, text):
+    """Every figure's own title, so that a PNG reads on its own."""
+    fig.suptitle(text, fontsize=TITLE_SIZE)
 
 
 def start_pose(world):
@@ -83,9 +122,9 @@ def draw_world(ax, world, sensor: SensorParams = SensorParams(), pose=None, titl
     half = math.degrees(sensor.fov_half_angle)
     heading = math.degrees(pose[2])
     ax.add_patch(Wedge(pose[:2], sensor.max_range, heading - half, heading + half,
-                       facecolor="tab:orange", alpha=0.35, edgecolor="tab:orange",
+                       facecolor=OKABE_ITO["orange"], alpha=0.35, edgecolor=OKABE_ITO["orange"],
                        label=f"sensor ({sensor.max_range:g} m)"))
-    ax.plot(*pose[:2], marker=(3, 0, heading - 90.0), color="tab:orange", ms=9, ls="none")
+    ax.plot(*pose[:2], marker=(3, 0, heading - 90.0), color=OKABE_ITO["orange"], ms=9, ls="none")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -94,7 +133,8 @@ def draw_world(ax, world, sensor: SensorParams = SensorParams(), pose=None, titl
     return ax
 
 
-def environments_figure(worlds, titles=None, ncols=3, sensor: SensorParams = SensorParams(), panel_size=4.0):
+def environments_figure(worlds, titles=None, ncols=3, sensor: SensorParams = SensorParams(), panel_size=3.3,
+                        title=None):
     """A grid of worlds, one panel each (thesis figure 1: the six environments; figure 2: densities).
 
     Parameters
@@ -104,6 +144,8 @@ def environments_figure(worlds, titles=None, ncols=3, sensor: SensorParams = Sen
         Panel titles; default ``world.name`` with its landmark count.
     ncols : int
         Panels per row.
+    title : str, optional
+        The figure's title; default names the worlds' count.
     """
     worlds = list(worlds)
     if not worlds:
@@ -119,6 +161,7 @@ def environments_figure(worlds, titles=None, ncols=3, sensor: SensorParams = Sen
         ax.set_visible(False)
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), frameon=False)
+    _title(fig, title or f"{len(worlds)} worlds: path, landmarks and the sensor's field of view")
     return fig
 
 
@@ -165,8 +208,21 @@ def run_label(variant: str, association: str, runs) -> str:
     return f"{variant} ({association})" if several and association in ("known", "unknown") else variant
 
 
-def error_over_time(df, seed=None, runs=None, value="position_error", ax=None):
-    """Thesis figure 3: each run's position error over time for one seed, lap boundaries dashed.
+def _run_line(variant, association):
+    """Colour and line style of a run: references grey, unknown association dashed."""
+    if variant in REFERENCE_STYLES:
+        return REFERENCE_STYLES[variant]
+    return _colour(variant), ASSOCIATION_LINES.get(association, "-")
+
+
+def error_over_time(df, seed=None, runs=None, value="position_error", reference="original"):
+    """Thesis figure 3: each run's position error over time for one seed, and its difference to ``reference``.
+
+    One column per association mode of the filter runs (known, unknown), two rows sharing the time
+    axis: on top the error of every run of that mode (colour and legend marker per method; known
+    association solid, unknown dashed) with the references for context in greys, below each method's
+    error minus ``reference``'s with the same association (where the curves on top overlap, as
+    before a method first prunes, the difference is 0).  Lap boundaries dashed.
 
     Parameters
     ----------
@@ -178,31 +234,74 @@ def error_over_time(df, seed=None, runs=None, value="position_error", ax=None):
         Runs to draw, in order; default all in ``df`` in order of appearance (:func:`runs_of`).
     value : str
         Column to draw (``position_error`` or ``heading_error``, ...).
+    reference : str
+        The variant the lower row subtracts (no lower row when it is not among the runs).
     """
     seed = int(df["seed"].iloc[0]) if seed is None else seed
     runs = runs_of(df) if runs is None else list(runs)
     run = df[df["seed"] == seed]
     if run.empty:
         raise ValueError(f"seed: no rows for seed {seed}; available: {sorted(pd.unique(df['seed']))}")
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(10, 4), layout="constrained")
-    else:
-        fig = ax.figure
-    for variant, association in runs:
+    context = [(v, a) for v, a in runs if v in REFERENCE_STYLES]
+    modes = list(dict.fromkeys(a for v, a in runs if v not in REFERENCE_STYLES)) or ["known"]
+    has_reference = any(v == reference for v, _ in runs)
+    nrows = 2 if has_reference else 1
+    fig, axes = plt.subplots(nrows, len(modes), figsize=(10 if len(modes) > 1 else 9, 6.2 if has_reference else 4),
+                             sharex=True, sharey="row", squeeze=False, layout="constrained",
+                             height_ratios=(3, 2) if has_reference else None)
+    label = {"position_error": "position error (m)"}.get(value, value)
+
+    def series(variant, association):
         r = run[(run["variant"] == variant) & (run["association"] == association)]
-        ax.plot(r["time"], r[value], lw=1.0, color=_colour(variant), label=run_label(variant, association, runs))
-    for t in lap_boundaries(run):
-        ax.axvline(t, color="0.3", ls="--", lw=0.8)
-    top = ax.get_ylim()[1]
-    starts = np.concatenate([[run["time"].min()], lap_boundaries(run)])
-    for lap, t in enumerate(starts, start=1):
-        ax.text(t, top, f" lap {lap}", va="top", ha="left", fontsize=8, color="0.3")
+        return r["time"].to_numpy(dtype=float), r[value].to_numpy(dtype=float)
+
+    for k, mode in enumerate(modes):
+        ax = axes[0, k]
+        mine = [(v, a) for v, a in runs if a == mode and v not in REFERENCE_STYLES]
+        for variant, association in mine + context:
+            colour, ls = _run_line(variant, association)
+            t, y = series(variant, association)
+            ax.plot(t, y, lw=1.1, color=colour, ls=ls, label=variant if variant not in REFERENCE_STYLES else
+                    f"{variant} (reference)")
+        ax.set_ylim(bottom=0)
+        if len(modes) > 1:
+            ax.set_title(f"{mode} association", fontsize=LABEL_SIZE)
+        ax.set_ylabel(label if k == 0 else "")
+        if has_reference:
+            diff_ax = axes[1, k]
+            t0, base = series(reference, mode)
+            for variant, association in mine:
+                if variant == reference:
+                    continue
+                colour, ls = _run_line(variant, association)
+                t, y = series(variant, association)
+                if len(y) == len(base):
+                    diff_ax.plot(t, y - base, lw=1.1, color=colour, ls=ls)
+            diff_ax.axhline(0.0, color=_colour(reference), lw=1.0)
+            diff_ax.set_ylabel(f"minus {reference}'s (m)" if k == 0 else "")
+        for a in axes[:, k]:
+            for t in lap_boundaries(run):
+                a.axvline(t, color="0.3", ls="--", lw=0.8)
+        axes[-1, k].set_xlabel("time (s)")
+        top = ax.get_ylim()[1]
+        starts = np.concatenate([[run["time"].min()], lap_boundaries(run)])
+        for lap, t in enumerate(starts, start=1):
+            ax.text(t, top, f" lap {lap}", va="top", ha="left", fontsize=9, color="0.3")
+    # One legend for the figure: a method's colour and marker, the association's line style, the references.
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=_colour(v), marker=_marker(v), lw=1.5, label=v)
+               for v in dict.fromkeys(v for v, _ in runs if v not in REFERENCE_STYLES)]
+    if len(modes) > 1:
+        handles += [Line2D([], [], color="0.3", ls=ASSOCIATION_LINES.get(m, "-"), label=f"{m} association")
+                    for m in modes]
+    handles += [Line2D([], [], color=REFERENCE_STYLES[v][0], ls=REFERENCE_STYLES[v][1], label=v) for v, _ in context]
+    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6), frameon=False, fontsize=9)
     env, lm, p = run["environment"].iloc[0], int(run["landmarks"].iloc[0]), float(run["miss_rate"].iloc[0])
-    ax.set_title(f"environment {env}, {lm} landmarks, p = {p:g}, seed {seed}")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel({"position_error": "position error (m)"}.get(value, value))
-    ax.set_ylim(bottom=0)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
+    scenario = run["scenario"].iloc[0] if "scenario" in run.columns else None
+    where = f"environment {env}, {lm} landmarks" + (f", {scenario}" if scenario and scenario != "static" else "")
+    where += f", miss rate {p:g}" if p > 0 else ""
+    _title(fig, f"Position error over time, {where}, seed {seed}")
     return fig
 
 
@@ -270,23 +369,26 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
         run = df[(df["seed"] == seed) & (df["variant"] == variant) & (df["association"] == association)]
         fm = final_map(result, config, seed, variant, association)
         ax.plot(run["x_true"], run["y_true"], "-", color="0.6", lw=0.8, label="true path")
-        ax.plot(run["x_est"], run["y_est"], "-", color=_colour(variant), lw=0.8, label="estimated path")
+        ax.plot(run["x_est"], run["y_est"], color=_colour(variant), ls=ASSOCIATION_LINES.get(association, "-"), lw=0.8,
+                label="estimated path")
         ax.plot(world.landmarks[:, 0], world.landmarks[:, 1], "k+", ms=6, label="true landmarks")
-        ax.plot(fm["x_est"], fm["y_est"], "o", color=_colour(variant), ms=3.5, ls="none",
+        ax.plot(fm["x_est"], fm["y_est"], _marker(variant), color=_colour(variant), ms=3.5, ls="none",
                 label=f"kept by best particle ({int(fm['kept'].sum())})")
         # Rings at the true positions, so only true landmarks (ids above are false detections).
         pr = fm[(fm["pruned"] > 0) & (fm["landmark"] < world.n_landmarks)]
         if len(pr):
             size = 20 + 80 * pr["pruned"] / pr["pruned"].max()
             ax.scatter(world.landmarks[pr["landmark"], 0], world.landmarks[pr["landmark"], 1], s=size,
-                       facecolors="none", edgecolors="red", lw=0.8, label=f"pruned at least once ({len(pr)})")
+                       facecolors="none", edgecolors=OKABE_ITO["sky blue"], lw=1.2,
+                       label=f"pruned at least once ({len(pr)})")
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(f"{run_label(variant, association, runs)}, seed {seed}")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        ax.legend(loc="best", fontsize=7, frameon=False)
+        ax.legend(loc="best", fontsize=8, frameon=False)
     for ax in list(axes.flat)[len(runs):]:
         ax.set_visible(False)
+    _title(fig, f"Final maps of the best particle, environment {config.label}, {world.n_landmarks} landmarks, seed {seed}")
     return fig
 
 
@@ -305,17 +407,17 @@ def _ratio_axis(ax, low, high, axis="y"):
     target.set_minor_locator(matplotlib.ticker.NullLocator())
 
 
-def figure4(normalised, variants=FIGURE4_VARIANTS, value="normalised", panel_size=4.0, whis=1.5, pad=0.15,
-            rng=0):
+def figure4(normalised, variants=FIGURE4_VARIANTS, value="normalised", panel_size=3.4, whis=1.5, pad=0.15,
+            rng=0, title="Thesis figure 4: last-lap error of each run against original's in the same run"):
     """Thesis figure 4, readable: per miss rate, boxplots of the normalised last-lap error on a log axis.
 
     The boxes are drawn from the log ratios l = log(value) (quartiles and whiskers at ``whis``
     times the interquartile range of l, so a ratio r and 1/r are equally far from 1) and the
     axis is log-scaled, so "5 % worse" and "5 % better" look alike. The axis is zoomed to the
     whiskers of all boxes (widened by ``pad`` in log units, always including 1); the points beyond
-    the whiskers are drawn as dots, and those beyond the zoomed axis as a triangle at its edge
-    with their count and extreme value, so a few blow-ups (ratios up to 3.5) no longer squash
-    the boxes into a line.
+    the whiskers are drawn as dots, and those beyond the zoomed axis as a triangle at its edge,
+    their count and extreme value written under the box's name (never over the data), so a few
+    blow-ups (ratios up to 3.5) no longer squash the boxes into a line.
 
     Parameters
     ----------
@@ -367,55 +469,41 @@ def figure4(normalised, variants=FIGURE4_VARIANTS, value="normalised", panel_siz
         for patch, v in zip(art["boxes"], order):
             patch.set_facecolor(_colour(v))
             patch.set_alpha(0.75)
+        names = []
         for i, (v, b) in enumerate(zip(order, stats_)):
             f = b["fliers"]
             inside = f[(f >= low) & (f <= high)]
-            ax.plot(i + gen.uniform(-0.12, 0.12, size=inside.size), inside, ".", ms=3, color=_colour(v), alpha=0.6)
-            for edge, beyond, marker, va in ((high, f[f > high], "^", "top"), (low, f[f < low], "v", "bottom")):
+            ax.plot(i + gen.uniform(-0.12, 0.12, size=inside.size), inside, _marker(v), ms=2.5, color=_colour(v),
+                    alpha=0.6, ls="none")
+            name = v
+            for edge, beyond, marker in ((high, f[f > high], "^"), (low, f[f < low], "v")):
                 if beyond.size:
-                    extreme = beyond.max() if edge == high else beyond.min()
                     ax.plot(i, edge, marker=marker, color=_colour(v), ms=7, clip_on=False, ls="none")
-                    # Centred under (over) the marker in two short lines, so that neighbouring boxes'
-                    # labels never run into each other.
-                    ax.annotate(f"{beyond.size} beyond\nup to {extreme:.2f}" if edge == high
-                                else f"{beyond.size} beyond\ndown to {extreme:.2f}",
-                                (i, edge), xytext=(0, -8 if va == "top" else 8), textcoords="offset points",
-                                ha="center", va=va, fontsize=7, color="0.2")
+                    name += (f"\n{beyond.size} ▲ up to {beyond.max():.2f}" if edge == high
+                             else f"\n{beyond.size} ▼ down to {beyond.min():.2f}")
+            names.append(name)
         ax.axhline(1.0, color="0.3", ls="--", lw=0.8)
         n = int(data[(data["miss_rate"] == p)].groupby("variant")[value].size().max())
-        ax.set_xticks(range(len(order)), order)
-        ax.set_title(f"p = {p:g} (n = {n} runs per box)")
+        ax.set_xticks(range(len(order)), names, fontsize=9)
+        ax.set_title(f"miss rate p = {p:g} ({n} runs per box)", fontsize=LABEL_SIZE)
         _ratio_axis(ax, low, high)
-        ax.set_ylabel("last-lap error / original's (log scale)")
+        ax.set_ylabel("last-lap error / original's (log scale)" if ax is axes.flat[0] else "")
+    _title(fig, title)
     return fig
 
 
-def forest_plot(table, value="gm_ratio", median="median_ratio", group="miss_rate", panel_width=6.0,
-                margin=0.05, interval="95 % interval"):
-    """At a glance: each method's ratio to the reference with its interval, per miss rate and overall.
-
-    One row per row of ``table`` (method x group), grouped by method: a filled marker at
-    ``value`` with a horizontal bar from ``value_ci_low`` to ``value_ci_high`` (for ``gm_ratio``:
-    ``gm_ci_low``, ``gm_ci_high``), an open marker at ``median`` if that column exists, on a log
-    axis with the no-change line at 1 and the equivalence band 1 / (1 + margin) .. 1 + margin shaded.
-
-    Parameters
-    ----------
-    table : pandas.DataFrame
-        :func:`fastslam_lite.analysis.inference.cluster_table` (or ``paired_table``) rows with ``method``,
-        ``group`` (NaN: all groups together), ``value`` and its interval columns.
-    value, median : str
-        Columns of the point estimate (with interval) and of the second, open marker.
-    group : str
-        Column labelling the rows within a method.
-    margin : float
-        Half-width of the shaded equivalence band (0: none).
-    interval : str
-        What the bars are, for the legend (e.g. "95 % cluster-bootstrap interval").
-    """
+def _interval_columns(value):
+    """The interval columns of an estimate: ``ratio`` -> ``ratio_low``, ``ratio_high`` (the verdict
+    rule's); ``gm_ratio`` -> ``gm_ci_low``, ``gm_ci_high``."""
+    if value == "ratio":
+        return "ratio_low", "ratio_high"
     stem = value[: -len("_ratio")] if value.endswith("_ratio") else value
-    low_col, high_col = f"{stem}_ci_low", f"{stem}_ci_high"
-    missing = [c for c in ("method", group, value, low_col, high_col) if c not in table.columns]
+    return f"{stem}_ci_low", f"{stem}_ci_high"
+
+
+def _check_forest(table, value, needed):
+    low_col, high_col = _interval_columns(value)
+    missing = [c for c in ("method", *needed, value, low_col, high_col) if c not in table.columns]
     if missing:
         raise ValueError(f"table lacks column(s) {missing}")
     if table.empty:
@@ -423,48 +511,163 @@ def forest_plot(table, value="gm_ratio", median="median_ratio", group="miss_rate
     positive = table[[value, low_col, high_col]].to_numpy(dtype=float)
     if not np.all(np.isfinite(positive) & (positive > 0)):
         raise ValueError(f"{value}: ratios and interval bounds must be finite and > 0")
+    return low_col, high_col
+
+
+def _forest_row(ax, y, row, value, low_col, high_col, ls="-"):
+    """One row of a forest plot: the interval as a bar, the estimate as its verdict's marker."""
+    colour = _colour(row["method"])
+    ax.plot([row[low_col], row[high_col]], [y, y], color=colour, lw=2, ls=ls, solid_capstyle="butt")
+    marker, filled = VERDICT_MARKERS.get(row.get("verdict"), ("o", True))
+    ax.plot(row[value], y, marker, ms=7, mec=colour, mfc=colour if filled else "white", mew=1.5, ls="none")
+
+
+def _forest_axis(ax, table, value, low_col, high_col, margin, label):
+    ends = np.concatenate([table[[low_col, high_col]].to_numpy(dtype=float).ravel(), [1.0]])
+    span = max(np.log(ends.max()), -np.log(ends.min()), np.log1p(margin)) + 0.02
+    _ratio_axis(ax, math.exp(-span), math.exp(span), axis="x")
+    if margin > 0:
+        ax.axvspan(1 / (1 + margin), 1 + margin, color="0.88", zorder=0)
+    ax.axvline(1.0, color="0.3", ls="--", lw=0.8)
+    ax.set_xlabel(label)
+    ax.grid(axis="x", color="0.92", lw=0.6)
+
+
+def _forest_legend(fig, methods, table, margin, interval, extra=()):
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = [Line2D([], [], color=_colour(m), lw=2, label=m) for m in methods]
+    verdicts = [v for v in VERDICT_MARKERS if "verdict" in table.columns and v in set(table["verdict"])]
+    handles += [Line2D([], [], marker=VERDICT_MARKERS[v][0], ls="none", mec="0.2", ms=7,
+                       mfc="0.2" if VERDICT_MARKERS[v][1] else "white", label=v) for v in verdicts]
+    handles += list(extra)
+    if margin > 0:
+        handles.append(Patch(color="0.88", label=f"±{100 * margin:g} % (equivalence margin)"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 5), frameon=False, fontsize=9,
+               title=interval, title_fontsize=9)
+
+
+def forest_plot(table, value="ratio", group="miss_rate", panel_width=8.0, margin=0.05,
+                interval="bars: the verdict's interval (t-interval at the Holm-matched level)",
+                xlabel="last-lap error, method / original (log scale)",
+                title="Each pruning rule against original: ratio, interval and verdict"):
+    """At a glance: each method's ratio to the reference with its interval and verdict, per group and overall.
+
+    One row per row of ``table`` (method x group), grouped by method: a bar from the interval's low
+    to its high end (``ratio_low``, ``ratio_high`` for ``value='ratio'``, the verdict rule's; else
+    ``X_ci_low``, ``X_ci_high`` for ``X_ratio``) and the estimate as its verdict's marker
+    (:data:`VERDICT_MARKERS`; a plain dot without a ``verdict`` column), on a log axis with the
+    no-change line at 1 and the equivalence band 1 / (1 + margin) .. 1 + margin shaded.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        :func:`fastslam_lite.analysis.inference.cluster_table` (or ``paired_table``) rows with ``method``,
+        ``group`` (NaN: all groups together), ``value`` and its interval columns.
+    value : str
+        Column of the point estimate.
+    group : str
+        Column labelling the rows within a method.
+    margin : float
+        Half-width of the shaded equivalence band (0: none).
+    interval : str
+        What the bars are, for the legend.
+    """
+    low_col, high_col = _check_forest(table, value, [group])
     methods = list(dict.fromkeys(table["method"]))
     labels, ypos, y = [], [], 0.0
-    fig, ax = plt.subplots(figsize=(panel_width, 0.45 * (len(table) + len(methods)) + 1.0), layout="constrained")
+    fig, ax = plt.subplots(figsize=(panel_width, 0.42 * (len(table) + len(methods)) + 2.0), layout="constrained")
     for method in methods:
         part = table[table["method"] == method]
         part = pd.concat([part[part[group].notna()].sort_values(group), part[part[group].isna()]])
-        colour = _colour(method)
-        for k, (_, row) in enumerate(part.iterrows()):
-            ax.plot([row[low_col], row[high_col]], [y, y], "-", color=colour, lw=2)
-            ax.plot(row[value], y, "o", color=colour, ms=7,
-                    label=f"{method}: {value.replace('_', ' ')}, {interval}" if k == 0 else None)
-            if median in table.columns and np.isfinite(row[median]):
-                ax.plot(row[median], y, "D", mfc="white", mec=colour, ms=6)
-            tag = "all miss rates" if pd.isna(row[group]) else f"{group.replace('_', ' ')} {row[group]:g}"
+        for _, row in part.iterrows():
+            _forest_row(ax, y, row, value, low_col, high_col)
+            tag = f"all {group.replace('_', ' ')}s" if pd.isna(row[group]) else f"{group.replace('_', ' ')} {row[group]:g}"
             labels.append(f"{method}, {tag}")
             ypos.append(y)
             y += 1
         y += 0.6  # a gap between methods
-    ends = np.concatenate([table[[low_col, high_col]].to_numpy(dtype=float).ravel(), [1.0]])
-    if median in table.columns:
-        ends = np.concatenate([ends, table[median].dropna().to_numpy(dtype=float)])
-    span = max(np.log(ends.max()), -np.log(ends.min()), np.log1p(margin)) + 0.02
-    _ratio_axis(ax, math.exp(-span), math.exp(span), axis="x")
-    if margin > 0:
-        ax.axvspan(1 / (1 + margin), 1 + margin, color="0.9", zorder=0, label=f"±{100 * margin:g} %")
-    ax.axvline(1.0, color="0.3", ls="--", lw=0.8)
-    if median in table.columns:
-        ax.plot([], [], "D", mfc="white", mec="0.3", ms=6, ls="none", label=median.replace("_", " "))
-    ax.set_yticks(ypos, labels)
+    _forest_axis(ax, table, value, low_col, high_col, margin, xlabel)
+    ax.set_yticks(ypos, labels, fontsize=LABEL_SIZE)
     ax.invert_yaxis()
-    ax.set_xlabel("last-lap error, method / original (log scale)")
-    fig.legend(loc="outside lower center", ncols=2, frameon=False, fontsize=8)
+    _forest_legend(fig, methods, table, margin, interval)
+    _title(fig, title)
     return fig
 
 
-SENSITIVITY_PANELS = (("counter_threshold", "counter: threshold on seen / missed", True),
-                      ("ellipse_threshold", "ellipse: threshold on P00 P11 (m$^4$)", True),
-                      ("ellipse_factor", "ellipse: inflation factor per miss", False))
+def verdict_forest(table, metrics=(("last_lap_error", "pose: last-lap error / original's"),
+                                   ("last_lap_gospa", "map: last-lap GOSPA / original's")),
+                   rows=("scenario", "association", "method"), margin=0.05, scenarios=None,
+                   interval="bars: the verdict's interval (t-interval at the Holm-matched level)",
+                   title="When does negative information help? Every method against original, pose beside map"):
+    """The dynamic study's answer in one figure: one row per (scenario, association, method), a panel per metric.
+
+    ``table`` is :func:`fastslam_lite.study.dynamic_verdicts.helps_table` (columns ``metric``, the
+    ``rows`` columns, ``ratio``, ``ratio_low``, ``ratio_high``, ``verdict``).  Each panel draws every
+    row's interval (known association solid, unknown dashed; colour per method) and its estimate as
+    the verdict's marker, on its own log axis centred on 1 with the ±``margin`` band shaded; rows are
+    grouped by scenario (in ``scenarios`` order, default the table's).
+    """
+    low_col, high_col = _check_forest(table, "ratio", list(rows) + ["metric"])
+    scenario_col, assoc_col, method_col = rows
+    scenarios = list(dict.fromkeys(table[scenario_col])) if scenarios is None else list(scenarios)
+    first = table[table["metric"] == metrics[0][0]]
+    order = []
+    for sc in scenarios:
+        for _, r in first[first[scenario_col] == sc].iterrows():
+            order.append((sc, r[assoc_col], r[method_col]))
+    n_gaps = len(scenarios) - 1
+    height = 0.24 * (len(order) + 0.8 * n_gaps) + 2.4
+    fig, axes = plt.subplots(1, len(metrics), figsize=(10, height), sharey=True, squeeze=False, layout="constrained")
+    positions, y, last = {}, 0.0, None
+    for key in order:
+        if last is not None and key[0] != last:
+            y += 0.8
+        positions[key] = y
+        y += 1
+        last = key[0]
+    for ax, (metric, label) in zip(axes.flat, metrics):
+        part = table[table["metric"] == metric]
+        for _, r in part.iterrows():
+            key = (r[scenario_col], r[assoc_col], r[method_col])
+            if key in positions:
+                _forest_row(ax, positions[key], r, "ratio", low_col, high_col,
+                            ls=ASSOCIATION_LINES.get(r[assoc_col], "-"))
+        _forest_axis(ax, part, "ratio", low_col, high_col, margin, f"{label} (log scale)")
+        ax.set_title(label.split(":")[0], fontsize=LABEL_SIZE)
+    ticks = [positions[k] for k in order]
+    axes[0, 0].set_yticks(ticks, [f"{sc} · {a} · {m}" for sc, a, m in order], fontsize=8)
+    axes[0, 0].invert_yaxis()
+    from matplotlib.lines import Line2D
+
+    extra = [Line2D([], [], color="0.3", lw=2, ls=ASSOCIATION_LINES[a], label=f"{a} association")
+             for a in ASSOCIATION_LINES if a in set(table[assoc_col])]
+    _forest_legend(fig, list(dict.fromkeys(table[method_col])), table, margin, interval, extra)
+    _title(fig, title)
+    return fig
 
 
-def sensitivity_figure(grid, panel_size=3.6, seed=0):
+#: The sensitivity figure's panels: parameter, axis label (words, not code names), log x axis.
+SENSITIVITY_PANELS = (("counter_threshold", "counter: prune when seen / missed < threshold", True),
+                      ("ellipse_threshold", "ellipse: prune when P₀₀·P₁₁ > threshold (m⁴)", True),
+                      ("ellipse_factor", "ellipse: covariance inflation factor per miss", True))
+
+
+def _defaults(params):
+    from fastslam_lite.experiment.config import ExperimentConfig
+
+    config = ExperimentConfig()
+    return {p: getattr(config, p) for p in params}
+
+
+def sensitivity_figure(grid, panel_size=3.3, seed=0, defaults=None,
+                       title="Sensitivity: each method parameter moved alone (the thesis's defaults marked)"):
     """Median normalised last-lap error (95 % bootstrap band) and mean map size against each parameter.
+
+    Each column is a parameter (:data:`SENSITIVITY_PANELS`), its default (``defaults``, else
+    :class:`~fastslam_lite.experiment.config.ExperimentConfig`'s) marked by a dotted line and a
+    filled star on both rows.
 
     Parameters
     ----------
@@ -473,32 +676,48 @@ def sensitivity_figure(grid, panel_size=3.6, seed=0):
         ``normalised``, ``map_size``).
     seed : int
         Seed of seaborn's bootstrap, so that the band is the same on every run.
+    defaults : mapping, optional
+        Each parameter's default value.
     """
     import seaborn as sns
 
+    defaults = _defaults([p for p, _, _ in SENSITIVITY_PANELS]) if defaults is None else dict(defaults)
     fig, axes = plt.subplots(2, len(SENSITIVITY_PANELS), figsize=(panel_size * len(SENSITIVITY_PANELS), 2 * panel_size),
                              squeeze=False, sharex="col", layout="constrained")
     for col, (param, label, log) in enumerate(SENSITIVITY_PANELS):
         part = grid[grid["parameter"] == param]
         top, bottom = axes[0, col], axes[1, col]
+        method = "counter" if param.startswith("counter") else "ellipse"
         sns.lineplot(data=part, x="value", y="normalised", estimator="median", errorbar=("ci", 95), seed=seed,
-                     marker="o", color=_colour("counter" if param.startswith("counter") else "ellipse"), ax=top)
+                     marker=_marker(method), color=_colour(method), ax=top)
         top.axhline(1.0, color="0.3", ls="--", lw=0.8)
-        top.set_ylabel("last-lap error / original's (median)")
-        top.set_title(label, fontsize=10)
-        sns.lineplot(data=part, x="value", y="map_size", estimator="mean", errorbar=None, marker="o",
+        top.set_ylabel("last-lap error / original's (median)" if col == 0 else "")
+        sns.lineplot(data=part, x="value", y="map_size", estimator="mean", errorbar=None, marker=_marker(method),
                      color="0.35", ax=bottom)
-        bottom.set_ylabel("final map size (landmarks per particle)")
-        bottom.set_xlabel(param)
+        bottom.set_ylabel("final map size (landmarks per particle)" if col == 0 else "")
+        bottom.set_xlabel(label, fontsize=9)
         if log:
             top.set_xscale("log")
         values = sorted(part["value"].unique())
         bottom.set_xticks(values, [f"{v:g}" for v in values])
         bottom.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+        default = defaults.get(param)
+        if default is not None:
+            for ax, column, estimator in ((top, "normalised", "median"), (bottom, "map_size", "mean")):
+                ax.axvline(default, color="0.4", ls=":", lw=1.0)
+                at = part[np.isclose(part["value"], default)][column]
+                if len(at):
+                    y = float(at.median() if estimator == "median" else at.mean())
+                    ax.plot(default, y, "*", ms=13, color=_colour(method), mec="black", mew=0.6, zorder=5)
+            top.annotate(f"default {default:g}", (default, 1.0), xycoords=("data", "axes fraction"),
+                         xytext=(3, -3), textcoords="offset points", ha="left", va="top", fontsize=8, color="0.3")
+        top.set_title(method, fontsize=LABEL_SIZE)
+    _title(fig, title)
     return fig
 
 
-def miss_model_figure(models, variants=FIGURE4_VARIANTS, panel_size=4.0):
+def miss_model_figure(models, variants=FIGURE4_VARIANTS, panel_size=3.6,
+                      title="Both miss models: last-lap error against original's, per miss rate"):
     """Per miss model, boxplots of the normalised last-lap error against the miss rate and variant.
 
     ``models`` is :func:`fastslam_lite.study.sensitivity.miss_model_comparison` output.
@@ -506,44 +725,127 @@ def miss_model_figure(models, variants=FIGURE4_VARIANTS, panel_size=4.0):
     import seaborn as sns
 
     kinds = list(dict.fromkeys(models["miss_model"]))
-    fig, axes = plt.subplots(1, len(kinds), figsize=(1.3 * panel_size * len(kinds), panel_size), squeeze=False,
-                             sharey=True, layout="constrained")
+    fig, axes = plt.subplots(1, len(kinds), figsize=(min(10, 1.35 * panel_size * len(kinds)), panel_size + 0.6),
+                             squeeze=False, sharey=True, layout="constrained")
     data = models[models["variant"].isin(variants)]
     for ax, kind in zip(axes.flat, kinds):
         sns.boxplot(data=data[data["miss_model"] == kind], x="miss_rate", y="normalised", hue="variant",
                     hue_order=list(variants), palette={v: _colour(v) for v in variants}, fliersize=2,
-                    linewidth=0.8, ax=ax)
+                    linewidth=0.8, ax=ax, legend=ax is axes.flat[0])
         ax.axhline(1.0, color="0.3", ls="--", lw=0.8)
-        ax.set_title(f"misses {kind}")
+        ax.set_title(f"misses {kind}", fontsize=LABEL_SIZE)
         ax.set_xlabel("miss rate p")
         ax.set_ylabel("last-lap error / original's")
+    legend = axes.flat[0].get_legend()
+    if legend is not None:
+        handles, labels = legend.legend_handles, [t.get_text() for t in legend.get_texts()]
+        legend.remove()
+        fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), frameon=False, fontsize=9)
+    _title(fig, title)
     return fig
 
 
-def scenario_boxes(frame, value="ratio", ylabel="method / original", log=True, scenarios=None,
-                   methods=None, associations=("known", "unknown"), panel_size=2.6):
-    """Boxplots of ``value`` per method, one panel per (association, scenario): rows the association
-    modes, columns the scenarios.  ``frame`` has columns ``scenario``, ``association``, ``method``
-    and ``value`` (one row per run), ``methods`` None: those of ``frame`` in their order; a dashed
-    line marks no change (1 on a log axis, else 0)."""
-    import seaborn as sns
+def _log_box_stats(values, whis=1.5):
+    from matplotlib import cbook
 
-    methods = list(dict.fromkeys(frame["method"])) if methods is None else list(methods)
+    return cbook.boxplot_stats(np.log(values), whis=whis)[0]
+
+
+def scenario_boxes(frame, value="ratio", ylabel="method / original", log=True, scenarios=None, methods=None,
+                   associations=("known", "unknown"), ncols=3, panel_size=3.1, whis=1.5, pad=0.08, title=None):
+    """Boxplots of ``value`` per method and association, one panel per scenario, reflowed in ``ncols`` columns.
+
+    ``frame`` has columns ``scenario``, ``association``, ``method`` and ``value`` (one row per run).
+    Each panel has its own y axis, zoomed to the whiskers of its boxes (the runs beyond are counted
+    under the box's name), so that one scenario's large effect does not flatten the others; on a log
+    axis (``log``) the boxes are drawn from the log ratios.  Known association is a filled box,
+    unknown a hatched one; a dashed line marks no change (1 on a log axis, else 0).  A (scenario,
+    association) whose values are all 0 (a difference that never happens) is left out and named in
+    the panel's title; a scenario with nothing left is not drawn.  The spare cell of the last row,
+    if any, holds the legend.
+    """
+    from matplotlib.patches import Patch
+
     scenarios = list(dict.fromkeys(frame["scenario"])) if scenarios is None else list(scenarios)
-    fig, axes = plt.subplots(len(associations), len(scenarios), figsize=(panel_size * len(scenarios),
-                             panel_size * len(associations)), sharey=True, squeeze=False)
-    for i, mode in enumerate(associations):
-        for k, scenario in enumerate(scenarios):
-            ax = axes[i, k]
-            sub = frame[(frame["association"] == mode) & (frame["scenario"] == scenario)]
-            sns.boxplot(data=sub, x="method", y=value, hue="method", order=list(methods), hue_order=list(methods),
-                        palette=[_colour(m) for m in methods], ax=ax, fliersize=2, legend=False, log_scale=log)
-            ax.axhline(1.0 if log else 0.0, color="0.4", ls="--", lw=0.8)
-            ax.set_title(f"{scenario}, {mode}", fontsize=9)
-            ax.set_xlabel("")
-            ax.set_ylabel(ylabel if k == 0 else "")
-            ax.tick_params(axis="x", labelsize=8)
-    fig.tight_layout()
+    methods = list(dict.fromkeys(frame["method"])) if methods is None else list(methods)
+    panels = []
+    for scenario in scenarios:
+        sub = frame[frame["scenario"] == scenario]
+        keep = [a for a in associations if len(sub[sub["association"] == a]) and
+                not (not log and np.all(sub.loc[sub["association"] == a, value].to_numpy(dtype=float) == 0))]
+        dropped = [a for a in associations if a not in keep and len(sub[sub["association"] == a])]
+        if keep:
+            panels.append((scenario, keep, dropped))
+    ncols = min(ncols, len(panels) + 1)
+    nrows = math.ceil((len(panels) + 1) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(10, panel_size * nrows + 0.6), squeeze=False, layout="constrained")
+    width = 0.8 / len(associations)
+    for ax, (scenario, keep, dropped) in zip(axes.flat, panels):
+        sub = frame[frame["scenario"] == scenario]
+        stats_, colours, hatches, positions, names = [], [], [], [], []
+        lows, highs = [], []
+        for i, m in enumerate(methods):
+            extra = []
+            for j, a in enumerate(keep):
+                v = sub.loc[(sub["method"] == m) & (sub["association"] == a), value].to_numpy(dtype=float)
+                if not v.size:
+                    continue
+                if log:
+                    b = dict(_log_box_stats(v, whis))
+                    for k in ("mean", "med", "q1", "q3", "whislo", "whishi", "cilo", "cihi"):
+                        b[k] = math.exp(b[k])
+                    b["fliers"] = np.exp(b["fliers"])
+                else:
+                    from matplotlib import cbook
+
+                    b = dict(cbook.boxplot_stats(v, whis=whis)[0])
+                stats_.append(b)
+                colours.append(_colour(m))
+                hatches.append(ASSOCIATION_HATCH.get(a))
+                positions.append(i + (j - (len(keep) - 1) / 2) * width)
+                lows.append(b["whislo"])
+                highs.append(b["whishi"])
+            names.append(m)
+        if not stats_:
+            continue
+        if log:
+            lo = math.exp(min(0.0, math.log(min(lows))) - pad)
+            hi = math.exp(max(0.0, math.log(max(highs))) + pad)
+        else:
+            span = max(max(highs), 0.0) - min(min(lows), 0.0)
+            lo, hi = min(min(lows), 0.0) - 0.08 * span - 0.5, max(max(highs), 0.0) + 0.08 * span + 0.5
+        art = ax.bxp(stats_, positions=positions, widths=width * 0.85, patch_artist=True, showfliers=False,
+                     medianprops={"color": "black", "lw": 1.2})
+        for patch, colour, hatch in zip(art["boxes"], colours, hatches):
+            patch.set_facecolor(colour if hatch is None else "white")
+            patch.set_edgecolor(colour if hatch is not None else "black")
+            patch.set_hatch(hatch)
+            patch.set_alpha(0.85)
+        beyond = {}
+        for b, pos in zip(stats_, positions):
+            f = b["fliers"]
+            inside = f[(f >= lo) & (f <= hi)]
+            ax.plot(np.full(inside.size, pos), inside, ".", ms=2.5, color="0.35", ls="none")
+            k = int(round(pos))
+            beyond[k] = beyond.get(k, 0) + int(np.sum((f < lo) | (f > hi)))
+        ax.set_xticks(range(len(methods)), [n + (f"\n({beyond[i]} off axis)" if beyond.get(i) else "")
+                                            for i, n in enumerate(names)], fontsize=9)
+        if log:
+            _ratio_axis(ax, lo, hi)
+        else:
+            ax.set_ylim(lo, hi)
+        ax.axhline(1.0 if log else 0.0, color="0.4", ls="--", lw=0.8)
+        note = f" ({' and '.join(dropped)}: 0 in every run)" if dropped else ""
+        ax.set_title(f"{scenario}{note}", fontsize=LABEL_SIZE)
+        ax.set_ylabel(ylabel + (" (log scale)" if log else ""), fontsize=9)
+    spare = list(axes.flat)[len(panels):]
+    for ax in spare:
+        ax.axis("off")
+    handles = [Patch(facecolor=_colour(m), edgecolor="black", label=m) for m in methods]
+    handles += [Patch(facecolor="white" if ASSOCIATION_HATCH.get(a) else "0.6", edgecolor="0.3",
+                      hatch=ASSOCIATION_HATCH.get(a), label=f"{a} association") for a in associations]
+    spare[0].legend(handles=handles, loc="center", frameon=False, fontsize=10)
+    _title(fig, title or f"{ylabel} per scenario, each run against original with the same association")
     return fig
 
 

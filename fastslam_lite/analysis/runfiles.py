@@ -4,7 +4,9 @@ and, unless allowed, files made with different settings or code versions."""
 
 from __future__ import annotations
 
+import datetime
 import json
+import platform
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -104,3 +106,28 @@ def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
     } for p in paths])
     return RunSet(directory, files, headline)
 
+
+
+def provenance_line(runs=None, command="", today=None) -> str:
+    """One line of provenance for a report page: the date, the code that made the page (git commit
+    and whether its tree was dirty, Python, numpy and numba versions, the hash of
+    ``environment.lock``), the commits the run files were made at (when ``runs`` is given) and the
+    command.  ``today``: a :class:`datetime.date` (default today, UTC)."""
+    import numba
+    import numpy
+
+    info = records.provenance()
+    today = today or datetime.datetime.now(datetime.timezone.utc).date()
+    commit = (info.get("git_commit") or "unknown")[:10]
+    dirty = {True: "dirty tree", False: "clean tree", None: "no git"}[info.get("git_dirty")]
+    lock = (info.get("lock_sha256") or "none")[:12]
+    parts = [f"made {today.isoformat()}", f"commit {commit} ({dirty})", f"Python {platform.python_version()}",
+             f"numpy {numpy.__version__}", f"numba {numba.__version__}", f"environment.lock {lock}"]
+    if runs is not None and len(runs.files):
+        files = runs.files
+        made = ", ".join(f"{c or 'unknown'}{' (dirty)' if d else ''}"
+                         for c, d in dict.fromkeys(zip(files["git_commit"], files["git_dirty"].fillna(False))))
+        parts.append(f"{len(files)} run files from commit {made}, code hash {files['code_hash'].iloc[0][:12]}")
+    if command:
+        parts.append(f"command: `{command}`")
+    return "Provenance: " + "; ".join(parts) + "."

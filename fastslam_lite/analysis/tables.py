@@ -18,10 +18,28 @@ SHORT_NAMES = {
     "log_t_stat": "t (log)", "log_t_p": "p (log)", "wilcoxon_stat": "W", "wilcoxon_p": "p (Wilcoxon)",
     "gm_ratio": "gm ratio", "median_ratio": "median ratio", "gm_ci_method": "CI method",
     "share_diverged": "diverged", "cohen_dz": "d_z", "share_worse": "worse in", "tost_p_lower": "p (TOST low)",
-    "tost_p_upper": "p (TOST high)", "tost_p": "p (TOST)", "holm_p": "p Holm", "holm_log_t_p": "p Holm (log)",
-    "conclusion": "verdict", "miss_rate": "miss rate",
-    "configurations": "configs",
+    "tost_p_upper": "p (TOST high)", "tost_p": "p (TOST)", "holm_p": "p Holm", "holm_t_p": "p Holm (t)",
+    "holm_log_t_p": "p Holm (log)", "conclusion": "verdict", "miss_rate": "miss rate", "configurations": "configs",
+    "t_p": "t-test p", "p_verdict": "p (verdict)", "ci_level": "CI level", "equivalence_p": "p (equivalence)",
+    "log_mean": "mean log ratio", "log_sd": "sd log ratio",
 }
+
+
+#: Units of the report tables' columns, by the end of the column's name ("(m)" in the header).
+UNITS = (("_deg", "°"), ("_error", "m"), ("_rmse", "m"), ("_error_mean", "m"), ("median_time", "s"),
+         ("seconds", "s"), ("_m", "m"), ("gospa", "m"))
+
+
+def header(column) -> str:
+    """A column's header: :data:`SHORT_NAMES`, else its name with spaces, with its unit (:data:`UNITS`)."""
+    if column in SHORT_NAMES:
+        return SHORT_NAMES[column]
+    name = str(column)
+    for end, unit in UNITS:
+        if name.endswith(end):
+            stem = name[: -len(end)] if end in ("_deg", "_m") else name
+            return f"{stem.replace('_', ' ')} ({unit})"
+    return name.replace("_", " ")
 
 
 #: Columns holding shares in [0, 1], shown as percentages.
@@ -32,6 +50,28 @@ def is_p_column(name):
     """Whether a column holds p-values: ``p``, ``thesis_p``, ``*_p``, ``*_p_lower`` / ``*_p_upper``."""
     name = str(name)
     return name == "p" or name.endswith(("_p", "_p_lower", "_p_upper"))
+
+
+def setting_text(value) -> str:
+    """A setting as a reader writes it: ``10``, ``original, counter``, ``default`` for None (no Python
+    reprs on a reader's page)."""
+    if value is None:
+        return "default"
+    if isinstance(value, (list, tuple)):
+        return ", ".join(setting_text(v) for v in value) or "none"
+    if isinstance(value, dict):
+        return "; ".join(f"{k} = {setting_text(v)}" for k, v in value.items()) or "none"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def format_share(share):
+    """A share in [0, 1] as a percentage: one decimal below 10 % (``0.6 %``), none above (``89 %``)."""
+    if share is None or not np.isfinite(share):
+        return ""
+    pct = 100 * float(share)
+    return f"{pct:.1f} %" if 0 < pct < 10 else f"{pct:.0f} %"
 
 
 def format_p(p):
@@ -54,7 +94,11 @@ def _format_value(value, column, digits):
         if is_p_column(column):
             return format_p(float(value))
         if column in SHARE_COLUMNS:
-            return f"{100 * value:.0f} %"
+            return format_share(value)
+        if column == "ci_level":
+            from fastslam_lite.analysis.verdicts import format_level
+
+            return format_level(value)
         if "ratio" in column or column.endswith(("_ci_low", "_ci_high")):
             return f"{value:.3f}"
         return f"{value:.{digits}g}"
@@ -66,7 +110,8 @@ def format_table(df, columns=None, digits=4, confidence_level=0.95):
 
     A column ``X`` with companions ``X_ci_low`` and ``X_ci_high`` (``gm_ratio`` and ``gm_ci_*``,
     ``median_ratio`` and ``median_ci_*``) becomes one column ``"X [95 % CI]"`` reading
-    ``"1.028 [1.018, 1.045]"``. Ratios and interval bounds get 3 decimals, shares are
+    ``"1.028 [1.018, 1.045]"``; the verdict rule's ``ratio`` with ``ratio_low`` and ``ratio_high``
+    becomes ``"ratio [CI]"`` (its level is the column ``ci_level``). Ratios and interval bounds get 3 decimals, shares are
     percentages, p-values (:func:`is_p_column`) 2 significant digits, other floats ``digits``
     significant digits, booleans yes / no, NaN an empty cell. Strings are kept whole.
 
@@ -93,17 +138,23 @@ def format_table(df, columns=None, digits=4, confidence_level=0.95):
     level = f"{100 * confidence_level:g} %"
     out = {}
     for col in columns:
-        if col.endswith(("_ci_low", "_ci_high")):
+        if col.endswith(("_ci_low", "_ci_high")) or col in ("ratio_low", "ratio_high"):
             continue
         cells = [_format_value(v, col, digits) for v in df[col]]
-        header = SHORT_NAMES.get(col, col.replace("_", " "))
+        head = header(col)
+        if col == "ratio" and {"ratio_low", "ratio_high"} <= set(df.columns):
+            # The verdict rule's ratio and its interval (analysis.verdicts), whose level is per row.
+            low = [_format_value(v, "ratio_low", digits) for v in df["ratio_low"]]
+            high = [_format_value(v, "ratio_high", digits) for v in df["ratio_high"]]
+            out["ratio [CI]"] = [f"{c} [{lo}, {hi}]" if lo and hi else c for c, lo, hi in zip(cells, low, high)]
+            continue
         stem = col[: -len("_ratio")] if col.endswith("_ratio") else None
         if stem and {f"{stem}_ci_low", f"{stem}_ci_high"} <= set(df.columns):
             low = [_format_value(v, f"{stem}_ci_low", digits) for v in df[f"{stem}_ci_low"]]
             high = [_format_value(v, f"{stem}_ci_high", digits) for v in df[f"{stem}_ci_high"]]
             cells = [f"{c} [{lo}, {hi}]" if lo and hi else c for c, lo, hi in zip(cells, low, high)]
-            header = f"{header} [{level} CI]"
-        out[header] = cells
+            head = f"{head} [{level} CI]"
+        out[head] = cells
     return pd.DataFrame(out)
 
 

@@ -29,7 +29,7 @@ DYNAMIC_AXES = (
 
 def _dynamic_parameters(ctx: ReportContext) -> dict:
     return {"run_set": ctx.name, "data_dir": ctx.relative(ctx.data_dir.parent),
-            "reports_dir": ctx.relative(ctx.reports_dir.parent)}
+            "reports_dir": ctx.relative(ctx.reports_dir.parent), "command": ctx.command}
 
 
 #: When does negative information help?  The methods with known and unknown association in five
@@ -47,5 +47,11 @@ DYNAMIC = Study(
                    needs_every_configuration=True),
     ),
     front_page="dynamic",
+    title="The dynamic study: when does negative information help?",
+    abstract=("Negative information in changing worlds: landmarks that vanish or move after lap 1, false detections, "
+              "a sensor that drops detections; original, counter, ellipse and an existence filter, each with known "
+              "and unknown association on the same data, against references; 6 environments × 25 and 75 landmarks "
+              "× 5 scenarios, 10 seeds, N = 100, 3 laps, the 12 layouts the independent units."),
+    answer_figure="answer.png",
 )
 

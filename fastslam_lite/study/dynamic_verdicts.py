@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from fastslam_lite.analysis.inference import PAIR_KEYS, cluster_table, holm
+from fastslam_lite.analysis import verdicts
+from fastslam_lite.analysis.inference import PAIR_KEYS, cluster_table
 from fastslam_lite.experiment.config import REFERENCES
 
 
@@ -28,33 +29,41 @@ def paired_frame(df, value, reference="original", by="scenario", kind="ratio"):
     return out.reset_index()
 
 
-def helps_table(df, methods=None, reference="original",
-                values=("last_lap_error", "last_lap_gospa"), by="scenario", n_resamples=9999, rng=0,
-                alpha=0.05, confidence_level=0.95):
+def methods_of(df, reference="original"):
+    """The methods of a run table in order of appearance: every variant but ``reference`` and the
+    references for context, so that a new variant flows into every table and figure."""
+    return [v for v in dict.fromkeys(df["variant"]) if v != reference and v not in REFERENCES]
+
+
+def helps_table(df, methods=None, reference="original", values=("last_lap_error", "last_lap_gospa"), by="scenario",
+                n_resamples=9999, rng=0, alpha=verdicts.ALPHA, margin=verdicts.MARGIN, confidence_level=0.95):
     """When does negative information help?  Each method against ``reference`` with the same
     association, per ``by`` value (scenario) and association mode, for each metric; ``methods``
     None: every variant of ``df`` but the reference and the references for context, in their order.
 
     Rows come from :func:`cluster_table` on the ``by`` value's runs of one association mode (each
-    method against ``reference`` with that mode): the geometric-mean ratio of the configurations' seed means, its
-    two-stage cluster-bootstrap interval (layouts, then seeds within them) and the t-test of the
-    layouts' log ratios.  Each metric is one family: its p-values are Holm-corrected over every
-    (scenario, association, method) row, and the verdict is ``helps`` (ratio below 1) or ``hurts``
-    (above 1) when the corrected p is below ``alpha``, else ``no difference``.  Every row's
-    bootstrap is seeded afresh from ``rng`` and its position, so a row does not depend on which
-    others the table holds.
+    method against ``reference`` with that mode): the 12 layouts' log ratios of the seed means, the
+    median ratio, the share of worse layouts and a two-stage cluster-bootstrap interval of the
+    geometric-mean ratio (``gm_ci_low``, ``gm_ci_high``; kept in the CSV for comparison).  Each
+    metric is one family: the verdict rule (:func:`fastslam_lite.analysis.verdicts.decide`) is
+    applied to its (scenario, association, method) rows, Holm-corrected over them, with the
+    practical margin ``margin``.  Every row's bootstrap is seeded afresh from ``rng`` and its
+    position, so a row does not depend on which others the table holds.
+
+    Parameters
+    ----------
+    methods : sequence of str, optional
+        Default :func:`methods_of` the table (every variant but the reference and the references).
 
     Returns
     -------
     pandas.DataFrame
         ``metric``, ``by``, ``association``, ``method``, ``n`` (layouts), ``gm_ratio``,
-        ``gm_ci_low``, ``gm_ci_high``, ``median_ratio``, ``share_worse``, ``log_t_p``, ``holm_p``,
-        ``verdict``.
+        ``gm_ci_low``, ``gm_ci_high``, ``median_ratio``, ``share_worse``, ``log_mean``, ``log_sd``,
+        ``log_t_p``, then the verdict rule's columns (``ratio`` ... ``verdict``).
     """
-    # One association mode at a time.
     frame = df[~df["variant"].isin(REFERENCES)]
-    if methods is None:
-        methods = [m for m in pd.unique(frame["variant"]) if m != reference]
+    methods = methods_of(frame, reference) if methods is None else list(methods)
     modes = sorted(set(frame["association"]))
     rows = []
     seeds = np.random.SeedSequence(rng)
@@ -68,18 +77,9 @@ def helps_table(df, methods=None, reference="original",
                     [child] = seeds.spawn(1)
                     t = cluster_table(sub, methods=(method,), reference=reference, value=value,
                                       n_resamples=n_resamples, rng=np.random.default_rng(child),
-                                      confidence_level=confidence_level)
+                                      confidence_level=confidence_level, alpha=alpha, margin=margin)
                     r = t.iloc[0]
                     rows.append({"metric": value, by: key, "association": mode, "method": method, "n": int(r["n"]),
-                                 "gm_ratio": r["gm_ratio"], "gm_ci_low": r["gm_ci_low"], "gm_ci_high": r["gm_ci_high"],
-                                 "median_ratio": r["median_ratio"], "share_worse": r["share_worse"],
-                                 "log_t_p": r["log_t_p"]})
-    table = pd.DataFrame(rows)
-    table["holm_p"] = np.nan
-    for value in values:
-        at = table["metric"] == value
-        table.loc[at, "holm_p"] = holm(table.loc[at, "log_t_p"].to_numpy(dtype=float))
-    table["verdict"] = [("hurts" if gm > 1 else "helps") if p < alpha else "no difference"
-                        for gm, p in zip(table["gm_ratio"], table["holm_p"])]
-    return table
-
+                                 **{c: r[c] for c in ("gm_ratio", "gm_ci_low", "gm_ci_high", "median_ratio",
+                                                      "share_worse", "log_mean", "log_sd", "log_t_p")}})
+    return verdicts.decide(pd.DataFrame(rows), alpha=alpha, margin=margin, family="metric")

@@ -20,12 +20,16 @@ import html
 import os
 from pathlib import Path
 
+from fastslam_lite.analysis.tables import setting_text
 from fastslam_lite.files import atomic_write_text
+from fastslam_lite.study.spec import value_text
 
 #: Suffix of a notebook's code page: ``summary.ipynb`` -> ``summary-code.html``.
 CODE_SUFFIX = "-code"
 #: Cells a reader never needs to see: the notebook's defaults and papermill's injected values.
 PARAMETER_TAGS = ("parameters", "injected-parameters")
+#: Cells shown on the code page only (lists of the files a notebook wrote).
+CODE_ONLY_TAG = "code-page-only"
 
 #: nbconvert's lab template without the scripts it loads from CDNs, and with the page's links
 #: (``resources['page_links']``, HTML) at the top of the body.
@@ -77,7 +81,8 @@ def _reader_cells(nb):
     cells = []
     for cell in nb.cells:
         tags = cell.get("metadata", {}).get("tags", [])
-        if cell.cell_type == "code" and (not cell.get("outputs") or any(t in tags for t in PARAMETER_TAGS)):
+        if cell.cell_type == "code" and (not cell.get("outputs") or any(t in tags for t in PARAMETER_TAGS)
+                                         or CODE_ONLY_TAG in tags):
             continue
         cells.append(cell)
     return cells
@@ -86,6 +91,16 @@ def _reader_cells(nb):
 def _link(href: Path, here: Path, text: str) -> str:
     rel = os.path.relpath(href, here.parent)
     return f'<a href="{html.escape(Path(rel).as_posix(), quote=True)}">{html.escape(text)}</a>'
+
+
+def page_title(nb, fallback: str) -> str:
+    """A page's tab title: the notebook's first ``# `` heading (so that two studies' summaries differ)."""
+    for cell in nb.cells:
+        if cell.cell_type == "markdown":
+            for line in cell.source.splitlines():
+                if line.startswith("# "):
+                    return line[2:].strip()
+    return fallback
 
 
 def _links(page: Path, other: Path, other_text: str, index) -> str:
@@ -121,6 +136,11 @@ def render_html(notebooks, index=None) -> list:
         if all(p.exists() and p.stat().st_mtime >= mtime for p in (reader, code)):
             continue
         nb = nbformat.read(nb_path, as_version=4)
+        title = page_title(nb, nb_path.stem)
+        if nb_path.parent.name == "runs":  # a configuration's page: its id first, so that tabs differ
+            title = f"{nb_path.stem}: {title}"
+        if index is not None:
+            title += f" · {Path(index).parent.name}"
         for page, other, other_text, is_reader in (
                 (reader, code, "the same page with its code", True),
                 (code, reader, "the reader's page (without code)", False)):
@@ -130,7 +150,7 @@ def render_html(notebooks, index=None) -> list:
             if is_reader not in exporters:
                 exporters[is_reader] = _exporter(is_reader)
             body, _ = exporters[is_reader].from_notebook_node(shown, resources={
-                "metadata": {"name": nb_path.stem, "path": str(nb_path.parent)},
+                "metadata": {"name": title if is_reader else f"{title} (with code)", "path": str(nb_path.parent)},
                 "page_links": _links(page, other, other_text, index)})
             atomic_write_text(page, body)
             written.append(page)
@@ -161,15 +181,57 @@ def _files_by_stem(folder: Path, here: Path) -> list:
             for stem, paths in stems.items()]
 
 
-def write_index(plan) -> Path:
-    """Write ``reports/NAME/index.html``: every page, figure and table of the run set ``plan``.
+def _configuration_grid(plan, index: Path) -> str:
+    """The configurations as a table of contents: one row per value of every axis but the last (a
+    layout), one column per value of the last axis (miss rate or scenario), each cell the page's
+    link and its code page's."""
+    axes = plan.study.axes
+    if not axes:
+        return "<p>none</p>"
+    last = axes[-1]
+    columns = list(dict.fromkeys(c.parameters[last.parameter] for c in plan.configurations))
+    rows = {}
+    for c in plan.configurations:
+        key = tuple(c.parameters[a.parameter] for a in axes[:-1])
+        rows.setdefault(key, {})[c.parameters[last.parameter]] = c
+    head = "".join(f"<th>{html.escape(a.parameter.replace('_', ' '))}</th>" for a in axes[:-1])
+    head += "".join(f"<th>{html.escape(last.parameter.replace('_', ' '))} {html.escape(value_text(v))}</th>"
+                    for v in columns)
+    body = []
+    for key, cells in rows.items():
+        tds = "".join(f"<td>{html.escape(value_text(v))}</td>" for v in key)
+        for v in columns:
+            c = cells.get(v)
+            nb = plan.executed(c) if c is not None else None
+            if nb is not None and reader_page(nb).is_file():
+                links = [_link(reader_page(nb), index, "page")]
+                if code_page(nb).is_file():
+                    links.append(_link(code_page(nb), index, "code"))
+                tds += f"<td>{' · '.join(links)}</td>"
+            else:
+                tds += "<td>not run</td>"
+        body.append(f"<tr>{tds}</tr>")
+    return f'<table class="grid"><tr>{head}</tr>{"".join(body)}</table>'
 
-    Lists what exists: the study's report pages in their order (reader and code pages and the
-    executed notebook), each configuration's pages in grid order, the figures and the tables (each
-    file stem with its formats), and the set's settings and grid.  Links are relative, so the
-    folder can be moved or served as it is.
+
+def _other_studies(plan, index: Path) -> list:
+    """The indexes of the other run sets beside this one (``reports/*/index.html``)."""
+    return [_link(p, index, p.parent.name) for p in sorted(plan.reports_dir.parent.glob("*/index.html"))
+            if p.parent != plan.reports_dir]
+
+
+def write_index(plan) -> Path:
+    """Write ``reports/NAME/index.html``, the run set's table of contents.
+
+    From the top: the study's title and three-line abstract, the answer figure's thumbnail linking
+    to the summary page, one line per report page (reader's page, with code, notebook), the
+    configurations as a grid (environment x density by miss rate or scenario), the figures and
+    tables (each file stem with its formats; machine-dependent results apart), the other run sets
+    beside this one, and the set's settings and grid in words.  Links are relative, so the folder can
+    be moved or served as it is.
     """
     index = plan.reports_dir / "index.html"
+    study = plan.study
 
     def pages(notebook: Path, label: str) -> list:
         return [label] + [_link(p, index, text) if p.is_file() else "" for p, text in
@@ -178,27 +240,42 @@ def write_index(plan) -> Path:
 
     reports = [pages(plan.reports_dir / f"{s.page}.ipynb",
                      html.escape(s.page if s.page == s.name else f"{s.page} ({s.name})"))
-               for s in plan.study.reports if (plan.reports_dir / f"{s.page}.ipynb").is_file()]
-    configurations = [pages(plan.executed(c), html.escape(c.config_id)) for c in plan.configurations
-                      if plan.executed(c).is_file()]
-    settings = [[html.escape(k), f"<code>{html.escape(repr(v))}</code>"]
+               for s in study.reports if (plan.reports_dir / f"{s.page}.ipynb").is_file()]
+    settings = [[html.escape(k.replace("_", " ")), html.escape(setting_text(v))]
                 for k, v in {**plan.settings, **plan.grid}.items()]
-    front = next((s for s in plan.study.reports if s.name == plan.study.front_page), None)
-    start = ""
-    if front is not None and reader_page(plan.reports_dir / f"{front.page}.ipynb").is_file():
-        start = (f"<p>Start here: {_link(reader_page(plan.reports_dir / f'{front.page}.ipynb'), index, front.page)}"
-                 " (results without code; every page links to its version with the code).</p>")
+    front = next((s for s in study.reports if s.name == study.front_page), None)
+    start, thumb = "", ""
+    summary = reader_page(plan.reports_dir / f"{front.page}.ipynb") if front is not None else None
+    if summary is not None and summary.is_file():
+        start = (f"<p><strong>Start here: {_link(summary, index, 'the answer (' + front.page + ')')}</strong> — the "
+                 "findings, the figure that answers, the evidence and what it does not show; every page links to "
+                 "its version with the code.</p>")
+        figure = plan.reports_dir / "figures" / (study.answer_figure or "")
+        if study.answer_figure and figure.is_file():
+            rel = html.escape(Path(os.path.relpath(figure, index.parent)).as_posix(), quote=True)
+            href = html.escape(Path(os.path.relpath(summary, index.parent)).as_posix(), quote=True)
+            thumb = (f'<p><a href="{href}"><img src="{rel}" alt="the answer figure" '
+                     'style="max-width: 28em; width: 100%; border: 1px solid #ccc;"></a></p>')
+    others = _other_studies(plan, index)
+    machine = plan.reports_dir / "machine"
     body = "\n".join([
-        f"<h1>Run set {html.escape(plan.name)}</h1>",
-        f"<p>Study <code>{html.escape(plan.study.name)}</code>, {len(plan.configurations)} configurations.</p>",
-        start,
-        "<h2>Reports</h2>", _table(["report", "page", "with code", "notebook"], reports),
-        "<h2>Configurations</h2>", _table(["configuration", "page", "with code", "notebook"], configurations),
+        f"<h1>{html.escape(study.title or f'Run set {plan.name}')}</h1>",
+        f"<p>{html.escape(study.abstract)} Run set <code>{html.escape(plan.name)}</code>, "
+        f"{len(plan.configurations)} configurations.</p>" if study.abstract else
+        f"<p>Study <code>{html.escape(study.name)}</code>, run set <code>{html.escape(plan.name)}</code>, "
+        f"{len(plan.configurations)} configurations.</p>",
+        start, thumb,
+        "<h2>Pages</h2>", _table(["report", "page", "with code", "notebook"], reports),
+        "<h2>Configurations</h2>", _configuration_grid(plan, index),
         "<h2>Figures</h2>", _table(["figure", "files"], _files_by_stem(plan.reports_dir / "figures", index)),
         "<h2>Tables</h2>", _table(["table", "files"], _files_by_stem(plan.reports_dir / "tables", index)),
+        *(["<h2>Machine-dependent results (not committed)</h2>",
+           _table(["table", "files"], _files_by_stem(machine, index))] if machine.is_dir() else []),
+        "<h2>Other run sets</h2>", f"<p>{' · '.join(others)}</p>" if others else "<p>none beside this one</p>",
         "<h2>Settings and grid</h2>", _table(["parameter", "value"], settings),
     ])
+    title = f"{study.title or 'Run set ' + plan.name} · {plan.name} (index)"
     atomic_write_text(index, "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
-                             f"<title>Run set {html.escape(plan.name)}</title>\n<style>\n{_STYLE}\n</style>\n"
+                             f"<title>{html.escape(title)}</title>\n<style>\n{_STYLE}\n</style>\n"
                              f"</head>\n<body>\n{body}\n</body>\n</html>\n")
     return index

@@ -62,7 +62,8 @@ class ReportContext:
     """What a report step's parameters may depend on: the run set, its folders, the sweep's options.
 
     The report notebook's kernel runs in ``root``; :meth:`relative` gives a folder as a path from
-    there, so that the parameters a page shows name no machine's absolute path.
+    there, so that the parameters a page shows name no machine's absolute path.  ``command`` is the
+    command that started the sweep, for the pages' provenance line.
     """
 
     name: str
@@ -72,6 +73,7 @@ class ReportContext:
     settings: Mapping[str, Any]
     allow_mixed: bool
     workers: int
+    command: str = ""
 
     def relative(self, path) -> str:
         """``path`` relative to ``root`` (the kernel's working folder), in POSIX form."""
@@ -138,6 +140,11 @@ class Study:
         Executed in order on the finished set; then every executed notebook is rendered to HTML.
     front_page : str, optional
         The report step whose page the command line names at the end.
+    title, abstract : str
+        The index page's heading and its three-line abstract (the question and the design).
+    answer_figure : str, optional
+        File name under ``reports/NAME/figures/`` of the figure that answers the question; the index
+        shows its thumbnail.
     prepare : callable, optional
         ``(settings, grid, notebook defaults) -> (settings, grid)`` before the grid is expanded;
         ``grid`` holds only the axes the user gave.
@@ -155,6 +162,9 @@ class Study:
     defaults: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     reports: tuple = ()
     front_page: str | None = None
+    title: str = ""
+    abstract: str = ""
+    answer_figure: str | None = None
     prepare: Callable | None = None
     check: Callable | None = None
     stem: Callable[[dict], str] | None = None

@@ -83,7 +83,7 @@ def _fmt_seconds(s: float) -> str:
 
 def run_sweep(plan: SweepPlan, workers: int = 2, scheduler: str | None = None, executor=None, retries: int = 1,
               reports: bool = True, allow_mixed: bool = False, progress: bool = True, log=print,
-              optional_reports=()) -> SweepSummary:
+              optional_reports=(), command=None) -> SweepSummary:
     """Run every configuration of ``plan`` that is not done, then (``reports``) the study's reports.
 
     Parameters
@@ -106,6 +106,9 @@ def run_sweep(plan: SweepPlan, workers: int = 2, scheduler: str | None = None, e
         Passed to the report steps (the thesis's aggregate notebook).
     optional_reports : sequence of str
         Names of the study's optional report steps to run as well (``'sensitivity'``).
+    command : str, optional
+        The command that started the sweep, for the report pages' provenance line (default: this
+        call, ``run_sweep(<set name>)``).
 
     Raises
     ------
@@ -147,7 +150,7 @@ def run_sweep(plan: SweepPlan, workers: int = 2, scheduler: str | None = None, e
         summary.seconds["sweep"] = time.perf_counter() - tic
         if reports:
             context = ReportContext(plan.name, plan.root, plan.data_dir, plan.reports_dir, plan.settings,
-                                    allow_mixed, workers)
+                                    allow_mixed, workers, command or f"run_sweep({plan.name!r})")
             _reports(plan, summary, context, set(optional_reports), log)
     summary.seconds["total"] = time.perf_counter() - tic
     return summary

@@ -43,18 +43,19 @@ def _thesis_stem(parameters: dict) -> str:
 
 def _environments_parameters(ctx: ReportContext) -> dict:
     return {"out_dir": ctx.relative(ctx.root / "data" / "environments"),
-            "figures_dir": ctx.relative(ctx.reports_dir / "figures")}
+            "figures_dir": ctx.relative(ctx.reports_dir / "figures"), "command": ctx.command}
 
 
 def _aggregate_parameters(ctx: ReportContext) -> dict:
     # The aggregate notebook takes the folders of all sets and finds this one by its name.
     return {"run_set": ctx.name, "data_dir": ctx.relative(ctx.data_dir.parent),
-            "reports_dir": ctx.relative(ctx.reports_dir.parent), "allow_mixed": bool(ctx.allow_mixed)}
+            "reports_dir": ctx.relative(ctx.reports_dir.parent), "allow_mixed": bool(ctx.allow_mixed),
+            "command": ctx.command}
 
 
 def _sensitivity_parameters(ctx: ReportContext) -> dict:
     return {"reports_dir": ctx.relative(ctx.reports_dir), "workers": ctx.workers,
-            "particles": ctx.settings["particles"]}
+            "particles": ctx.settings["particles"], "command": ctx.command}
 
 
 THESIS = Study(
@@ -71,6 +72,12 @@ THESIS = Study(
                                               "miss models) into the reports"),
     ),
     front_page="aggregate",
+    title="The thesis study: does pruning unseen landmarks make FastSLAM worse?",
+    abstract=("The bachelor thesis's question, reproduced: FastSLAM 1.0 with known association, misses injected "
+              "per pass at 10, 25 and 50 %, and two rules that prune landmarks expected but not seen (counter, "
+              "ellipse) against the original filter; 6 environments × 3 landmark densities × 3 miss rates, 10 seeds, "
+              "N = 100, 3 laps, the 18 layouts the independent units."),
+    answer_figure="forest.png",
     prepare=_thesis_prepare,
     stem=_thesis_stem,
 )

@@ -18,7 +18,8 @@ from fastslam_lite.analysis.inference import (
     cluster_table,
     paired_table,
 )
-from fastslam_lite.analysis.tables import format_p
+from fastslam_lite.analysis.tables import format_p, format_share
+from fastslam_lite.analysis.verdicts import verdict_phrase
 
 
 def one_seed_protocol(
@@ -102,10 +103,10 @@ PAIRINGS = {
 }
 
 
-#: The columns of table 1 worth reading first (its Markdown file has these, the gm and median
-#: ratios with their intervals; the CSV has all).
-TABLE1_COLUMNS = ["pairing", "method", "n", "mean_reference", "mean_method", "t_stat", "t_p", "thesis_p",
-                  "gm_ratio", "median_ratio", "share_diverged", "wilcoxon_p", "holm_p", "conclusion"]
+#: The columns of table 1 worth reading first (its Markdown file has these: the thesis's t-test beside
+#: the thesis's p, then the verdict rule's ratio with its interval, p and verdict; the CSV has all).
+TABLE1_COLUMNS = ["pairing", "method", "n", "mean_reference", "mean_method", "t_p", "thesis_p", "ratio", "ci_level",
+                  "median_ratio", "share_diverged", "p_verdict", "verdict"]
 
 
 #: Table 1's label of the cluster-aware rows (:func:`cluster_table`), on which the verdict rests.
@@ -173,27 +174,23 @@ def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0, first=No
 
     def tests(m):
         s, p, c = per_seed.loc[m], primary.loc[m], layouts.loc[m]
-        return (f"cluster-aware (n = {c.n} layouts): Holm log-ratio p = {format_p(c.holm_log_t_p)}, geometric-mean "
-                f"ratio {c.gm_ratio:.3f} [{c.gm_ci_low:.3f}, {c.gm_ci_high:.3f}] (cluster bootstrap), median ratio "
-                f"{c.median_ratio:.3f} [{c.median_ci_low:.3f}, {c.median_ci_high:.3f}], worse in "
-                f"{c.share_worse:.0%} of layouts, equivalence (±5 %) p = {format_p(c.tost_p)}; "
-                f"{s.share_diverged:.1%} of {s.n} runs diverge (error > {DIVERGENCE:g}x the original's); "
-                f"thesis pairing (n = {s.n} runs): t-test p = {format_p(s.t_p)}; primary pairing "
-                f"(n = {p.n} configurations): t-test p = {format_p(p.t_p)}, Holm log-ratio p = "
-                f"{format_p(p.holm_log_t_p)}, worse in {p.share_worse:.0%} of configurations")
+        return (f"{verdict_phrase(c)} (n = {c.n} layouts); median ratio {c.median_ratio:.3f}, worse in "
+                f"{format_share(c.share_worse)} of layouts; {format_share(s.share_diverged)} of {s.n} runs diverge "
+                f"(error > {DIVERGENCE:g}x the original's); thesis pairing (n = {s.n} runs): t-test p = "
+                f"{format_p(s.t_p)}; primary pairing (n = {p.n} configurations): {verdict_phrase(p)}")
 
     c = layouts.loc["counter"]
-    worse = c.holm_log_t_p < alpha and c.gm_ratio > 1
     rows.append({"claim": "Method 1 (counter) performs significantly worse than the original",
                  "thesis": f"worse, t-test p = {THESIS_P['counter']}",
-                 "reproduction": "confirmed" if worse else ("partly" if per_seed.loc["counter"].t_p < alpha else "not confirmed"),
+                 "reproduction": ("confirmed" if c.verdict == "hurts" else
+                                  "partly" if c.verdict == "inconclusive" and c.ratio > 1 else "not confirmed"),
                  "evidence": tests("counter")})
     e = layouts.loc["ellipse"]
-    same = not (e.holm_log_t_p < alpha)
     rows.append({"claim": "Method 2 (ellipse) is not significantly different from the original",
                  "thesis": f"not different, t-test p = {THESIS_P['ellipse']}",
-                 "reproduction": ("confirmed" if same and e.equivalent else "partly" if same else "not confirmed"),
-                 "evidence": tests("ellipse") + (" (a difference ruled out within ±5 %)" if e.equivalent else "")})
+                 "reproduction": ("confirmed" if e.verdict == "equivalent" else
+                                  "partly" if e.verdict == "inconclusive" else "not confirmed"),
+                 "evidence": tests("ellipse")})
 
     ident = df.loc[df["variant"] == "counter", "identical_before_prune"].dropna().astype(bool)
     ident_e = df.loc[df["variant"] == "ellipse", "identical_before_prune"].dropna().astype(bool)
@@ -252,6 +249,7 @@ def thesis_claims(df, timing=None, alpha=0.05, n_resamples=9999, rng=0, first=No
     if timing is not None:
         sec = timing.groupby("variant")["seconds"].median()
         evidence += "; filter seconds run alone: " + ", ".join(f"{v} {sec[v]:.3f}" for v in sec.index)
+    # (Timings are machine-dependent: the committed claims table is made without them.)
     fewer = all(u < 1 for u, _ in ratios.values())
     rows.append({"claim": "Pruning reduces computation",
                  "thesis": "fewer landmarks, fewer calculations (discussion)",

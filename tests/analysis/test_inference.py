@@ -221,11 +221,11 @@ def test_paired_table_matches_scipy_on_config_averages():
         assert r["cohen_dz"] == pytest.approx(d.mean() / d.std(ddof=1))
         assert r["gm_ci_low"] <= r["gm_ratio"] <= r["gm_ci_high"]
     # Holm across the two rows
-    np.testing.assert_allclose(table["holm_p"], holm(table["t_p"].to_numpy()))
-    np.testing.assert_allclose(table["holm_log_t_p"], holm(table["log_t_p"].to_numpy()))
+    np.testing.assert_allclose(table["holm_t_p"], holm(table["t_p"].to_numpy()))
+    np.testing.assert_allclose(table["holm_p"], holm(table["log_t_p"].to_numpy()))
     # counter has a 20 % effect with little noise: clearly worse; ellipse is not.
-    assert row_of(table, "counter")["conclusion"] == "worse"
-    assert row_of(table, "ellipse")["conclusion"] != "worse"
+    assert row_of(table, "counter")["verdict"] == "hurts"
+    assert row_of(table, "ellipse")["verdict"] != "hurts"
 
 
 def test_unit_seed_vs_configuration_n():
@@ -254,8 +254,8 @@ def test_by_miss_rate_groups_and_holm_family():
             assert r["n"] == len(ENVS) * len(LANDMARKS)
             assert r["t_p"] == pytest.approx(st.ttest_rel(met, ref).pvalue)
     # Holm family = all six rows
-    np.testing.assert_allclose(table["holm_p"], holm(table["t_p"].to_numpy()))
-    assert np.all(table["holm_p"] >= table["t_p"] - 1e-15)
+    np.testing.assert_allclose(table["holm_t_p"], holm(table["t_p"].to_numpy()))
+    assert np.all(table["holm_t_p"] >= table["t_p"] - 1e-15)
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
@@ -268,8 +268,8 @@ def test_constant_ratio_collapses_ci():
     assert r["gm_ci_low"] == pytest.approx(1.1, rel=1e-12)
     assert r["gm_ci_high"] == pytest.approx(1.1, rel=1e-12)
     assert r["share_worse"] == 1.0
-    assert r["conclusion"] == "worse"
-    assert not r["equivalent"]
+    assert r["verdict"] == "hurts" and (r["ratio_low"], r["ratio_high"]) == pytest.approx((1.1, 1.1), rel=1e-12)
+    assert np.isnan(r["p_verdict"])  # no t-test of identical ratios: the interval decides
 
 
 def test_cohen_dz_and_share_worse_by_hand():
@@ -302,10 +302,10 @@ def test_tost_equivalence_and_identities():
     df_far = make_df(rng, seeds=2, effects={"ellipse": 1.3}, noise=0.005)
     eq = paired_table(df_eq, methods=("ellipse",), n_resamples=99, rng=0).iloc[0]
     far = paired_table(df_far, methods=("ellipse",), n_resamples=99, rng=0).iloc[0]
-    assert eq["equivalent"] and eq["tost_p"] < 0.05
-    assert eq["conclusion"] == "equivalent (±5 %)"
-    assert not far["equivalent"] and far["tost_p"] > 0.5
-    assert far["conclusion"] == "worse"
+    assert eq["verdict"] == "equivalent" and eq["p_verdict"] < 0.05
+    assert 1 / 1.05 < eq["ratio_low"] and eq["ratio_high"] < 1.05
+    assert far["verdict"] == "hurts" and far["tost_p"] > 0.5
+    assert far["ratio_low"] > 1.05
 
     # TOST p-values from the t distribution by hand, bounds +-log(1.05); data noisy enough
     # that both one-sided p-values are well away from 0 (pytest.approx has an absolute floor).
@@ -319,13 +319,13 @@ def test_tost_equivalence_and_identities():
     p_lower = st.t.sf((lr.mean() + delta) / se, n - 1)
     p_upper = st.t.cdf((lr.mean() - delta) / se, n - 1)
     assert min(p_lower, p_upper) > 1e-6
-    assert eq["tost_p_lower"] == pytest.approx(p_lower, rel=1e-9, abs=0)
-    assert eq["tost_p_upper"] == pytest.approx(p_upper, rel=1e-9, abs=0)
+    assert eq["tost_p"] == pytest.approx(max(p_lower, p_upper), rel=1e-9, abs=0)
+    # One row (Holm factor 1): the 95 % interval lies within the margin iff both one-sided p < 0.025.
     assert eq["tost_p"] == pytest.approx(max(p_lower, p_upper), rel=1e-9, abs=0)
     # One-sided vs two-sided: the two-sided log-ratio p is twice the smaller one-sided p at 0.
     p_gt = st.ttest_1samp(lr, 0, alternative="greater").pvalue
     assert eq["log_t_p"] == pytest.approx(2 * min(p_gt, 1 - p_gt), rel=1e-9, abs=0)
-    assert eq["equivalent"] == (max(p_lower, p_upper) < 0.05)
+    assert (eq["verdict"] == "equivalent") == (2 * max(p_lower, p_upper) < 0.05)
 
 
 def test_conclusion_uses_holm_not_raw_p():
@@ -346,9 +346,9 @@ def test_conclusion_uses_holm_not_raw_p():
     )
     table = paired_table(df, n_resamples=99, rng=0)
     np.testing.assert_allclose(table["log_t_p"], [0.03, 0.03], rtol=1e-9)
-    np.testing.assert_allclose(table["holm_log_t_p"], [0.06, 0.06], rtol=1e-9)
+    np.testing.assert_allclose(table["holm_p"], [0.06, 0.06], rtol=1e-9)
     # ratio ~ exp(0.129) = 1.14, far outside +-5 %: neither significant nor equivalent.
-    assert list(table["conclusion"]) == ["inconclusive", "inconclusive"]
+    assert list(table["verdict"]) == ["inconclusive", "inconclusive"]
 
 
 def test_better_and_inconclusive():
@@ -356,12 +356,12 @@ def test_better_and_inconclusive():
     df = make_df(rng, seeds=1, effects={"counter": 0.7, "ellipse": 1.0},
                  noise={"counter": 0.1, "ellipse": 0.4})
     table = paired_table(df, n_resamples=99, rng=0)
-    assert row_of(table, "counter")["conclusion"] == "better"
+    assert row_of(table, "counter")["verdict"] == "helps"
     # ellipse: 12 pairs with 40 % log-scale noise around ratio 1 -> neither different nor
     # provably within +-5 %.
     r = row_of(table, "ellipse")
-    assert r["conclusion"] == "inconclusive"
-    assert not r["equivalent"]
+    assert r["verdict"] == "inconclusive"
+    assert r["ratio_low"] < 1 < r["ratio_high"]
 
 
 def test_bootstrap_reproducible_and_matches_scipy():
@@ -569,7 +569,7 @@ def test_cluster_table_by_miss_rate_and_refusals():
     df = _layout_frame(rng, np.exp(rng.normal(0.05, 0.02, size=6)), seeds=2, seed_sd=0.02)
     t = cluster_table(df, methods=("counter",), by="miss_rate", n_resamples=99)
     assert list(t["miss_rate"]) == list(MISS) and (t["n"] == 6).all() and (t["configurations"] == 6).all()
-    np.testing.assert_allclose(t["holm_log_t_p"], holm(t["log_t_p"]))
+    np.testing.assert_allclose(t["holm_p"], holm(t["log_t_p"]))
     for p, row in zip(MISS, t.itertuples()):
         part = df[df.miss_rate == p]
         prim = paired_table(part, methods=("counter",), unit="configuration", n_resamples=9).iloc[0]
@@ -665,7 +665,7 @@ def test_thesis_claims_words_the_first_difference():
     assert "from the start" not in " ".join(claims["claim"] + claims["evidence"])
     assert "ellipse first differs" in row.evidence and "in lap 2 at the earliest" in row.evidence
     assert "identical through lap 1 in 100% of 2 runs" in row.evidence
-    assert "cluster-aware (n = 4 layouts)" in claims.loc[0, "evidence"]
+    assert "(n = 4 layouts)" in claims.loc[0, "evidence"]
     assert "median ratio" in claims.loc[0, "evidence"] and "diverge" in claims.loc[0, "evidence"]
 
 
@@ -691,16 +691,17 @@ def test_format_table_markdown_and_save(tmp_path):
     rng = np.random.default_rng(4)
     table = paired_table(make_df(rng, seeds=2), n_resamples=99)
     table.insert(0, "pairing", "a label much longer than fifty characters, which pandas would cut off")
-    cols = ["pairing", "method", "n", "t_p", "gm_ratio", "median_ratio", "share_worse", "equivalent", "conclusion"]
+    cols = ["pairing", "method", "n", "t_p", "gm_ratio", "median_ratio", "share_worse", "ratio", "verdict"]
     shown = format_table(table, cols)
-    assert list(shown.columns) == ["pairing", "method", "n", "p", "gm ratio [95 % CI]", "median ratio", "worse in",
-                                   "equivalent", "verdict"]
+    assert list(shown.columns) == ["pairing", "method", "n", "t-test p", "gm ratio [95 % CI]", "median ratio", "worse in",
+                                   "ratio [CI]", "verdict"]
     r = table.iloc[0]
     assert shown.iloc[0]["gm ratio [95 % CI]"] == f"{r.gm_ratio:.3f} [{r.gm_ci_low:.3f}, {r.gm_ci_high:.3f}]"
     assert shown.iloc[0]["worse in"] == f"{100 * r.share_worse:.0f} %"
     assert shown.iloc[0]["pairing"] == table.iloc[0]["pairing"]
     md = markdown(shown).splitlines()
-    assert len(md) == 2 + len(table) and md[0].startswith("| pairing | method | n | p |")
+    assert len(md) == 2 + len(table) and md[0].startswith("| pairing | method | n | t-test p |")
+    assert shown.iloc[0]["ratio [CI]"] == f"{r.ratio:.3f} [{r.ratio_low:.3f}, {r.ratio_high:.3f}]"
     paths = save_table(table, tmp_path, "t", columns=cols)
     back = pd.read_csv(paths[0])
     np.testing.assert_array_equal(back["t_p"].to_numpy(), table["t_p"].to_numpy())  # CSV at full precision

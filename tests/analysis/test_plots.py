@@ -1,8 +1,11 @@
-"""Tests of the figures that carry numbers: figure 4's zoomed log axis and the forest plot."""
+"""Tests of the figures that carry numbers: figure 4's zoomed log axis, the forest plots, the
+reflowed boxes of the dynamic study, the marked defaults; and the rules every figure keeps (a
+title, the colour-blind-safe palette, text that stays readable at 1,024 px)."""
 
 import itertools
 import math
 
+import matplotlib.colors
 import numpy as np
 import pandas as pd
 import pytest
@@ -34,8 +37,10 @@ def test_figure4_zooms_to_the_boxes_and_marks_the_blowups():
     assert ax.get_yscale() == "log"
     # The whiskers of ratios within a few % of 1 need far less than the blow-ups' range.
     assert 1.0 < high < 1.5 and 0.7 < low < 1.0
-    texts = _texts(fig)
-    assert "2 beyond\nup to 3.50" in texts and "1 beyond\ndown to 0.30" in texts
+    # The runs beyond the axis are counted under the box's name, never written over the data.
+    names = [t.get_text() for t in ax.get_xticklabels()]
+    assert "ellipse\n2 ▲ up to 3.50" in names and "counter\n1 ▼ down to 0.30" in names
+    assert not ax.texts
     # The box medians are the medians of the data (independent: numpy on the raw ratios; an odd count,
     # so the median of the logs is the log of the median).
     part = df[df.miss_rate == 0.5]
@@ -45,7 +50,7 @@ def test_figure4_zooms_to_the_boxes_and_marks_the_blowups():
     expected = [np.median(part.loc[part.variant == v, "normalised"]) for v in plots.FIGURE4_VARIANTS]
     np.testing.assert_allclose(medians, expected, rtol=1e-12)
     first = fig.axes[0]
-    assert not [t for t in first.texts if "beyond" in t.get_text()]  # p = 0.1 has no blow-ups
+    assert [t.get_text() for t in first.get_xticklabels()] == list(plots.FIGURE4_VARIANTS)  # p = 0.1: none beyond
 
 
 def test_figure4_axis_is_symmetric_in_log_ratio():
@@ -67,12 +72,12 @@ def _forest_table():
     for m, base in (("counter", 1.02), ("ellipse", 1.04)):
         for p in (0.1, 0.25, 0.5, np.nan):
             g = base * (1 + (0 if np.isnan(p) else p) / 10)
-            rows.append({"method": m, "miss_rate": p, "gm_ratio": g, "gm_ci_low": g / 1.02, "gm_ci_high": g * 1.03,
-                         "median_ratio": g * 0.99})
+            rows.append({"method": m, "miss_rate": p, "ratio": g, "ratio_low": g / 1.02, "ratio_high": g * 1.03,
+                         "verdict": "hurts" if g / 1.02 > 1 else "inconclusive"})
     return pd.DataFrame(rows)
 
 
-def test_forest_plot_draws_every_estimate_with_its_interval():
+def test_forest_plot_draws_every_estimate_with_its_interval_and_verdict():
     table = _forest_table()
     fig = plots.forest_plot(table)
     ax = fig.axes[0]
@@ -80,17 +85,97 @@ def test_forest_plot_draws_every_estimate_with_its_interval():
     assert labels[:4] == ["counter, miss rate 0.1", "counter, miss rate 0.25", "counter, miss rate 0.5",
                           "counter, all miss rates"]
     assert len(labels) == len(table)
-    points = sorted(float(line.get_xdata()[0]) for line in ax.lines if line.get_marker() == "o" and len(line.get_xdata()))
-    np.testing.assert_allclose(points, sorted(table["gm_ratio"]), rtol=1e-12)
-    bars = sorted(tuple(line.get_xdata()) for line in ax.lines if line.get_linestyle() == "-" and len(line.get_xdata()) == 2)
-    np.testing.assert_allclose(bars, sorted(zip(table["gm_ci_low"], table["gm_ci_high"])), rtol=1e-12)
+    for verdict, (marker, _) in plots.VERDICT_MARKERS.items():
+        points = sorted(float(line.get_xdata()[0]) for line in ax.lines
+                        if line.get_marker() == marker and len(line.get_xdata()) == 1)
+        np.testing.assert_allclose(points, sorted(table.loc[table.verdict == verdict, "ratio"]), rtol=1e-12)
+    bars = sorted(tuple(line.get_xdata()) for line in ax.lines if len(line.get_xdata()) == 2
+                  and line.get_ydata()[0] == line.get_ydata()[1] and line.get_linewidth() == 2)
+    np.testing.assert_allclose(bars, sorted(zip(table["ratio_low"], table["ratio_high"])), rtol=1e-12)
     low, high = ax.get_xlim()
-    assert ax.get_xscale() == "log" and low < table["gm_ci_low"].min() and high > table["gm_ci_high"].max()
+    assert ax.get_xscale() == "log" and low < table["ratio_low"].min() and high > table["ratio_high"].max()
     assert low * high == pytest.approx(1.0)  # centred on "no change"
+    assert fig.get_suptitle()
 
 
 def test_forest_plot_refuses_incomplete_tables():
-    with pytest.raises(ValueError, match="gm_ci_high"):
-        plots.forest_plot(_forest_table().drop(columns="gm_ci_high"))
+    with pytest.raises(ValueError, match="ratio_high"):
+        plots.forest_plot(_forest_table().drop(columns="ratio_high"))
     with pytest.raises(ValueError, match="no rows"):
         plots.forest_plot(_forest_table().iloc[:0])
+
+
+def _helps_rows():
+    rows = []
+    for metric in ("last_lap_error", "last_lap_gospa"):
+        for sc in ("static", "clutter"):
+            for a in ("known", "unknown"):
+                for m, r in (("counter", 0.5 if sc == "clutter" else 1.0), ("ellipse", 0.97), ("weigh", 1.2)):
+                    rows.append({"metric": metric, "scenario": sc, "association": a, "method": m, "ratio": r,
+                                 "ratio_low": r / 1.01, "ratio_high": r * 1.01,
+                                 "verdict": verdicts_of(r)})
+    return pd.DataFrame(rows)
+
+
+def verdicts_of(r):
+    from fastslam_lite.analysis.verdicts import classify
+
+    return classify(r / 1.01, r * 1.01)
+
+
+def test_the_dynamic_answer_has_every_row_pose_beside_map():
+    table = _helps_rows()
+    fig = plots.verdict_forest(table)
+    pose, gospa = fig.axes[:2]
+    labels = [t.get_text() for t in pose.get_yticklabels()]
+    assert len(labels) == len(table) // 2 and labels[0] == "static · known · counter"
+    assert "clutter · unknown · weigh" in labels  # a variant added later flows in
+    for ax, metric in ((pose, "last_lap_error"), (gospa, "last_lap_gospa")):
+        points = [float(line.get_xdata()[0]) for line in ax.lines if len(line.get_xdata()) == 1]
+        np.testing.assert_allclose(sorted(points), sorted(table.loc[table.metric == metric, "ratio"]), rtol=1e-12)
+    dashed = [line for line in gospa.lines if len(line.get_xdata()) == 2 and line.get_linestyle() == "--"]
+    assert len(dashed) == len(table) // 4 + 1  # the unknown-association bars, and the no-change line
+
+
+def test_scenario_boxes_reflow_and_leave_out_what_never_happens():
+    rng = np.random.default_rng(0)
+    rows = []
+    for sc in ("static", "vanish", "relocate", "clutter", "dropout"):
+        for a in ("known", "unknown"):
+            for m in ("counter", "ellipse", "existence"):
+                for k in range(8):
+                    value = 0.0 if (a == "known" or sc == "static") else (-300 if sc == "clutter" else 1) * rng.uniform()
+                    rows.append({"scenario": sc, "association": a, "method": m, "missing": value})
+    fig = plots.scenario_boxes(pd.DataFrame(rows), value="missing", ylabel="missing − original", log=False)
+    drawn = [ax for ax in fig.axes if ax.axison]
+    titles = [ax.get_title() for ax in drawn]
+    assert titles == [f"{sc} (known: 0 in every run)" for sc in ("vanish", "relocate", "clutter", "dropout")]
+    width, _ = fig.get_size_inches()
+    assert width <= 10.5  # 1,024 px wide at about 100 px per inch
+    low, high = drawn[0].get_ylim()
+    assert high - low < 10  # vanish keeps its own axis, not clutter's -300
+
+
+def test_the_defaults_are_marked_in_the_sensitivity_figure():
+    rows = []
+    for param, values in (("counter_threshold", (0.5, 1.0, 2.0)), ("ellipse_threshold", (0.1, 0.5, 2.0)),
+                          ("ellipse_factor", (1.5, 2.0, 3.0))):
+        for v in values:
+            for s in range(3):
+                rows.append({"parameter": param, "value": v, "normalised": 1 + 0.01 * s * v, "map_size": 40 + v})
+    fig = plots.sensitivity_figure(pd.DataFrame(rows))
+    for ax, default in zip(fig.axes[:3], (1.0, 0.5, 2.0)):
+        stars = [line for line in ax.lines if line.get_marker() == "*"]
+        assert len(stars) == 1 and stars[0].get_xdata()[0] == default
+        assert any(t.get_text() == f"default {default:g}" for t in ax.texts)
+    assert all("_" not in ax.get_xlabel() for ax in fig.axes)  # words, not code names
+
+
+def test_every_colour_is_okabe_ito_or_grey():
+    for colour, _ in list(plots.VARIANT_STYLES.values()) + list(plots.SPARE_STYLES):
+        assert colour in plots.OKABE_ITO.values()
+    for colour, _ in plots.REFERENCE_STYLES.values():
+        r, g, b = matplotlib.colors.to_rgb(colour)
+        assert r == g == b
+    markers = [m for _, m in plots.VARIANT_STYLES.values()]
+    assert len(set(markers)) == len(markers)

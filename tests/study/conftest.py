@@ -1,6 +1,9 @@
-"""A tiny run set with its reports, swept once for every test of the sweep and its pages that only
-reads it (2 configurations: environments 1 and 2, 25 landmarks, p = 0.5, 2 seeds, 6 particles, 2
-laps; 2 workers)."""
+"""Tiny run sets with their reports, swept once for every test that only reads them: the thesis's
+(2 configurations: environments 1 and 2, 25 landmarks, p = 0.5, 2 seeds, 6 particles, 2 laps; 2
+workers) and the dynamic study's (2 layouts x 2 scenarios through the command line)."""
+
+import contextlib
+import io
 
 import pytest
 
@@ -18,3 +21,21 @@ def tiny_sweep(tmp_path_factory):
     summary = sweep.run_sweep(plan, workers=2, progress=False, log=lambda *a: None)
     assert summary.exit_code == 0, summary.failed
     return root, plan, summary
+
+
+#: The dynamic study's tiny sweep, as typed on the command line (ROOT replaced by the fixture's folder).
+DYNAMIC_ARGS = ["sweep", "--study", "dynamic", "--root", "ROOT", "--environments", "1,2", "--landmarks", "25",
+                "--scenarios", "static,vanish", "--seeds", "2", "--particles", "8", "--workers", "2"]
+
+
+@pytest.fixture(scope="session")
+def tiny_dynamic_sweep(tmp_path_factory):
+    """``sweep --study dynamic`` on 2 layouts x 2 scenarios; returns (root, args, exit code, stdout)."""
+    from fastslam_lite import cli
+
+    root = tmp_path_factory.mktemp("dynamic") / "root"
+    args = [str(root) if a == "ROOT" else a for a in DYNAMIC_ARGS]
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = cli.main(args)
+    return root, args, code, out.getvalue()

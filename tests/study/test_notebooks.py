@@ -132,20 +132,27 @@ def test_aggregate_notebook_writes_figure_and_tables(executed):
     out = root / "reports" / "nbtest"
     for name in ("figure4.png", "figure4.svg"):
         assert (out / "figures" / name).stat().st_size > 1000
-    for name in ("table1", "table1_by_miss_rate", "last_lap_error_means", "headline"):
+    for name in ("table1", "table1_by_miss_rate", "last_lap_error_means"):
         assert (out / "tables" / f"{name}.csv").is_file() and (out / "tables" / f"{name}.md").is_file()
+    assert (out / "tables" / "per_run_metrics.csv").is_file()  # every run's metrics, renamed from "headline"
+    # Wall times go to the machine folder, never among the committed tables.
+    assert (out / "machine" / "seconds_per_variant.csv").is_file()
+    assert not list((out / "tables").glob("seconds*"))
     for name in ("forest.png", "forest.svg"):
         assert (out / "figures" / name).stat().st_size > 1000
     assert len(_outputs(books["aggregate"], "image/png")) == 2  # figure 4 and the forest plot
+    # The findings box comes first among the outputs, with the verdict rule.
+    first = next(o for c in books["aggregate"].cells if c.cell_type == "code" for o in c.outputs)
+    assert 'class="findings"' in first["data"]["text/html"] and "Verdict rule" in first["data"]["text/html"]
     assert not list(out.rglob(".*.tmp*")), "a temporary file was left behind"
     md = (out / "tables" / "table1.md").read_text()
     assert md.startswith("| pairing | method |") and "0.002" in md and "0.422" in md
-    assert thesis_claims.CLUSTER_PAIRING in md and "gm ratio [95 % CI]" in md
+    assert thesis_claims.CLUSTER_PAIRING in md and "ratio [CI]" in md and "p (verdict)" in md
     # Every p-value cell of the Markdown is the CSV's value written as tables.format_p writes it.
     csv = pd.read_csv(out / "tables" / "table1.csv")
     rows = [line.split(" | ") for line in md.splitlines()[2:]]
     header = md.splitlines()[0].strip("| ").split(" | ")
-    for column, short in (("t_p", "p"), ("holm_p", "p Holm")):
+    for column, short in (("t_p", "t-test p"), ("p_verdict", "p (verdict)")):
         cells = [r[header.index(short)].strip(" |") for r in rows]
         assert cells == [tables.format_p(v) for v in csv[column]]
     first = pd.read_csv(out / "tables" / "first_difference.csv")
@@ -218,5 +225,7 @@ def test_provenance_comes_last(path):
     cells = nbformat.read(path, as_version=4).cells
     headings = [i for i, c in enumerate(cells) if c.cell_type == "markdown" and c.source.startswith("## ")]
     assert cells[headings[-1]].source.startswith("## Provenance\n")
-    shown = {"20_aggregate": "runs.files", "40_dynamic": "runs.files"}.get(path.stem, "records.provenance()")
+    shown = {"20_aggregate": "Markdown(runfiles.provenance_line(runs, command))",
+             "40_dynamic": "Markdown(runfiles.provenance_line(runs, command))",
+             "10_configuration": "Markdown(runfiles.provenance_line())"}.get(path.stem, "Markdown(runfiles.provenance_line(command=command))")
     assert [i for i, c in enumerate(cells) if c.cell_type == "code" and c.source.strip() == shown] == [len(cells) - 1]

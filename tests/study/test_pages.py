@@ -169,10 +169,16 @@ def test_reader_pages_first_code_pages_beside_them(swept):
         assert Path(stem).name + "-code.html" in parse(reader).links
         assert Path(stem).name + ".html" in parse(code).links
         assert os.path.relpath(rep / "index.html", reader.parent) in parse(reader).links
-    # The summary opens with its narrative and figure 4; the provenance table comes last.
+    # The summary opens with its findings and the answer figure, then the evidence, what it does not
+    # show, and the provenance line last; no list of written files on the reader's page.
     text = (rep / "summary.html").read_text()
-    assert text.index("Figure 4") < text.index("Table 1") < text.index('<h2 id="Provenance"')
+    assert (text.index('class="findings"') < text.index('id="forest"') < text.index("Figure 4")
+            < text.index("Table 1") < text.index("What this does not show") < text.index('<h2 id="Provenance"'))
     assert text.rindex("<h2") == text.index('<h2 id="Provenance"')
+    assert "Provenance: made " in text and "numba " in text
+    assert "tables/table1.csv" not in text and "tables/table1.csv" in (rep / "summary-code.html").read_text()
+    # Distinct tab titles: the study's heading, with the set's name.
+    assert f"<title>The thesis study: does pruning unseen landmarks make FastSLAM worse? · {NAME}</title>" in text
 
 
 def test_no_page_shows_a_temporary_or_absolute_path(swept):
@@ -203,5 +209,10 @@ def test_the_index_links_every_page_figure_and_table(swept):
     assert all(t.is_file() for t in targets), [t for t in targets if not t.is_file()]
     files = {p.resolve() for p in plan.reports_dir.rglob("*") if p.is_file() and not p.name.startswith(".")}
     assert files - targets == {index.resolve()}  # every file of the reports but the index itself
-    assert "Start here" in index.read_text() and "summary.html" in index.read_text()
+    text = index.read_text()
+    assert "Start here" in text and "summary.html" in text
+    # A table of contents: the abstract, the answer figure's thumbnail, a grid of the configurations.
+    assert plan.study.abstract[:40] in text and 'src="figures/forest.png"' in text
+    assert "<th>environment</th><th>landmarks</th><th>miss rate 0.5</th>" in text
+    assert "{" not in text.split("<h2>Settings and grid</h2>")[1]  # settings in words, not Python values
     assert json.loads((plan.data_dir / "sweep.json").read_text())["name"] == NAME

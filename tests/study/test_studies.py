@@ -141,22 +141,23 @@ def test_a_second_study_declared_here_runs_end_to_end(tmp_path, monkeypatch, cap
 
 
 @pytest.mark.slow
-def test_the_dynamic_study_runs_end_to_end_on_a_small_grid(tmp_path, capsys):
+def test_the_dynamic_study_runs_end_to_end_on_a_small_grid(tiny_dynamic_sweep, capsys):
     """``sweep --study dynamic`` on 2 layouts x 2 scenarios, 2 seeds, 8 particles: every
     configuration notebook, the aggregate notebook and its pages; the headline table has a verdict
     for every (scenario, association, method, metric), and status and resume know the set."""
-    root = tmp_path / "root"
-    args = ["sweep", "--study", "dynamic", "--root", str(root), "--environments", "1,2", "--landmarks", "25",
-            "--scenarios", "static,vanish", "--seeds", "2", "--particles", "8", "--workers", "2"]
-    assert cli.main(args) == 0
-    out = capsys.readouterr().out
+    root, args, code, out = tiny_dynamic_sweep
+    assert code == 0
     assert "4 configurations: 4 done, 0 skipped, 0 failed" in out
     assert (root / "reports" / "dynamic" / "summary.html").is_file()
     helps = pd.read_csv(root / "reports" / "dynamic" / "tables" / "when_it_helps.csv")
     methods = len(DYNAMIC_METHODS) - 1  # each against original
     assert len(helps) == 2 * 2 * 2 * methods  # metrics x scenarios x associations x methods
     assert set(helps["method"]) == set(DYNAMIC_METHODS) - {"original"}
-    assert set(helps["verdict"]) <= {"helps", "no difference", "hurts"}
+    assert set(helps["verdict"]) <= {"helps", "hurts", "equivalent", "inconclusive"}
+    from fastslam_lite.analysis.verdicts import contradictions
+
+    assert contradictions(helps).empty
+    assert (root / "reports" / "dynamic" / "figures" / "answer.png").is_file()
     refs = pd.read_csv(root / "reports" / "dynamic" / "tables" / "references.csv")
     assert list(refs["scenario"]) == ["static", "vanish"]
     assert (refs["true-map"] < refs["dead-reckoning"]).all()

@@ -1,0 +1,301 @@
+"""Each study's answer in sentences, made from its committed tables: one source for the summary
+pages' findings boxes and the README's answer sections.
+
+* :func:`thesis_findings`, :func:`dynamic_findings` - three to six sentences with their numbers,
+  each ending in a link to its evidence, from the CSV tables a study's aggregate notebook writes
+  (``reports/<set>/tables/``).  The notebook calls them on the tables it has just written (links to
+  the page's sections); ``make answers`` (``python -m fastslam_lite.study.answers``) on the committed
+  tables (links to the files) to rewrite the README's sections between their markers, and
+  ``tests/study/test_answers.py`` fails while the README differs from what the tables make.
+* :func:`findings_html` - a findings box for a page; :func:`limitations` - "What this does not show".
+
+The sentences name no method or scenario the tables do not hold: a new variant's rows flow in.
+"""
+
+from __future__ import annotations
+
+import html
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fastslam_lite.analysis.tables import format_p, format_share
+from fastslam_lite.analysis.verdicts import MARGIN
+from fastslam_lite.files import atomic_write_text
+from fastslam_lite.study.spec import NOTEBOOKS
+
+REPOSITORY = NOTEBOOKS.parent
+
+#: Anchors of the evidence on the summary pages (``<a id="...">`` in the notebooks' markdown) and
+#: the committed file that holds the same numbers (for the README), by key.
+THESIS_EVIDENCE = {
+    "table1": ("#table1", "reports/thesis/tables/table1.md"),
+    "forest": ("#forest", "reports/thesis/figures/forest.png"),
+    "by_rate": ("#by-miss-rate", "reports/thesis/tables/table1_by_miss_rate_layouts.md"),
+    "claims": ("#claims", "reports/thesis/tables/thesis_vs_reproduction.md"),
+    "one_seed": ("#one-seed", "reports/thesis/tables/one_seed_protocol.md"),
+    "means": ("#means", "reports/thesis/tables/last_lap_error_means.md"),
+}
+DYNAMIC_EVIDENCE = {
+    "answer": ("#answer", "reports/dynamic/figures/answer.png"),
+    "verdicts": ("#verdicts", "reports/dynamic/tables/when_it_helps.md"),
+    "references": ("#references", "reports/dynamic/tables/references.md"),
+    "consistency": ("#consistency", "reports/dynamic/tables/consistency.md"),
+}
+
+
+def read_table(directory, name) -> pd.DataFrame:
+    """``directory/name.csv`` with every float as written (round trip), so that a page and the README
+    made from the same file say the same digits."""
+    return pd.read_csv(Path(directory) / f"{name}.csv", float_precision="round_trip")
+
+
+def _link(text, key, evidence, page):
+    href = evidence[key][0 if page else 1]
+    return f"[{text}]({href})"
+
+
+def _interval(row) -> str:
+    return f"{row.ratio:.3f} [{row.ratio_low:.3f}, {row.ratio_high:.3f}]"
+
+
+def _p(row) -> str:
+    if not np.isfinite(row.p_verdict):
+        return "identical in every layout"
+    name = "equivalence p" if row.verdict == "equivalent" else "p Holm"
+    return f"{name} {format_p(row.p_verdict)}"
+
+
+def _change(ratio) -> str:
+    """A ratio as a signed percentage: ``+2.8 %``, ``−11 %``."""
+    pct = 100 * (ratio - 1)
+    text = f"{abs(pct):.1f}" if abs(pct) < 10 else f"{abs(pct):.0f}"
+    return ("+" if pct >= 0 else "−") + text + " %"
+
+
+# --------------------------------------------------------------------------- the thesis study
+
+
+def thesis_findings(tables_dir, page=True) -> list:
+    """The thesis study's findings, one Markdown sentence each, from its tables (``table1``,
+    ``table1_by_miss_rate_layouts``, ``one_seed_protocol``, ``last_lap_error_means``,
+    ``first_difference_summary``); ``page``: links to the summary page's sections, else to the files."""
+    ev = lambda text, key: _link(text, key, THESIS_EVIDENCE, page)  # noqa: E731
+    t1 = read_table(tables_dir, "table1")
+    layouts = t1[t1["pairing"].str.startswith("per layout")].set_index("method")
+    by_rate = read_table(tables_dir, "table1_by_miss_rate_layouts")
+    one = read_table(tables_dir, "one_seed_protocol")
+    means = read_table(tables_dir, "last_lap_error_means")
+    out = []
+    parts = [f"`{m}` {_change(r.ratio)} ({r.verdict}: {_interval(r)}, {_p(r)})" for m, r in layouts.iterrows()]
+    n = int(layouts["n"].iloc[0])
+    out.append(f"Over the {n} layouts, the last-lap error of the pruning rules against `original`: "
+               + "; ".join(parts) + f" ({ev('table 1', 'table1')}).")
+    thesis = {"counter": "significantly worse (p = 0.002)", "ellipse": "not different (p = 0.422)"}
+    said = [f"`{m}` {thesis[m]}: {'confirmed' if _agrees(m, r.verdict) else 'not confirmed'} (here {r.verdict}, "
+            f"worse in {format_share(r.share_worse)} of layouts)" for m, r in layouts.iterrows() if m in thesis]
+    if said:
+        out.append("The thesis found " + "; ".join(said) + f" ({ev('the claims', 'claims')}).")
+    rates = []
+    for m, part in by_rate.groupby("method", sort=False):
+        part = part.sort_values("miss_rate")
+        rates.append(f"`{m}` " + ", ".join(f"{_change(r.ratio)} at p = {r.miss_rate:g} ({r.verdict})"
+                                           for r in part.itertuples()))
+    out.append("The cost grows with the miss rate: " + "; ".join(rates) + f" ({ev('forest plot', 'forest')}, "
+               f"{ev('per miss rate', 'by_rate')}).")
+    if {"original", "original-nomiss"} <= set(means.columns):
+        cost = means["original"].mean() / means["original-nomiss"].mean()
+        out.append(f"The misses themselves cost little: `original` has {_change(cost)} error against the same filter "
+                   f"without misses ({means['original'].mean():.3f} m against {means['original-nomiss'].mean():.3f} m), "
+                   f"so there is little for negative information to win back ({ev('mean errors', 'means')}).")
+    wide = one.pivot_table(index="seed", columns="method", values="conclusion", aggfunc="first")
+    if {"counter", "ellipse"} <= set(wide.columns):
+        both = int(((wide["counter"] == "worse") & (wide["ellipse"] == "not significant")).sum())
+        same = int((wide["ellipse"] == "not significant").sum())
+        out.append(f"With one seed, as in the thesis, the t-test calls `ellipse` not different for {same} of "
+                   f"{len(wide)} seeds and reproduces both of the thesis's conclusions for {both} "
+                   f"({ev('one seed', 'one_seed')}).")
+    return out
+
+
+def _agrees(method, verdict) -> bool:
+    return verdict == "hurts" if method == "counter" else verdict in ("equivalent", "inconclusive")
+
+
+# --------------------------------------------------------------------------- the dynamic study
+
+
+def _row_name(r) -> str:
+    return f"`{r.method}` in {r.scenario} ({r.association})"
+
+
+def dynamic_findings(tables_dir, page=True) -> list:
+    """The dynamic study's findings, one Markdown sentence each, from ``when_it_helps`` and
+    ``references``; ``page``: links to the summary page's sections, else to the files."""
+    ev = lambda text, key: _link(text, key, DYNAMIC_EVIDENCE, page)  # noqa: E731
+    helps = read_table(tables_dir, "when_it_helps")
+    refs = read_table(tables_dir, "references").set_index("scenario")
+    out = []
+    gospa, pose = helps[helps["metric"] == "last_lap_gospa"], helps[helps["metric"] == "last_lap_error"]
+    counts = gospa["verdict"].value_counts()
+    best = gospa[gospa["verdict"] == "helps"].sort_values("ratio").head(3)
+    gains = "; ".join(f"{_row_name(r)} {_interval(r)}" for r in best.itertuples())
+    out.append(f"**Map.** Negative information improves the map (last-lap GOSPA) in {counts.get('helps', 0)} of "
+               f"{len(gospa)} (scenario, association, method) rows and worsens it in {counts.get('hurts', 0)}"
+               + (f"; the largest gains: {gains}" if gains else "")
+               + f" ({ev('answer figure', 'answer')}, {ev('verdicts', 'verdicts')}).")
+    moved = pose[pose["verdict"].isin(["helps", "hurts"])]
+    listed = "; ".join(f"{_row_name(r)} {r.verdict} ({_interval(r)}, {_p(r)})" for r in moved.itertuples())
+    pc = pose["verdict"].value_counts()
+    out.append(f"**Pose.** The last-lap error changes in {len(moved)} of {len(pose)} rows"
+               + (f": {listed}" if listed else "")
+               + f"; {pc.get('equivalent', 0)} rows are equivalent within ±{100 * MARGIN:g} % and "
+                 f"{pc.get('inconclusive', 0)} inconclusive ({ev('verdicts', 'verdicts')}).")
+    if "change costs (original/known ÷ unchanged)" in refs.columns:
+        cost = refs["change costs (original/known ÷ unchanged)"]
+        worst = cost.idxmax()
+        out.append(f"The costliest change is {worst}: `original` with known association ends with "
+                   f"{refs.loc[worst, 'original/known']:.2f} m last-lap error against {refs.loc[worst, 'unchanged']:.2f} m "
+                   f"in the unchanged world ({cost[worst]:.1f}×); localisation with the true map reaches "
+                   f"{refs['true-map'].min():.2f}–{refs['true-map'].max():.2f} m and dead reckoning "
+                   f"{refs['dead-reckoning'].mean():.2f} m ({ev('references', 'references')}).")
+    decided = helps.groupby("scenario")["verdict"].apply(lambda v: not (v == "helps").any())
+    idle = [s for s in dict.fromkeys(helps["scenario"]) if decided.get(s, False)]
+    if idle:
+        out.append(f"In {', '.join(idle)} no method helps either the map or the pose with either association "
+                   f"({ev('verdicts', 'verdicts')}).")
+    cells = gospa.loc[gospa.groupby(["scenario", "association"])["ratio"].idxmin()]
+    top = cells["method"].value_counts()
+    if len(top):
+        out.append(f"`{top.index[0]}` has the lowest GOSPA ratio in {int(top.iloc[0])} of {len(cells)} "
+                   f"(scenario, association) cells ({ev('verdicts', 'verdicts')}).")
+    return out
+
+
+# --------------------------------------------------------------------------- pages
+
+
+FINDINGS_STYLE = ("border: 2px solid #0072B2; border-radius: 6px; padding: 0.6em 1.2em; margin: 0.8em 0 1.2em; "
+                  "background: #f3f8fc;")
+
+
+def markdown_inline(text) -> str:
+    """The little Markdown the findings use (``code``, **bold**, [links](href)) as HTML."""
+    text = html.escape(text, quote=False)
+    text = re.sub(r"`([^`]+)`", r"<code>\1</code>", text)
+    text = re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", text)
+    return re.sub(r"\[([^\]]+)\]\(([^)]+)\)", lambda m: f'<a href="{html.escape(m[2], quote=True)}">{m[1]}</a>', text)
+
+
+def findings_html(sentences, title="Findings", rule=None) -> str:
+    """The findings box of a summary page: the sentences as a list, and the verdict rule under them."""
+    items = "".join(f"<li>{markdown_inline(s)}</li>" for s in sentences)
+    foot = f'<p style="font-size: 0.9em; margin-top: 0.6em;">{markdown_inline(rule)}</p>' if rule else ""
+    return (f'<div class="findings" style="{FINDINGS_STYLE}"><h2 id="findings" style="margin-top: 0.3em;">'
+            f"{html.escape(title)}</h2><ul>{items}</ul>{foot}</div>")
+
+
+def limitations(study, numbers=None) -> str:
+    """"What this does not show", as Markdown: the limits every reader should weigh, with numbers
+    from the run set where they exist (``numbers``: names to values, e.g. ``nees_low``)."""
+    n = numbers or {}
+    common = [
+        "**Simulation only.** Every run is Bailey & Nieto's simulator with its noise models; no real sensor, "
+        "no model mismatch beyond what the simulator draws.",
+        f"**{n.get('layouts', 18)} layouts, {n.get('laps', 3)} laps.** The independent units are "
+        f"{n.get('layouts', 18)} layouts (6 environments × {n.get('densities', 3)} densities) with "
+        f"{n.get('seeds', 10)} seeds each; longer drives would give pruning more passes to act on (a fourth lap "
+        "enlarges the map effects: docs/results.md, Laps).",
+        "**Untuned thresholds.** Every method runs at its default threshold (counter 1, ellipse 0.5 m⁴, "
+        "existence from the sensor model); other settings can move the effects.",
+    ]
+    if study == "thesis":
+        specific = [
+            "**Known association and injected misses.** Landmarks are recognised by their id, and the misses are "
+            "drawn per pass at 10–50 %, not caused by anything in the world; the dynamic study asks the other "
+            "questions.",
+            "**One filter size.** N = 100 particles throughout; the sensitivity page varies the thresholds only "
+            "on 6 environments × 3 seeds at 50 landmarks.",
+        ]
+    else:
+        nees = (f" (median last-lap NEES {n['nees_low']:.0f}–{n['nees_high']:.0f})" if "nees_low" in n else "")
+        assoc = (f" (unknown association's accuracy {n['accuracy_75']:.3f} at 75 landmarks against "
+                 f"{n['accuracy_25']:.3f} at 25)" if "accuracy_75" in n else "")
+        specific = [
+            f"**An over-confident filter.** The particle cloud's NEES is far above its 3 degrees of freedom"
+            f"{nees}: the pose effects are measured on a filter whose own uncertainty is wrong.",
+            f"**Association failures at 75 landmarks.** With unknown association a few seeds of the dense layouts "
+            f"close a loop onto a neighbouring landmark{assoc}; those runs dominate some unknown-association rows.",
+            "**One severity per scenario.** 30 % vanish or move, 0.5 false detections per scan, Pd = 0.8.",
+        ]
+    return "\n".join(f"* {line}" for line in common + specific) + "\n"
+
+
+# --------------------------------------------------------------------------- the README and results.md
+
+
+def _bullets(folder, findings):
+    return lambda root: "".join(f"- {s}\n" for s in findings(Path(root) / folder, page=False))
+
+
+def _file(path):
+    return lambda root: (Path(root) / path).read_text(encoding="utf-8")
+
+
+#: The generated sections of the front-door documents: (document, marker name) -> what makes the
+#: text between the markers from the committed tables.
+SECTIONS = {
+    ("README.md", "thesis-answer"): _bullets("reports/thesis/tables", thesis_findings),
+    ("README.md", "dynamic-answer"): _bullets("reports/dynamic/tables", dynamic_findings),
+    ("docs/results.md", "thesis-answer"): _bullets("reports/thesis/tables", thesis_findings),
+    ("docs/results.md", "thesis-table1"): _file("reports/thesis/tables/table1.md"),
+    ("docs/results.md", "thesis-claims"): _file("reports/thesis/tables/thesis_vs_reproduction.md"),
+    ("docs/results.md", "dynamic-answer"): _bullets("reports/dynamic/tables", dynamic_findings),
+    ("docs/results.md", "dynamic-verdicts"): _file("reports/dynamic/tables/answer.md"),
+    ("docs/results.md", "dynamic-references"): _file("reports/dynamic/tables/references.md"),
+}
+
+
+def markers(name):
+    """The two comment lines that enclose a generated section."""
+    return (f"<!-- {name}: made from the committed tables by `make answers`; do not edit -->", f"<!-- /{name} -->")
+
+
+def document_text(document, text, root=REPOSITORY) -> str:
+    """``text`` (the file ``document``, e.g. ``README.md``) with its generated sections remade."""
+    for (doc, name), make in SECTIONS.items():
+        if doc != document:
+            continue
+        begin, end = markers(name)
+        if text.count(begin) != 1 or text.count(end) != 1:
+            raise ValueError(f"{document}: needs the markers of the section {name!r} once each: {begin} ... {end}")
+        head, rest = text.split(begin, 1)
+        _, tail = rest.split(end, 1)
+        body = make(root)
+        if document.startswith("docs/"):  # links from docs/ go one folder up
+            body = re.sub(r"\]\((reports/)", r"](../\1", body)
+        text = f"{head}{begin}\n{body}{end}{tail}"
+    return text
+
+
+def documents() -> list:
+    """The documents that hold generated sections."""
+    return list(dict.fromkeys(doc for doc, _ in SECTIONS))
+
+
+def main() -> None:
+    changed = []
+    for document in documents():
+        path = REPOSITORY / document
+        text = path.read_text(encoding="utf-8")
+        new = document_text(document, text)
+        if new != text:
+            atomic_write_text(path, new)
+            changed.append(document)
+    print(f"rewrote the generated sections of {', '.join(changed)}" if changed else "every generated section is current")
+
+
+if __name__ == "__main__":
+    main()
