@@ -285,13 +285,17 @@ def _pair_stats(ref, met, *, margin, n_resamples, rng, confidence_level, ci_meth
     if n < 2:
         row.update({k: np.nan for k in nan_keys})
     else:
-        t = _st.ttest_rel(met, ref)
-        lt = _st.ttest_1samp(log_ratio, 0.0)
-        try:
-            w = _st.wilcoxon(diff)
-            w_stat, w_p = float(w.statistic), float(w.pvalue)
-        except ValueError:
-            w_stat, w_p = np.nan, np.nan
+        # Identical pairs (a method that never changed a particle) have no test: scipy warns and
+        # gives NaN, which is what the row should say; the warning would land on a reader's page.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            t = _st.ttest_rel(met, ref)
+            lt = _st.ttest_1samp(log_ratio, 0.0)
+            try:
+                w = _st.wilcoxon(diff)
+                w_stat, w_p = float(w.statistic), float(w.pvalue)
+            except ValueError:
+                w_stat, w_p = np.nan, np.nan
         sd = float(np.std(diff, ddof=1))
         row.update(
             t_stat=float(t.statistic),

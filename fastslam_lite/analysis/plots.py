@@ -393,7 +393,8 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
 
 
 #: Candidate tick values of the ratio axes (log scale); those inside the limits are used.
-RATIO_TICKS = (0.25, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0, 1.05, 1.1, 1.2, 1.3, 1.5, 2.0, 3.0, 4.0)
+RATIO_TICKS = (0.25, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 1.0, 1.01, 1.02, 1.05, 1.1, 1.2, 1.3, 1.5, 2.0, 3.0,
+               4.0)
 
 
 def _ratio_axis(ax, low, high, axis="y"):
@@ -401,10 +402,24 @@ def _ratio_axis(ax, low, high, axis="y"):
     (ax.set_yscale if axis == "y" else ax.set_xscale)("log")
     (ax.set_ylim if axis == "y" else ax.set_xlim)(low, high)
     target = ax.yaxis if axis == "y" else ax.xaxis
-    ticks = [t for t in RATIO_TICKS if low <= t <= high]
-    target.set_major_locator(matplotlib.ticker.FixedLocator(ticks))
+    target.set_major_locator(matplotlib.ticker.FixedLocator(ratio_ticks(low, high)))
     target.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
     target.set_minor_locator(matplotlib.ticker.NullLocator())
+
+
+def ratio_ticks(low, high, most=9):
+    """The :data:`RATIO_TICKS` inside [low, high], thinned outward from 1 so that neighbours are at
+    least log(high / low) / ``most`` apart on the log axis (their labels cannot overlap)."""
+    inside = [t for t in RATIO_TICKS if low <= t <= high]
+    gap = math.log(high / low) / most
+    kept = [1.0] if 1.0 in inside else inside[:1]
+    for side in ([t for t in inside if t > kept[0]], [t for t in reversed(inside) if t < kept[0]]):
+        last = kept[0]
+        for t in side:
+            if abs(math.log(t / last)) >= gap:
+                kept.append(t)
+                last = t
+    return sorted(kept)
 
 
 def figure4(normalised, variants=FIGURE4_VARIANTS, value="normalised", panel_size=3.4, whis=1.5, pad=0.15,

@@ -47,9 +47,10 @@ SHARE_COLUMNS = ("share_diverged", "share_worse", "identical", "same_lap1", "bef
 
 
 def is_p_column(name):
-    """Whether a column holds p-values: ``p``, ``thesis_p``, ``*_p``, ``*_p_lower`` / ``*_p_upper``."""
+    """Whether a column holds p-values: ``p``, ``thesis_p``, ``*_p``, ``*_p_lower`` / ``*_p_upper``,
+    ``p_verdict`` (the verdict rule's)."""
     name = str(name)
-    return name == "p" or name.endswith(("_p", "_p_lower", "_p_upper"))
+    return name in ("p", "p_verdict") or name.endswith(("_p", "_p_lower", "_p_upper"))
 
 
 def setting_text(value) -> str:

@@ -14,7 +14,9 @@ The sentences name no method or scenario the tables do not hold: a new variant's
 
 from __future__ import annotations
 
+import base64
 import html
+import io
 import re
 from pathlib import Path
 
@@ -189,12 +191,29 @@ def markdown_inline(text) -> str:
     return re.sub(r"\[([^\]]+)\]\(([^)]+)\)", lambda m: f'<a href="{html.escape(m[2], quote=True)}">{m[1]}</a>', text)
 
 
-def findings_html(sentences, title="Findings", rule=None) -> str:
-    """The findings box of a summary page: the sentences as a list, and the verdict rule under them."""
+def findings_html(sentences, title="Findings", rule=None, figure=None, figure_link="#answer") -> str:
+    """The findings box of a summary page: the sentences as a list, beside them (``figure``, a PNG
+    file) a small copy of the answer figure linking to it at full size (``figure_link``), so that the
+    first screen holds the answer and its figure; under them the verdict rule where given."""
     items = "".join(f"<li>{markdown_inline(s)}</li>" for s in sentences)
     foot = f'<p style="font-size: 0.9em; margin-top: 0.6em;">{markdown_inline(rule)}</p>' if rule else ""
-    return (f'<div class="findings" style="{FINDINGS_STYLE}"><h2 id="findings" style="margin-top: 0.3em;">'
-            f"{html.escape(title)}</h2><ul>{items}</ul>{foot}</div>")
+    thumb = ""
+    if figure is not None:
+        data = base64.b64encode(_scaled_png(Path(figure))).decode("ascii")
+        thumb = (f'<a href="{html.escape(figure_link, quote=True)}" style="float: right; width: 36%; '
+                 f'margin: 0 0 0.6em 1em;"><img src="data:image/png;base64,{data}" alt="the answer figure '
+                 f'(full size below)" style="width: 100%; border: 1px solid #ccc;"></a>')
+    return (f'<div class="findings" style="{FINDINGS_STYLE} overflow: auto;">{thumb}<h2 id="findings" '
+            f'style="margin-top: 0.3em;">{html.escape(title)}</h2><ul>{items}</ul>{foot}</div>')
+
+
+def _scaled_png(path, scale=0.5) -> bytes:
+    """``path`` (a PNG) at ``scale`` of its size, as PNG bytes."""
+    from matplotlib import image
+
+    buffer = io.BytesIO()
+    image.thumbnail(str(path), buffer, scale=scale)
+    return buffer.getvalue()
 
 
 def limitations(study, numbers=None) -> str:
@@ -244,18 +263,30 @@ def _file(path):
     return lambda root: (Path(root) / path).read_text(encoding="utf-8")
 
 
-#: The generated sections of the front-door documents: (document, marker name) -> what makes the
-#: text between the markers from the committed tables.
+#: Each study's tables folder and the table whose ``verdict`` column says they were made by the
+#: verdict rule (tables made before it cannot be read by the findings).
+STUDY_TABLES = {"thesis": ("reports/thesis/tables", "table1"), "dynamic": ("reports/dynamic/tables", "when_it_helps")}
+
+#: The generated sections of the front-door documents: (document, marker name) -> (the study whose
+#: tables they come from, what makes the text between the markers from the committed tables).
 SECTIONS = {
-    ("README.md", "thesis-answer"): _bullets("reports/thesis/tables", thesis_findings),
-    ("README.md", "dynamic-answer"): _bullets("reports/dynamic/tables", dynamic_findings),
-    ("docs/results.md", "thesis-answer"): _bullets("reports/thesis/tables", thesis_findings),
-    ("docs/results.md", "thesis-table1"): _file("reports/thesis/tables/table1.md"),
-    ("docs/results.md", "thesis-claims"): _file("reports/thesis/tables/thesis_vs_reproduction.md"),
-    ("docs/results.md", "dynamic-answer"): _bullets("reports/dynamic/tables", dynamic_findings),
-    ("docs/results.md", "dynamic-verdicts"): _file("reports/dynamic/tables/answer.md"),
-    ("docs/results.md", "dynamic-references"): _file("reports/dynamic/tables/references.md"),
+    ("README.md", "thesis-answer"): ("thesis", _bullets("reports/thesis/tables", thesis_findings)),
+    ("README.md", "dynamic-answer"): ("dynamic", _bullets("reports/dynamic/tables", dynamic_findings)),
+    ("docs/results.md", "thesis-answer"): ("thesis", _bullets("reports/thesis/tables", thesis_findings)),
+    ("docs/results.md", "thesis-table1"): ("thesis", _file("reports/thesis/tables/table1.md")),
+    ("docs/results.md", "thesis-claims"): ("thesis", _file("reports/thesis/tables/thesis_vs_reproduction.md")),
+    ("docs/results.md", "dynamic-answer"): ("dynamic", _bullets("reports/dynamic/tables", dynamic_findings)),
+    ("docs/results.md", "dynamic-verdicts"): ("dynamic", _file("reports/dynamic/tables/answer.md")),
+    ("docs/results.md", "dynamic-references"): ("dynamic", _file("reports/dynamic/tables/references.md")),
 }
+
+
+def tables_current(study, root=REPOSITORY) -> bool:
+    """Whether ``study``'s committed tables were made by the verdict rule (its verdict table has the
+    column ``verdict``)."""
+    folder, name = STUDY_TABLES[study]
+    path = Path(root) / folder / f"{name}.csv"
+    return path.is_file() and "verdict" in pd.read_csv(path, nrows=0).columns
 
 
 def markers(name):
@@ -263,14 +294,19 @@ def markers(name):
     return (f"<!-- {name}: made from the committed tables by `make answers`; do not edit -->", f"<!-- /{name} -->")
 
 
-def document_text(document, text, root=REPOSITORY) -> str:
-    """``text`` (the file ``document``, e.g. ``README.md``) with its generated sections remade."""
-    for (doc, name), make in SECTIONS.items():
+def document_text(document, text, root=REPOSITORY, studies=None) -> str:
+    """``text`` (the file ``document``, e.g. ``README.md``) with its generated sections remade.
+
+    ``studies``: remake only the sections of these studies (default: every one), leaving the others
+    as they are."""
+    for (doc, name), (study, make) in SECTIONS.items():
         if doc != document:
             continue
         begin, end = markers(name)
         if text.count(begin) != 1 or text.count(end) != 1:
             raise ValueError(f"{document}: needs the markers of the section {name!r} once each: {begin} ... {end}")
+        if studies is not None and study not in studies:
+            continue
         head, rest = text.split(begin, 1)
         _, tail = rest.split(end, 1)
         body = make(root)
@@ -285,17 +321,27 @@ def documents() -> list:
     return list(dict.fromkeys(doc for doc, _ in SECTIONS))
 
 
-def main() -> None:
+def main(root=REPOSITORY, log=print) -> int:
+    """Rewrite the generated sections of every study whose committed tables are current; a study whose
+    tables predate the verdict rule keeps its sections and is named (so that ``make reproduce`` of one
+    study does not fail on the other's old tables).  Returns 0."""
+    current = [s for s in STUDY_TABLES if tables_current(s, root)]
+    for study in STUDY_TABLES:
+        if study not in current:
+            log(f"answers: the {study} study's tables predate the verdict rule; its sections are left as they are "
+                f"(regenerate them: make reproduce{'' if study == 'thesis' else '-' + study})")
     changed = []
     for document in documents():
-        path = REPOSITORY / document
+        path = Path(root) / document
         text = path.read_text(encoding="utf-8")
-        new = document_text(document, text)
+        new = document_text(document, text, root=root, studies=current)
         if new != text:
             atomic_write_text(path, new)
             changed.append(document)
-    print(f"rewrote the generated sections of {', '.join(changed)}" if changed else "every generated section is current")
+    log(f"answers: rewrote the generated sections of {', '.join(changed)}" if changed
+        else "answers: every generated section is current")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -49,7 +49,7 @@ DYNAMIC = Study(
     front_page="dynamic",
     title="The dynamic study: when does negative information help?",
     abstract=("Negative information in changing worlds: landmarks that vanish or move after lap 1, false detections, "
-              "a sensor that drops detections; original, counter, ellipse and an existence filter, each with known "
+              "a sensor that drops detections; the methods " + ", ".join(DYNAMIC_METHODS) + ", each with known "
               "and unknown association on the same data, against references; 6 environments × 25 and 75 landmarks "
               "× 5 scenarios, 10 seeds, N = 100, 3 laps, the 12 layouts the independent units."),
     answer_figure="answer.png",

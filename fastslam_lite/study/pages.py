@@ -183,8 +183,8 @@ def _files_by_stem(folder: Path, here: Path) -> list:
 
 def _configuration_grid(plan, index: Path) -> str:
     """The configurations as a table of contents: one row per value of every axis but the last (a
-    layout), one column per value of the last axis (miss rate or scenario), each cell the page's
-    link and its code page's."""
+    layout), one column per value of the last axis (miss rate or scenario), each cell the links to
+    the page, its code page and the executed notebook."""
     axes = plan.study.axes
     if not axes:
         return "<p>none</p>"
@@ -207,11 +207,25 @@ def _configuration_grid(plan, index: Path) -> str:
                 links = [_link(reader_page(nb), index, "page")]
                 if code_page(nb).is_file():
                     links.append(_link(code_page(nb), index, "code"))
+                links.append(_link(nb, index, "notebook"))
                 tds += f"<td>{' · '.join(links)}</td>"
             else:
                 tds += "<td>not run</td>"
         body.append(f"<tr>{tds}</tr>")
     return f'<table class="grid"><tr>{head}</tr>{"".join(body)}</table>'
+
+
+def _thumbnail(png: Path, scale=0.45) -> str:
+    """A PNG as a ``data:`` URI, scaled by ``scale`` (inline like every image of the pages, so that the
+    index works offline on its own, and small)."""
+    import base64
+    import io
+
+    from matplotlib import image
+
+    buffer = io.BytesIO()
+    image.thumbnail(str(png), buffer, scale=scale)
+    return "data:image/png;base64," + base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
 def _other_studies(plan, index: Path) -> list:
@@ -252,10 +266,10 @@ def write_index(plan) -> Path:
                  "its version with the code.</p>")
         figure = plan.reports_dir / "figures" / (study.answer_figure or "")
         if study.answer_figure and figure.is_file():
-            rel = html.escape(Path(os.path.relpath(figure, index.parent)).as_posix(), quote=True)
             href = html.escape(Path(os.path.relpath(summary, index.parent)).as_posix(), quote=True)
-            thumb = (f'<p><a href="{href}"><img src="{rel}" alt="the answer figure" '
-                     'style="max-width: 28em; width: 100%; border: 1px solid #ccc;"></a></p>')
+            thumb = (f'<p><a href="{href}"><img src="{_thumbnail(figure)}" alt="the answer figure: '
+                     f'{html.escape(study.answer_figure)}" style="max-width: 28em; width: 100%; '
+                     f'border: 1px solid #ccc;"></a><br>{_link(figure, index, "the figure at full size")}</p>')
     others = _other_studies(plan, index)
     machine = plan.reports_dir / "machine"
     body = "\n".join([

@@ -179,3 +179,14 @@ def test_every_colour_is_okabe_ito_or_grey():
         assert r == g == b
     markers = [m for _, m in plots.VARIANT_STYLES.values()]
     assert len(set(markers)) == len(markers)
+
+
+@pytest.mark.parametrize("low, high", [(0.55, 1.8), (0.9, 1.1), (0.97, 1.03), (0.3, 4.0), (1 / 1.06, 1.06)])
+def test_ratio_ticks_keep_one_and_never_crowd(low, high):
+    ticks = plots.ratio_ticks(low, high)
+    assert 1.0 in ticks and len(ticks) >= 3
+    assert all(low <= t <= high for t in ticks)
+    # Neighbours at least a ninth of the axis apart on the log scale: labels of 4 characters at 9 pt
+    # in a panel 4 inches wide cannot touch.
+    gaps = np.diff(np.log(ticks))
+    assert np.all(gaps >= math.log(high / low) / 9 - 1e-12), ticks

@@ -127,7 +127,9 @@ VERDICT_TABLES = sorted(p for p in (REPOSITORY / "reports").glob("*/tables/*.csv
 def test_the_committed_verdict_tables_are_there():
     names = {p.relative_to(REPOSITORY / "reports").as_posix() for p in VERDICT_TABLES}
     assert {"thesis/tables/table1.csv", "thesis/tables/table1_by_miss_rate_layouts.csv",
-            "dynamic/tables/when_it_helps.csv"} <= names
+            "dynamic/tables/when_it_helps.csv"} <= names, (
+        "the committed tables under reports/ predate the verdict rule: regenerate them with `make reproduce` and "
+        "`make reproduce-dynamic`")
 
 
 @pytest.mark.parametrize("path", VERDICT_TABLES, ids=lambda p: p.relative_to(REPOSITORY / "reports").as_posix())
@@ -160,4 +162,4 @@ def test_no_committed_phrase_contradicts_its_verdict():
             # Within the 3 printed decimals of the interval's ends.
             readings = {verdicts.classify(lo, hi) for lo in (low - 5e-4, low + 5e-4) for hi in (high - 5e-4, high + 5e-4)}
             assert verdict in readings, (path.name, verdict, low, high)
-    assert found >= 60
+    assert found >= 60, f"{found} verdict phrases in the committed tables; regenerate them (make reproduce-all)"

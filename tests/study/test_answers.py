@@ -14,10 +14,19 @@ from fastslam_lite.study import answers
 
 REPOSITORY = Path(__file__).resolve().parents[2]
 TRIPLE = re.compile(r"(\d\.\d{3}) \[(\d\.\d{3}), (\d\.\d{3})\]")
+#: What a failure says while the committed tables were made before the verdict rule.
+STALE = ("the committed tables under reports/ predate the verdict rule (no 'verdict' column): regenerate them with "
+         "`make reproduce` and `make reproduce-dynamic` (each ends with `make answers`)")
+
+
+def _require_current_tables():
+    for path in ("reports/thesis/tables/table1.csv", "reports/dynamic/tables/when_it_helps.csv"):
+        assert "verdict" in pd.read_csv(REPOSITORY / path, nrows=0).columns, f"{path}: {STALE}"
 
 
 @pytest.mark.parametrize("document", answers.documents())
 def test_the_generated_sections_are_current(document):
+    _require_current_tables()
     text = (REPOSITORY / document).read_text(encoding="utf-8")
     assert answers.document_text(document, text) == text, (
         f"{document}: a section made from the tables is stale; run `make answers`")
@@ -33,6 +42,7 @@ def _verdict_rows():
 
 
 def test_every_interval_in_the_readme_is_a_row_of_a_committed_table():
+    _require_current_tables()
     text = (REPOSITORY / "README.md").read_text(encoding="utf-8")
     found = TRIPLE.findall(text)
     assert len(found) >= 4
@@ -41,6 +51,7 @@ def test_every_interval_in_the_readme_is_a_row_of_a_committed_table():
 
 
 def test_findings_are_three_to_six_sentences_with_their_evidence():
+    _require_current_tables()
     for folder, findings, evidence in (("reports/thesis/tables", answers.thesis_findings, answers.THESIS_EVIDENCE),
                                        ("reports/dynamic/tables", answers.dynamic_findings, answers.DYNAMIC_EVIDENCE)):
         page, readme = findings(REPOSITORY / folder), findings(REPOSITORY / folder, page=False)

@@ -26,8 +26,9 @@ def _run(tmp_path, tag, **parameters):
 
 
 def _stdout(nb):
-    return "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs
-                   if o.get("output_type") == "stream")
+    """What the notebook printed or showed as text (streams and Markdown outputs)."""
+    return "".join(o.get("text", "") + o.get("data", {}).get("text/markdown", "") + "\n"
+                   for c in nb.cells if c.cell_type == "code" for o in c.outputs)
 
 
 def test_default_output_is_named_after_the_configuration_and_prunes_are_printed(tmp_path):

@@ -141,9 +141,12 @@ def test_aggregate_notebook_writes_figure_and_tables(executed):
     for name in ("forest.png", "forest.svg"):
         assert (out / "figures" / name).stat().st_size > 1000
     assert len(_outputs(books["aggregate"], "image/png")) == 2  # figure 4 and the forest plot
-    # The findings box comes first among the outputs, with the verdict rule.
-    first = next(o for c in books["aggregate"].cells if c.cell_type == "code" for o in c.outputs)
-    assert 'class="findings"' in first["data"]["text/html"] and "Verdict rule" in first["data"]["text/html"]
+    # The findings box comes first among the outputs, the answer figure beside it; the verdict rule
+    # right under the figure at full size.
+    outputs = [o for c in books["aggregate"].cells if c.cell_type == "code" for o in c.outputs]
+    box = outputs[0]["data"]["text/html"]
+    assert 'class="findings"' in box and 'src="data:image/png;base64,' in box
+    assert "image/png" in outputs[1]["data"] and "Verdict rule" in outputs[2]["data"]["text/markdown"]
     assert not list(out.rglob(".*.tmp*")), "a temporary file was left behind"
     md = (out / "tables" / "table1.md").read_text()
     assert md.startswith("| pairing | method |") and "0.002" in md and "0.422" in md
@@ -184,7 +187,7 @@ def test_environments_notebook(tmp_path):
     for name in ("figure1_environments", "figure2_densities"):
         assert (tmp_path / "figs" / f"{name}.png").is_file() and (tmp_path / "figs" / f"{name}.svg").is_file()
     assert len(_outputs(nb, "image/png")) == 2
-    assert any("mean_in_view" in o["data"].get("text/plain", "") for o in _outputs(nb, "text/plain"))
+    assert any("mean in view" in o["data"].get("text/html", "") for o in _outputs(nb, "text/html"))
 
 
 def test_sensitivity_notebook_writes_what_the_package_computes(tmp_path):
@@ -224,7 +227,7 @@ def test_provenance_comes_last(path):
     """A reader meets the results first: the provenance is the last section of every notebook."""
     cells = nbformat.read(path, as_version=4).cells
     headings = [i for i, c in enumerate(cells) if c.cell_type == "markdown" and c.source.startswith("## ")]
-    assert cells[headings[-1]].source.startswith("## Provenance\n")
+    assert cells[headings[-1]].source.splitlines()[0] == "## Provenance"
     shown = {"20_aggregate": "Markdown(runfiles.provenance_line(runs, command))",
              "40_dynamic": "Markdown(runfiles.provenance_line(runs, command))",
              "10_configuration": "Markdown(runfiles.provenance_line())"}.get(path.stem, "Markdown(runfiles.provenance_line(command=command))")

@@ -156,8 +156,9 @@ def test_every_page_of_a_sweep_is_offline_with_its_images_inline(swept):
     assert {p.name for p in htmls} == expected
     for path in htmls:
         assert offline_problems(path) == [], path
-    # Figure 4 and the forest plot are on the summary page, inline.
-    assert sum(s.startswith("data:image/png;base64,") for s in parse(plan.reports_dir / "summary.html").images) == 2
+    # The forest plot (small in the findings box and at full size) and figure 4 are on the summary
+    # page, inline.
+    assert sum(s.startswith("data:image/png;base64,") for s in parse(plan.reports_dir / "summary.html").images) == 3
 
 
 def test_reader_pages_first_code_pages_beside_them(swept):
@@ -212,7 +213,8 @@ def test_the_index_links_every_page_figure_and_table(swept):
     text = index.read_text()
     assert "Start here" in text and "summary.html" in text
     # A table of contents: the abstract, the answer figure's thumbnail, a grid of the configurations.
-    assert plan.study.abstract[:40] in text and 'src="figures/forest.png"' in text
+    assert plan.study.abstract[:40] in text and 'href="figures/forest.png"' in text
+    assert parse(index).images and all(s.startswith("data:image/png;base64,") for s in parse(index).images)
     assert "<th>environment</th><th>landmarks</th><th>miss rate 0.5</th>" in text
     assert "{" not in text.split("<h2>Settings and grid</h2>")[1]  # settings in words, not Python values
     assert json.loads((plan.data_dir / "sweep.json").read_text())["name"] == NAME
