@@ -105,13 +105,15 @@ def thesis_findings(tables_dir, page=True) -> list:
         part = part.sort_values("miss_rate")
         rates.append(f"`{m}` " + ", ".join(f"{_change(r.ratio)} at p = {r.miss_rate:g} ({r.verdict})"
                                            for r in part.itertuples()))
-    out.append("The cost grows with the miss rate: " + "; ".join(rates) + f" ({ev('forest plot', 'forest')}, "
+    out.append("Per miss rate, against `original`: " + "; ".join(rates) + f" ({ev('forest plot', 'forest')}, "
                f"{ev('per miss rate', 'by_rate')}).")
     if {"original", "original-nomiss"} <= set(means.columns):
         cost = means["original"].mean() / means["original-nomiss"].mean()
-        out.append(f"The misses themselves cost little: `original` has {_change(cost)} error against the same filter "
-                   f"without misses ({means['original'].mean():.3f} m against {means['original-nomiss'].mean():.3f} m), "
-                   f"so there is little for negative information to win back ({ev('mean errors', 'means')}).")
+        little = abs(cost - 1) < MARGIN  # within the practical margin: little to win back
+        out.append(f"The misses themselves cost `original` {_change(cost)} error against the same filter without "
+                   f"misses ({means['original'].mean():.3f} m against {means['original-nomiss'].mean():.3f} m)"
+                   + (", so there is little for negative information to win back" if little else "")
+                   + f" ({ev('mean errors', 'means')}).")
     wide = one.pivot_table(index="seed", columns="method", values="conclusion", aggfunc="first")
     if {"counter", "ellipse"} <= set(wide.columns):
         both = int(((wide["counter"] == "worse") & (wide["ellipse"] == "not significant")).sum())
@@ -166,7 +168,8 @@ def dynamic_findings(tables_dir, page=True) -> list:
     decided = helps.groupby("scenario")["verdict"].apply(lambda v: not (v == "helps").any())
     idle = [s for s in dict.fromkeys(helps["scenario"]) if decided.get(s, False)]
     if idle:
-        out.append(f"In {', '.join(idle)} no method helps either the map or the pose with either association "
+        names = idle[0] if len(idle) == 1 else f"{', '.join(idle[:-1])} and {idle[-1]}"
+        out.append(f"In {names} no method helps either the map or the pose with either association "
                    f"({ev('verdicts', 'verdicts')}).")
     cells = gospa.loc[gospa.groupby(["scenario", "association"])["ratio"].idxmin()]
     top = cells["method"].value_counts()

@@ -9,6 +9,7 @@ it writes.
 from __future__ import annotations
 
 import base64
+import html
 import json
 import os
 from html.parser import HTMLParser
@@ -213,7 +214,7 @@ def test_the_index_links_every_page_figure_and_table(swept):
     text = index.read_text()
     assert "Start here" in text and "summary.html" in text
     # A table of contents: the abstract, the answer figure's thumbnail, a grid of the configurations.
-    assert plan.study.abstract[:40] in text and 'href="figures/forest.png"' in text
+    assert html.escape(plan.study.abstract[:40]) in text and 'href="figures/forest.png"' in text
     assert parse(index).images and all(s.startswith("data:image/png;base64,") for s in parse(index).images)
     assert "<th>environment</th><th>landmarks</th><th>miss rate 0.5</th>" in text
     assert "{" not in text.split("<h2>Settings and grid</h2>")[1]  # settings in words, not Python values
