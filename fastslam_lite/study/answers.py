@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import re
 from pathlib import Path
 
@@ -49,9 +48,9 @@ DYNAMIC_EVIDENCE = {
 
 
 def read_table(directory, name) -> pd.DataFrame:
-    """``directory/name.csv`` with every float as written (round trip), so that a page and the README
-    made from the same file say the same digits."""
-    return pd.read_csv(Path(directory) / f"{name}.csv", float_precision="round_trip")
+    """``directory/name.csv`` (pandas reads every float back as written, so that a page and the README
+    made from the same file say the same digits)."""
+    return pd.read_csv(Path(directory) / f"{name}.csv")
 
 
 def _link(text, key, evidence, page):
@@ -212,11 +211,9 @@ def findings_html(sentences, title="Findings", rule=None, figure=None, figure_li
 
 def _scaled_png(path, scale=0.5) -> bytes:
     """``path`` (a PNG) at ``scale`` of its size, as PNG bytes."""
-    from matplotlib import image
+    from fastslam_lite.study.pages import scaled_png
 
-    buffer = io.BytesIO()
-    image.thumbnail(str(path), buffer, scale=scale)
-    return buffer.getvalue()
+    return scaled_png(path, scale)
 
 
 def limitations(study, numbers=None) -> str:

@@ -215,17 +215,29 @@ def _configuration_grid(plan, index: Path) -> str:
     return f'<table class="grid"><tr>{head}</tr>{"".join(body)}</table>'
 
 
-def _thumbnail(png: Path, scale=0.45) -> str:
-    """A PNG as a ``data:`` URI, scaled by ``scale`` (inline like every image of the pages, so that the
-    index works offline on its own, and small)."""
-    import base64
+def scaled_png(png: Path, scale=0.5) -> bytes:
+    """The PNG file ``png`` reduced by the whole factor k = round(1 / ``scale``), as PNG bytes: each
+    output pixel the mean of a k x k block (an antialiased reduction; the last partial rows and
+    columns are dropped)."""
     import io
 
     from matplotlib import image
 
+    pixels = image.imread(png)  # (H, W, channels), floats in [0, 1]
+    k = max(1, round(1 / scale))
+    h, w = pixels.shape[0] // k * k, pixels.shape[1] // k * k
+    small = pixels[:h, :w].reshape(h // k, k, w // k, k, -1).mean(axis=(1, 3))
     buffer = io.BytesIO()
-    image.thumbnail(str(png), buffer, scale=scale)
-    return "data:image/png;base64," + base64.b64encode(buffer.getvalue()).decode("ascii")
+    image.imsave(buffer, small.squeeze(), format="png")
+    return buffer.getvalue()
+
+
+def _thumbnail(png: Path, scale=0.45) -> str:
+    """A PNG as a ``data:`` URI, scaled by ``scale`` (inline like every image of the pages, so that the
+    index works offline on its own, and small)."""
+    import base64
+
+    return "data:image/png;base64," + base64.b64encode(scaled_png(png, scale)).decode("ascii")
 
 
 def _other_studies(plan, index: Path) -> list:

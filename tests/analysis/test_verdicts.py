@@ -134,7 +134,7 @@ def test_the_committed_verdict_tables_are_there():
 
 @pytest.mark.parametrize("path", VERDICT_TABLES, ids=lambda p: p.relative_to(REPOSITORY / "reports").as_posix())
 def test_no_committed_interval_contradicts_its_verdict(path):
-    table = pd.read_csv(path, float_precision="round_trip")
+    table = pd.read_csv(path)
     assert set(table["verdict"]) <= set(verdicts.VERDICTS)
     assert verdicts.contradictions(table).empty
     # The Markdown beside the CSV prints the same intervals and verdicts, and reads the same within

@@ -35,7 +35,7 @@ def test_the_generated_sections_are_current(document):
 def _verdict_rows():
     rows = set()
     for path in (REPOSITORY / "reports").glob("*/tables/*.csv"):
-        table = pd.read_csv(path, float_precision="round_trip")
+        table = pd.read_csv(path)
         if {"ratio", "ratio_low", "ratio_high"} <= set(table.columns):
             rows |= {(f"{r.ratio:.3f}", f"{r.ratio_low:.3f}", f"{r.ratio_high:.3f}") for r in table.itertuples()}
     return rows

@@ -124,7 +124,7 @@ def test_no_interval_the_sweeps_wrote_contradicts_its_verdict(tiny_sweep, tiny_d
     scanned = []
     for study, folder, _ in _folders(tiny_sweep, tiny_dynamic_sweep):
         for path in sorted((folder / "tables").glob("*.csv")):
-            table = pd.read_csv(path, float_precision="round_trip")
+            table = pd.read_csv(path)
             if not {"verdict", "ratio_low", "ratio_high"} <= set(table.columns):
                 continue
             scanned.append(f"{study}/{path.stem}")
@@ -164,7 +164,7 @@ def test_make_answers_fills_the_readme_from_the_tables_and_leaves_a_stale_study_
     readme = (tmp_path / "README.md").read_text(encoding="utf-8")
     rows = set()
     for path in (tmp_path / "reports").glob("*/tables/*.csv"):
-        table = pd.read_csv(path, float_precision="round_trip")
+        table = pd.read_csv(path)
         if {"ratio", "ratio_low", "ratio_high"} <= set(table.columns):
             rows |= {(f"{r.ratio:.3f}", f"{r.ratio_low:.3f}", f"{r.ratio_high:.3f}") for r in table.itertuples()}
     printed = re.findall(r"(\d\.\d{3}) \[(\d\.\d{3}), (\d\.\d{3})\]", readme)
