@@ -44,7 +44,11 @@ DYNAMIC_EVIDENCE = {
     "verdicts": ("#verdicts", "reports/dynamic/tables/when_it_helps.md"),
     "references": ("#references", "reports/dynamic/tables/references.md"),
     "consistency": ("#consistency", "reports/dynamic/tables/consistency.md"),
+    "miss_term": ("#miss-term", "reports/dynamic/tables/miss_term_hypotheses.md"),
 }
+
+#: The miss term's variants (issue 24), for the findings' sentence on weighing particles.
+WEIGHED = ("weigh", "existence+weigh")
 
 
 def read_table(directory, name) -> pd.DataFrame:
@@ -175,6 +179,17 @@ def dynamic_findings(tables_dir, page=True) -> list:
     if len(top):
         out.append(f"`{top.index[0]}` has the lowest GOSPA ratio in {int(top.iloc[0])} of {len(cells)} "
                    f"(scenario, association) cells ({ev('verdicts', 'verdicts')}).")
+    hypotheses = Path(tables_dir) / "miss_term_hypotheses.csv"
+    weighed = helps[helps["method"].isin(WEIGHED)]
+    if hypotheses.is_file() and len(weighed):
+        held = read_table(tables_dir, "miss_term_hypotheses")
+        moved = weighed[weighed["verdict"].isin(["helps", "hurts"])]
+        listed = "; ".join(f"{_row_name(r)} {r.verdict} the {'pose' if r.metric == 'last_lap_error' else 'map'} "
+                           f"({_interval(r)})" for r in moved.itertuples())
+        out.append(f"**Weighing the particles by what they did not see** (`weigh`, `existence+weigh`) changes "
+                   f"{len(moved)} of {len(weighed)} rows" + (f": {listed}" if listed else "") + "; "
+                   + ", ".join(f"{r.hypothesis} {r.held}" for r in held.itertuples())
+                   + f" ({ev('hypotheses', 'miss_term')}).")
     return out
 
 
@@ -278,6 +293,8 @@ SECTIONS = {
     ("docs/results.md", "dynamic-answer"): ("dynamic", _bullets("reports/dynamic/tables", dynamic_findings)),
     ("docs/results.md", "dynamic-verdicts"): ("dynamic", _file("reports/dynamic/tables/answer.md")),
     ("docs/results.md", "dynamic-references"): ("dynamic", _file("reports/dynamic/tables/references.md")),
+    ("docs/results.md", "dynamic-uses"): ("dynamic", _file("reports/dynamic/tables/uses_of_negative_information.md")),
+    ("docs/results.md", "dynamic-hypotheses"): ("dynamic", _file("reports/dynamic/tables/miss_term_hypotheses.md")),
 }
 
 

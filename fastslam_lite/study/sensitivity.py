@@ -29,7 +29,7 @@ from fastslam_lite.experiment.config import MISS_MODELS, ExperimentConfig, polic
 from fastslam_lite.experiment.run import run_configuration
 from fastslam_lite.model.environments import ENVIRONMENTS
 from fastslam_lite.slam.policies import Counter, Ellipse, Original
-from fastslam_lite.study.weight_hypotheses import little_effect
+from fastslam_lite.study.weight_hypotheses import h1_verdicts
 
 COUNTER_THRESHOLDS = (0.25, 0.5, 1.0, 2.0, 4.0)
 ELLIPSE_THRESHOLDS = (1e-3, 1e-2, 0.1, 0.5, 2.0, 10.0)
@@ -136,16 +136,20 @@ def weight_term_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(
 
 
 def weight_term_verdict(frame: pd.DataFrame, margin: float = 0.05) -> pd.DataFrame:
-    """H1 on a :func:`weight_term_comparison`: per weighed variant, the geometric mean of its
-    environments' ratios to the twin (each environment's mean log ratio over seeds and miss rates:
-    the environments are the independent units) with the t-interval, and whether the whole interval
-    lies within 1 +- ``margin`` (:func:`~fastslam_lite.study.weight_hypotheses.little_effect`)."""
-    rows = []
-    for method, twin in WEIGHT_PAIRS:
+    """H1 on a :func:`weight_term_comparison` by the one verdict rule: per weighed variant, the
+    environments' log ratios to the twin (each environment's mean over its seeds and miss rates:
+    the environments are the independent units), the geometric-mean ratio, the interval and the
+    verdict (:func:`~fastslam_lite.study.weight_hypotheses.h1_verdicts`: *held* when equivalent
+    within +-``margin``)."""
+    log_ratios = {}
+    for method, _ in WEIGHT_PAIRS:
         sub = frame[frame["variant"] == method]
-        per_env = np.exp(np.log(sub["ratio"]).groupby(sub["environment"]).mean())
-        rows.append({"method": method, "twin": twin, "runs": len(sub), **little_effect(per_env, margin)})
-    return pd.DataFrame(rows)
+        log_ratios[method] = np.log(sub["ratio"]).groupby(sub["environment"]).mean().to_numpy()
+    out = h1_verdicts(log_ratios, margin=margin)
+    out.insert(1, "twin", [dict(WEIGHT_PAIRS)[m] for m in out["method"]])
+    out.insert(2, "runs", [int((frame["variant"] == m).sum()) for m in out["method"]])
+    return out[["method", "twin", "runs", "n", "ratio", "ratio_low", "ratio_high", "ci_level", "p_verdict",
+                "verdict", "held"]]
 
 
 def summarise(grid: pd.DataFrame) -> pd.DataFrame:

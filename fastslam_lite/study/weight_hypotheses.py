@@ -16,21 +16,24 @@ H4  vanished and moved landmarks, known association: the term moves the pose whe
 
 H1 is decided in the thesis study's sensitivity notebook
 (:func:`fastslam_lite.study.sensitivity.weight_term_comparison`), H2-H4 here on the dynamic study's
-headline rows.  Each hypothesis is a few *checks*: one metric of one method against one reference
-with the same association, in one scenario, with a predicted direction.  A check pairs the two per
-layout (the mean over seeds; the layouts are the independent units, as in
-:func:`fastslam_lite.analysis.inference.cluster_table`), tests the layouts' log ratios (ratio
-metrics) or differences with a one-sample t-test, Holm-corrects the p-values over every check of
-the table, and reads:
+headline rows, each by the reports' one verdict rule (:mod:`fastslam_lite.analysis.verdicts`).
+Each of H2-H4 is a few *checks*: one metric of one method against one reference with the same
+association, in one scenario, with a predicted direction.  A check pairs the two per layout (the
+mean over seeds; the layouts are the independent units, as in
+:func:`fastslam_lite.analysis.inference.cluster_table`), tests the layouts' log ratios (pose error,
+GOSPA) or differences (accuracy, spurious entries: counts can be 0) with a one-sample t-test, and
+Holm-corrects the p-values over every check of the table.  The interval is the t-interval at the
+level that matches the corrected test, as in the verdict tables; a ratio check's verdict is the
+rule's (*helps*, *hurts*, *equivalent* within the +-5 % margin, *inconclusive*), a difference's
+*lower*, *higher* or *inconclusive* (its interval excludes 0 or not).  A check came out
 
-``as predicted``   corrected p < alpha, the estimate in the predicted direction and beyond the
-                   practical margin (a ratio outside 1 ± margin; a difference whose interval
-                   excludes 0 is enough for counts and accuracies);
-``opposite``       corrected p < alpha the other way;
-``not shown``      otherwise.
+``as predicted``   when its verdict goes the predicted way (helps, or lower / higher as predicted);
+``opposite``       when it goes the other way;
+``not shown``      otherwise (equivalent or inconclusive).
 
 A hypothesis *held* when every check came out as predicted, *partly* when some did, *did not
-hold* when none did (and *contradicted* when one came out opposite and none as predicted).
+hold* when none did (and *contradicted* when one came out opposite and none as predicted).  H1
+("little effect") *held* when every weighed variant is *equivalent* to its twin.
 """
 
 from __future__ import annotations
@@ -42,7 +45,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from fastslam_lite.analysis.inference import LAYOUT_KEYS, holm
+from fastslam_lite.analysis import verdicts
+from fastslam_lite.analysis.inference import LAYOUT_KEYS
 
 
 @dataclass(frozen=True)
@@ -96,12 +100,10 @@ def layout_pairs(head: pd.DataFrame, check: Check) -> pd.DataFrame:
     return pairs.dropna()
 
 
-def check_row(pairs: pd.DataFrame, check: Check, confidence_level: float = 0.95) -> dict:
-    """Estimate, interval and uncorrected p of one check on its layout pairs (:func:`layout_pairs`).
-
-    For a ratio: ``estimate`` = exp(mean log(method / reference)) with the t-interval of the mean log
-    ratio exponentiated; for a difference: the mean difference and its t-interval.  Fewer than two
-    layouts, or layouts that all agree exactly, give p = 1 (nothing to test)."""
+def check_row(pairs: pd.DataFrame, check: Check) -> dict:
+    """The units of one check on its layout pairs (:func:`layout_pairs`): ``n``, the mean and sample
+    standard deviation of the layouts' log ratios (``kind='ratio'``) or differences, and the t-test's
+    two-sided p (NaN when fewer than two layouts, or all of them agree exactly: nothing to test)."""
     x, r = pairs["method"].to_numpy(dtype=float), pairs["reference"].to_numpy(dtype=float)
     if check.kind == "ratio":
         ok = (x > 0) & (r > 0)
@@ -110,38 +112,27 @@ def check_row(pairs: pd.DataFrame, check: Check, confidence_level: float = 0.95)
         d = x - r
     n = len(d)
     mean = float(np.mean(d)) if n else math.nan
-    if n < 2 or np.ptp(d) == 0.0:
-        low = high = mean
-        p = 1.0
-    else:
-        res = stats.ttest_1samp(d, 0.0)
-        ci = res.confidence_interval(confidence_level)
-        low, high, p = float(ci.low), float(ci.high), float(res.pvalue)
-    if check.kind == "ratio":
-        mean, low, high = math.exp(mean), math.exp(low), math.exp(high)
-    return {"n": n, "estimate": mean, "ci_low": low, "ci_high": high, "p": p}
+    sd = float(np.std(d, ddof=1)) if n >= 2 else math.nan
+    p = float(stats.ttest_1samp(d, 0.0).pvalue) if n >= 2 and np.ptp(d) > 0 else math.nan
+    return {"n": n, "mean": mean, "sd": sd, "p": p}
 
 
-def outcome(row: dict, check: Check, alpha: float, margin: float) -> str:
-    """``as predicted``, ``opposite`` or ``not shown`` (module docstring) from a row with ``holm_p``."""
-    if not row["holm_p"] < alpha:
+def outcome(verdict: str, direction: int) -> str:
+    """``as predicted``, ``opposite`` or ``not shown`` (module docstring) of a check's verdict."""
+    went = {"helps": -1, "lower": -1, "hurts": +1, "higher": +1}.get(verdict)
+    if went is None:
         return "not shown"
-    neutral = 1.0 if check.kind == "ratio" else 0.0
-    sign = 1 if row["estimate"] > neutral else -1
-    if sign != check.direction:
-        return "opposite"
-    if check.kind == "ratio" and abs(row["estimate"] - 1.0) <= margin:
-        return "not shown"
-    return "as predicted"
+    return "as predicted" if went == direction else "opposite"
 
 
-def checks_table(head: pd.DataFrame, checks=CHECKS, alpha: float = 0.05, margin: float = 0.05,
-                 confidence_level: float = 0.95) -> pd.DataFrame:
+def checks_table(head: pd.DataFrame, checks=CHECKS, alpha: float = verdicts.ALPHA,
+                 margin: float = verdicts.MARGIN) -> pd.DataFrame:
     """Every check of ``checks`` on the headline rows ``head`` (columns ``scenario``,
     ``association``, ``variant``, the layout keys and the metrics): one row per check with its
-    hypothesis, what it compares, ``n`` layouts, ``estimate`` and its interval, ``p``, ``holm_p``
-    (over the checks that have data) and ``outcome``.  Checks whose scenario or method the frame
-    lacks are left out."""
+    hypothesis, what it compares, ``n`` layouts, ``estimate`` (the geometric-mean ratio, or the mean
+    difference) and its interval ``ci_low``, ``ci_high`` at level ``ci_level`` (matching the
+    corrected test), ``p``, ``holm_p`` (over the checks that have data), ``verdict`` and
+    ``outcome``.  Checks whose scenario or method the frame lacks are left out."""
     rows = []
     for check in checks:
         pairs = layout_pairs(head, check)
@@ -150,25 +141,34 @@ def checks_table(head: pd.DataFrame, checks=CHECKS, alpha: float = 0.05, margin:
         rows.append({"hypothesis": check.hypothesis, "scenario": check.scenario,
                      "association": check.association, "method": check.method,
                      "reference": check.reference, "metric": check.metric, "kind": check.kind,
-                     "predicted": "falls" if check.direction < 0 else "rises",
-                     **check_row(pairs, check, confidence_level)})
-    table = pd.DataFrame(rows)
-    if table.empty:
-        return table
-    table["holm_p"] = holm(table["p"].to_numpy(dtype=float))
-    by_key = {(c.hypothesis, c.scenario, c.association, c.method, c.reference, c.metric): c for c in checks}
-    table["outcome"] = [
-        outcome(row, by_key[(row["hypothesis"], row["scenario"], row["association"], row["method"],
-                             row["reference"], row["metric"])], alpha, margin)
-        for row in table.to_dict("records")]
-    return table
+                     "predicted": "falls" if check.direction < 0 else "rises", "direction": check.direction,
+                     **check_row(pairs, check)})
+    table = pd.DataFrame(rows, columns=["hypothesis", "scenario", "association", "method", "reference", "metric",
+                                        "kind", "predicted", "direction", "n", "mean", "sd", "p"])
+    holm_p, factor = verdicts.holm_multipliers(table["p"].to_numpy(dtype=float))
+    c = np.where(np.isfinite(factor), factor, 1.0)
+    n, mean, sd = (table[k].to_numpy(dtype=float) for k in ("n", "mean", "sd"))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        half = np.where(sd > 0, stats.t.ppf(1 - alpha / (2 * c), n - 1) * sd / np.sqrt(n), 0.0)
+    low, high = mean - half, mean + half
+    ratio = (table["kind"] == "ratio").to_numpy()
+    table["estimate"] = np.where(ratio, np.exp(mean), mean)
+    table["ci_low"] = np.where(ratio, np.exp(low), low)
+    table["ci_high"] = np.where(ratio, np.exp(high), high)
+    table["ci_level"] = 1 - alpha / c
+    table["holm_p"] = holm_p
+    table["verdict"] = [verdicts.classify(lo, hi, margin) if k == "ratio"
+                        else ("lower" if hi < 0 else "higher" if lo > 0 else "inconclusive")
+                        for k, lo, hi in zip(table["kind"], table["ci_low"], table["ci_high"])]
+    table["outcome"] = [outcome(v, d) for v, d in zip(table["verdict"], table["direction"])]
+    return table.drop(columns=["direction", "mean", "sd"])
 
 
 def hypotheses_table(checks: pd.DataFrame) -> pd.DataFrame:
     """One row per hypothesis of a :func:`checks_table`: its statement, how many checks came out as
     predicted / opposite / not shown, and whether it ``held`` (module docstring)."""
     rows = []
-    for name, group in checks.groupby("hypothesis", sort=True):
+    for name, group in checks.groupby("hypothesis", sort=True) if len(checks) else ():
         counts = group["outcome"].value_counts()
         yes, no = int(counts.get("as predicted", 0)), int(counts.get("opposite", 0))
         if yes == len(group):
@@ -181,26 +181,26 @@ def hypotheses_table(checks: pd.DataFrame) -> pd.DataFrame:
             held = "did not hold"
         rows.append({"hypothesis": name, "statement": STATEMENTS[name], "checks": len(group),
                      "as predicted": yes, "opposite": no, "not shown": len(group) - yes - no, "held": held})
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=["hypothesis", "statement", "checks", "as predicted", "opposite", "not shown",
+                                       "held"])
 
 
-def little_effect(normalised: pd.Series, margin: float = 0.05, confidence_level: float = 0.95) -> dict:
-    """H1's rule on paired ratios (a method's value over its reference's, one per layout): the
-    geometric mean and its t-interval; *held* when the whole interval lies within 1 ± margin (an
-    equivalence reading: the effect is small, not merely unproven)."""
-    d = np.log(np.asarray(normalised, dtype=float))
-    d = d[np.isfinite(d)]
-    if len(d) < 2:
-        return {"n": len(d), "estimate": math.nan, "ci_low": math.nan, "ci_high": math.nan, "held": "not shown"}
-    if np.ptp(d) == 0.0:
-        low = high = float(d[0])
-    else:
-        ci = stats.ttest_1samp(d, 0.0).confidence_interval(confidence_level)
-        low, high = float(ci.low), float(ci.high)
-    est = math.exp(float(np.mean(d)))
-    low, high = math.exp(low), math.exp(high)
-    held = "held" if (1 - margin <= low and high <= 1 + margin) else "did not hold"
-    return {"n": len(d), "estimate": est, "ci_low": low, "ci_high": high, "held": held}
+def h1_verdicts(log_ratios: dict, alpha: float = verdicts.ALPHA, margin: float = verdicts.MARGIN) -> pd.DataFrame:
+    """H1 by the one verdict rule: ``log_ratios`` maps each weighed variant to its units' log ratios
+    to its twin (one per environment); one row per variant with :func:`verdicts.decide`'s columns
+    (Holm over the variants) and ``held``: *held* when *equivalent*, *did not hold* when it helps
+    or hurts, *not shown* when inconclusive."""
+    rows = []
+    for method, d in log_ratios.items():
+        d = np.asarray(d, dtype=float)
+        d = d[np.isfinite(d)]
+        p = float(stats.ttest_1samp(d, 0.0).pvalue) if len(d) >= 2 and np.ptp(d) > 0 else math.nan
+        rows.append({"method": method, "n": len(d), "log_mean": float(np.mean(d)) if len(d) else math.nan,
+                     "log_sd": float(np.std(d, ddof=1)) if len(d) >= 2 else math.nan, "log_t_p": p})
+    out = verdicts.decide(pd.DataFrame(rows), alpha=alpha, margin=margin)
+    out["held"] = out["verdict"].map({"equivalent": "held", "helps": "did not hold",
+                                      "hurts": "did not hold"}).fillna("not shown")
+    return out
 
 
 #: The three uses of negative information and the dynamic study's methods that make them.
@@ -232,4 +232,4 @@ def uses_table(helps: pd.DataFrame, by: str = "scenario") -> pd.DataFrame:
                 row[use] = "; ".join(f"{v} ({', '.join(ms)})" if len(present) > 1 else v
                                      for v, ms in verdicts.items()) if present else ""
             rows.append(row)
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=[by, "association", "quantity", *(use for use, _ in USES)])

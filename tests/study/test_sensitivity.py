@@ -87,4 +87,5 @@ def test_the_weight_term_comparison_pairs_each_weighed_run_with_its_twin():
     for method, row in verdict.set_index("method").iterrows():
         sub = frame[frame["variant"] == method]
         per_env = np.log(sub["ratio"]).groupby(sub["environment"]).mean()
-        assert row["estimate"] == pytest.approx(math.exp(per_env.mean()), rel=1e-12)
+        assert row["ratio"] == pytest.approx(math.exp(per_env.mean()), rel=1e-12)
+        assert row["ratio_low"] <= row["ratio"] <= row["ratio_high"]

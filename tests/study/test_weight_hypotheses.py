@@ -62,12 +62,13 @@ def test_the_opposite_effect_contradicts_and_no_effect_is_not_shown():
 
 
 def test_a_significant_effect_inside_the_margin_is_not_shown_and_a_mixed_hypothesis_is_partly():
-    # 2 % better pose everywhere (significant with this little noise, but inside +-5 %), a much
-    # cleaner map in clutter: H3 partly (its GOSPA check), H4 not (pose only).
+    # 2 % better pose everywhere (significant with this little noise, but inside +-5 %: equivalent),
+    # a much cleaner map in clutter: H3 partly (its GOSPA check), H4 not (pose only).
     head = _head({"last_lap_error": -0.02, "last_lap_gospa": -0.3})
     checks = wh.checks_table(head)
     pose = checks[checks["metric"] == "last_lap_error"]
-    assert (pose["holm_p"] < 0.05).all() and (pose["outcome"] == "not shown").all()
+    assert (pose["holm_p"] < 0.05).all() and (pose["verdict"] == "equivalent").all()
+    assert (pose["outcome"] == "not shown").all()
     held = wh.hypotheses_table(checks).set_index("hypothesis")["held"]
     assert held["H3"] == "partly" and held["H4"] == "did not hold"
 
@@ -90,6 +91,11 @@ def test_p_values_are_the_t_test_of_the_layout_means_and_holm_over_the_checks():
         assert row["n"] == 8
     assert np.allclose(checks["holm_p"], holm(checks["p"].to_numpy()))
     assert (checks["holm_p"] >= checks["p"]).all()
+    # The interval matches the corrected test: it excludes the neutral value exactly when p Holm < 0.05.
+    neutral = np.where(checks["kind"] == "ratio", 1.0, 0.0)
+    excludes = (checks["ci_low"] > neutral) | (checks["ci_high"] < neutral)
+    assert (excludes == (checks["holm_p"] < 0.05)).all()
+    assert (checks["ci_level"] >= 0.95).all()
 
 
 def test_missing_scenarios_or_methods_leave_their_checks_out():
@@ -101,16 +107,16 @@ def test_missing_scenarios_or_methods_leave_their_checks_out():
     assert set(wh.checks_table(no_weigh)["hypothesis"]) == {"H3"}
 
 
-def test_little_effect_needs_the_whole_interval_inside_the_margin():
+def test_h1_holds_only_when_each_interval_lies_inside_the_margin():
     gen = np.random.default_rng(1)
-    close = np.exp(gen.normal(0.0, 0.01, 30))
-    assert wh.little_effect(close)["held"] == "held"
-    wide = np.exp(gen.normal(0.0, 0.2, 30))  # centred on 1 but too uncertain to call small
-    res = wh.little_effect(wide)
-    assert res["held"] == "did not hold" and res["ci_low"] < 0.95
-    shifted = np.exp(gen.normal(0.1, 0.01, 30))
-    assert wh.little_effect(shifted)["held"] == "did not hold"
-    assert wh.little_effect(shifted)["estimate"] == pytest.approx(math.exp(np.mean(np.log(shifted))))
+    close = gen.normal(0.0, 0.01, 30)
+    wide = gen.normal(0.0, 0.2, 30)  # centred on 1 but too uncertain to call small
+    shifted = gen.normal(0.1, 0.01, 30)
+    table = wh.h1_verdicts({"close": close, "wide": wide, "shifted": shifted}).set_index("method")
+    assert table.loc["close", "held"] == "held" and table.loc["close", "verdict"] == "equivalent"
+    assert table.loc["wide", "held"] == "not shown" and table.loc["wide", "ratio_low"] < 1 / 1.05
+    assert table.loc["shifted", "held"] == "did not hold" and table.loc["shifted", "verdict"] == "hurts"
+    assert table.loc["shifted", "ratio"] == pytest.approx(math.exp(np.mean(shifted)))
 
 
 def test_the_uses_table_groups_each_use_of_negative_information_by_its_verdict():
@@ -129,3 +135,12 @@ def test_the_uses_table_groups_each_use_of_negative_information_by_its_verdict()
     assert table.loc["map", "edit the map"] == "helps (counter, ellipse, existence)"
     assert table.loc["map", "weigh the particles"] == "" and table.loc["map", "both"] == "helps"
     assert set(table["scenario"]) == {"clutter"} and set(table["association"]) == {"unknown"}
+
+
+def test_a_frame_without_any_checked_scenario_gives_empty_tables_with_their_columns():
+    head = _head({})
+    head = head[head["scenario"] == "dropout"] if (head["scenario"] == "dropout").any() else head.iloc[:0]
+    checks = wh.checks_table(head)
+    assert checks.empty and {"outcome", "verdict", "holm_p"} <= set(checks.columns)
+    table = wh.hypotheses_table(checks)
+    assert table.empty and "held" in table.columns
