@@ -78,7 +78,7 @@ def _cmd_run(args) -> int:
     head = headline(df)
     runs = list(dict.fromkeys(zip(head["variant"], head["association"])))
     columns = ["association", "variant"] if len(config.associations) > 1 else "variant"
-    order = runs if len(config.associations) > 1 else [v for v, _ in runs]
+    order = [(a, v) for v, a in runs] if len(config.associations) > 1 else [v for v, _ in runs]
     table = head.pivot_table(index="seed", columns=columns, values="last_lap_error")[order]
     print(f"last-lap mean position error (m): environment {config.label}, {int(df['landmarks'].iloc[0])} landmarks, "
           f"p = {config.miss_rate}, scenario {config.scenario}, N = {config.particles}; filter {df.attrs['seconds']:.2f} s")

@@ -300,10 +300,11 @@ SECTIONS = {
 
 def tables_current(study, root=REPOSITORY) -> bool:
     """Whether ``study``'s committed tables were made by the verdict rule (its verdict table has the
-    column ``verdict``)."""
+    column ``p_verdict``)."""
     folder, name = STUDY_TABLES[study]
     path = Path(root) / folder / f"{name}.csv"
-    return path.is_file() and "verdict" in pd.read_csv(path, nrows=0).columns
+    # ``p_verdict`` (the p that decides) came with the rule; older tables had a ``verdict`` column too.
+    return path.is_file() and "p_verdict" in pd.read_csv(path, nrows=0).columns
 
 
 def markers(name):

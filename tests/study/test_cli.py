@@ -23,6 +23,25 @@ def test_run_writes_a_parquet_and_prints_the_table(tmp_path, capsys):
     assert "original-nomiss" in text and "last-lap mean position error" in text
 
 
+def test_run_with_both_associations_and_the_references_prints_each_run_once(tmp_path, capsys):
+    out = tmp_path / "r.parquet"
+    args = ["run", "--environment", "1", "--landmarks", "25", "--miss-rate", "0", "--particles", "6", "--laps", "2",
+            "--seeds", "2", "--variants", "original,counter", "--association", "both",
+            "--references", "dead-reckoning,true-map,unchanged", "--out", str(out)]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    seed0 = lines[next(i for i, line in enumerate(lines) if line.split() == ["seed"]) + 1].split()
+    # Columns in the order of the runs: each method with known, then with unknown association, then
+    # the references (dead reckoning has no association).
+    assert seed0[0] == "0" and len(seed0) == 1 + 7
+    df = pd.read_parquet(out)
+    run = df[(df["seed"] == 0) & (df["variant"] == "counter") & (df["association"] == "unknown")]
+    last_lap = run[run["lap"] == run["lap"].max()]["position_error"].mean()
+    assert float(seed0[4]) == pytest.approx(last_lap, abs=5e-4)
+    assert "dead-reckoning" in text and "unchanged" in text
+
+
 def test_user_map_sets_the_environment_to_the_file_stem(tmp_path):
     m = tmp_path / "my_loop.csv"
     m.write_text("kind,x,y\nwaypoint,0,0\nwaypoint,30,0\nwaypoint,30,30\nwaypoint,0,30\n"
