@@ -47,8 +47,6 @@ DYNAMIC_EVIDENCE = {
     "miss_term": ("#miss-term", "reports/dynamic/tables/miss_term_hypotheses.md"),
 }
 
-#: The miss term's variants (issue 24), for the findings' sentence on weighing particles.
-WEIGHED = ("weigh", "existence+weigh")
 
 
 def read_table(directory, name) -> pd.DataFrame:
@@ -180,14 +178,21 @@ def dynamic_findings(tables_dir, page=True) -> list:
         out.append(f"`{top.index[0]}` has the lowest GOSPA ratio in {int(top.iloc[0])} of {len(cells)} "
                    f"(scenario, association) cells ({ev('verdicts', 'verdicts')}).")
     hypotheses = Path(tables_dir) / "miss_term_hypotheses.csv"
-    weighed = helps[helps["method"].isin(WEIGHED)]
-    if hypotheses.is_file() and len(weighed):
+    alone = helps[helps["method"] == "weigh"]
+    if hypotheses.is_file() and len(alone):
         held = read_table(tables_dir, "miss_term_hypotheses")
-        moved = weighed[weighed["verdict"].isin(["helps", "hurts"])]
-        listed = "; ".join(f"{_row_name(r)} {r.verdict} the {'pose' if r.metric == 'last_lap_error' else 'map'} "
-                           f"({_interval(r)})" for r in moved.itertuples())
-        out.append(f"**Weighing the particles by what they did not see** (`weigh`, `existence+weigh`) changes "
-                   f"{len(moved)} of {len(weighed)} rows" + (f": {listed}" if listed else "") + "; "
+        checks = read_table(tables_dir, "miss_term_checks")
+        moved = alone[alone["verdict"].isin(["helps", "hurts"])]
+        listed = "; ".join(f"{r.scenario} ({r.association}) {r.verdict} the "
+                           f"{'pose' if r.metric == 'last_lap_error' else 'map'} ({_interval(r)})"
+                           for r in moved.itertuples())
+        h3 = checks[checks["hypothesis"] == "H3"]
+        added = ", ".join(f"{'pose' if r.metric == 'last_lap_error' else 'GOSPA'} ratio {r.estimate:.3f} "
+                          f"({r.verdict})" for r in h3.itertuples())
+        out.append(f"**Weighing the particles by what they did not see.** The term alone (`weigh`) changes "
+                   f"{len(moved)} of {len(alone)} rows" + (f": {listed}" if listed else "")
+                   + (f"; added to the existence filter (`existence+weigh` against `existence`, clutter, unknown "
+                      f"association) it gives {added}" if added else "") + ". The hypotheses: "
                    + ", ".join(f"{r.hypothesis} {r.held}" for r in held.itertuples())
                    + f" ({ev('hypotheses', 'miss_term')}).")
     return out
