@@ -103,6 +103,90 @@ class FilterParams:
         return chi2_gate(self.gate_probability)
 
 
+@dataclass(frozen=True)
+class RecordedMotion:
+    """A recording's motion model as the filter predicts with it (instead of Bailey's bicycle).
+
+    Attributes
+    ----------
+    model : {'unicycle', 'ackermann'}
+        MRCLAM's robots (controls ``(v [m/s], w [rad/s])``) or the Victoria Park car (controls
+        ``(V [m/s], G [rad])``, the published model of the laser's pose).
+    segment_dt : (T,) ndarray
+        Each control step's duration (s), all > 0 (``Recording.control_dt``).
+    sigma : (float, float)
+        Standard deviations of the two controls' noise averaged over ``noise_window`` seconds
+        (white noise: over a step of ``dt`` seconds their standard deviation is ``sigma sqrt(window
+        / dt)``).
+    noise_window : float
+        The window (s) that ``sigma`` refers to.
+    wheelbase, encoder_offset, laser_ahead, laser_side : float
+        Ackermann only: L, H, a, b of :class:`fastslam_lite.model.datasets.motion.AckermannParams`.
+    """
+
+    model: str
+    segment_dt: np.ndarray
+    sigma: tuple
+    noise_window: float
+    wheelbase: float = 2.83
+    encoder_offset: float = 0.76
+    laser_ahead: float = 3.78
+    laser_side: float = 0.50
+
+    def __post_init__(self):
+        if self.model not in state.MOTION_MODELS[1:]:
+            raise ValueError(f"model: expected one of {state.MOTION_MODELS[1:]}, got {self.model!r}")
+        dt = np.asarray(self.segment_dt, dtype=float)
+        if dt.ndim != 1 or not np.all(dt > 0) or not np.all(np.isfinite(dt)):
+            raise ValueError("segment_dt: every control step must last a finite time > 0")
+        if len(self.sigma) != 2 or not all(math.isfinite(x) and x >= 0 for x in self.sigma):
+            raise ValueError(f"sigma: two finite numbers >= 0, got {self.sigma!r}")
+        if not (math.isfinite(self.noise_window) and self.noise_window > 0):
+            raise ValueError(f"noise_window: must be > 0, got {self.noise_window!r}")
+
+    @property
+    def code(self) -> int:
+        return state.MOTION_MODELS.index(self.model)
+
+    def noise_scale(self) -> np.ndarray:
+        """``sqrt(noise_window / dt)`` per control step, (T,)."""
+        return np.sqrt(self.noise_window / np.asarray(self.segment_dt, dtype=float))
+
+    def drift_rates(self, odometry) -> np.ndarray:
+        """Dead reckoning's variance growth per metre, ``(q_s, q_phi)``, at the mean speed of the
+        moving steps of ``odometry`` (T, 2), as :func:`drift_rates` for the bicycle.
+
+        The controls' noise densities are ``sigma^2 window`` per second; a metre takes ``1 / V``
+        seconds, so ``q_s = sigma_V^2 window / V``, and the heading's ``q_phi = sigma_w^2 window / V``
+        (unicycle) or ``V sigma_G^2 window / L^2`` (Ackermann, ``dphi = V tan G / L dt``).
+        """
+        speed = np.abs(np.asarray(odometry, dtype=float)[:, 0])
+        moving = speed > 1e-3
+        v = float(np.sum(speed[moving] * self.segment_dt[moving]) / max(np.sum(self.segment_dt[moving]), 1e-12)) \
+            if moving.any() else 1.0
+        q_s = self.sigma[0] ** 2 * self.noise_window / v
+        if self.model == "unicycle":
+            return np.array([q_s, self.sigma[1] ** 2 * self.noise_window / v])
+        return np.array([q_s, v * self.sigma[1] ** 2 * self.noise_window / self.wheelbase ** 2])
+
+
+@dataclass(frozen=True)
+class SensorSector:
+    """A recorded sensor's field of view as the expected set tests it: bearings in ``[bearing_min,
+    bearing_max]`` (rad) and ranges in ``[min_range, SensorParams.max_range]`` (m)."""
+
+    bearing_min: float
+    bearing_max: float
+    min_range: float = 0.0
+
+    def __post_init__(self):
+        if not (-math.pi <= self.bearing_min < self.bearing_max <= math.pi):
+            raise ValueError(f"bearing_min, bearing_max: need -pi <= min < max <= pi, got "
+                             f"{self.bearing_min!r}, {self.bearing_max!r}")
+        if not (math.isfinite(self.min_range) and self.min_range >= 0):
+            raise ValueError(f"min_range: must be >= 0, got {self.min_range!r}")
+
+
 def drift_rates(vehicle: VehicleParams) -> np.ndarray:
     """Dead reckoning's variance growth per metre travelled, ``(q_s, q_phi)``.
 
@@ -246,9 +330,12 @@ def evaluation_steps(obs_lap, every: int):
 
 
 def make_settings(vehicle: VehicleParams, sensor: SensorParams, params: FilterParams, n_true: int,
-                  has_truth: bool) -> state.Settings:
-    """The kernel's :class:`~fastslam_lite.slam.state.Settings` of a run."""
-    return state.Settings(
+                  has_truth: bool, motion: RecordedMotion | None = None, sector: SensorSector | None = None,
+                  drift: np.ndarray | None = None) -> state.Settings:
+    """The kernel's :class:`~fastslam_lite.slam.state.Settings` of a run: Bailey's bicycle
+    (``vehicle``) unless a recording's ``motion`` is given, the symmetric field of view of
+    ``sensor`` unless a ``sector``; ``drift`` overrides the bicycle's drift rates."""
+    settings = state.Settings(
         n_particles=params.n_particles, sigma_speed=float(vehicle.sigma_speed), sigma_steer=float(vehicle.sigma_steer),
         dt=float(vehicle.dt), wheelbase=float(vehicle.wheelbase), max_range=float(sensor.max_range),
         cos_fov=math.cos(sensor.fov_half_angle), half_disc=sensor.fov_half_angle == math.pi / 2,
@@ -260,6 +347,18 @@ def make_settings(vehicle: VehicleParams, sensor: SensorParams, params: FilterPa
         sin_fov=math.sin(sensor.fov_half_angle), miss_floor=float(params.miss_floor),
         pd_range_edges=params.detection.arrays()[0], pd_bearing_edges=params.detection.arrays()[1],
         pd_table=params.detection.arrays()[2])
+    if motion is not None:
+        settings = settings._replace(
+            motion=motion.code, sigma_speed=float(motion.sigma[0]), sigma_steer=float(motion.sigma[1]), dt=0.0,
+            noise_window=float(motion.noise_window), wheelbase=float(motion.wheelbase),
+            encoder_offset=float(motion.encoder_offset), laser_ahead=float(motion.laser_ahead),
+            laser_side=float(motion.laser_side))
+    if drift is not None:
+        settings = settings._replace(drift=np.asarray(drift, dtype=float) * params.gate_drift)
+    if sector is not None:
+        settings = settings._replace(sector=True, bearing_min=float(sector.bearing_min),
+                                     bearing_max=float(sector.bearing_max), min_range=float(sector.min_range))
+    return settings
 
 
 def make_scratch(N, M, n_ids, K, D):
@@ -299,7 +398,9 @@ def _with_slots(rec: state.Records, M):
 
 def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParams = VehicleParams(),
               sensor: SensorParams = SensorParams(), params: FilterParams = FilterParams(),
-              truth_landmarks=None, truth_present=None, map_capacity=None, evaluate_every: int = 1) -> BatchResult:
+              truth_landmarks=None, truth_present=None, map_capacity=None, evaluate_every: int = 1,
+              motion: RecordedMotion | None = None, sector: SensorSector | None = None,
+              initial_map=None, map_limit: int | None = None) -> BatchResult:
     """Run FastSLAM 1.0 for every row of a batch.
 
     Parameters
@@ -324,6 +425,22 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         The evaluation records (:data:`ASSOCIATION_FIELDS` but the association counts: GOSPA, its
         parts, spurious and missing entries, NEES) at every this many steps and at the last step of
         every lap, NaN at the others (1: every step).  The filter never reads them.
+    motion : RecordedMotion, optional
+        A recording's motion model (its control steps' durations, noise and geometry) instead of
+        ``vehicle``'s bicycle; ``inp.odometry`` then holds the recorded controls, ``obs_step`` the
+        steps after which each scan comes, and the drift rates of the association gate come from it.
+    sector : SensorSector, optional
+        The expected set's field of view as a sector (asymmetric bearings, a minimum range) instead
+        of ``sensor.fov_half_angle``.
+    initial_map : ((n_true, 2) ndarray, float), optional
+        Known association only: every particle starts with the true landmarks ``0 .. n_true - 1``
+        at these means with the covariance ``sigma^2 I`` of the given ``sigma`` (m).  With a tiny
+        ``sigma`` the updates leave them where they are and weigh each detection by ``N(z; h(x,
+        m), R)``: localisation with a known map (the lower bound of a mapping filter).
+    map_limit : int, optional
+        Unknown association: the most map slots a particle may hold (default three per true
+        landmark plus one per false-detection id).  A recording's ids are the detections of one
+        scan, reused at every scan, so its maps need a limit of their own.
 
     Neither stream's use depends on the size or content of any map.  The estimate of a step is taken
     from the weighted particles just before the resampling test: after a resampling every weight is
@@ -342,7 +459,13 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     detected = np.asarray(inp.detected, dtype=bool)
     obs_step = np.asarray(inp.obs_step, dtype=np.int64)
     intervals = np.diff(obs_step, prepend=0)
-    settings = make_settings(vehicle, sensor, params, n_true, truth_landmarks is not None)
+    drift = None if motion is None else motion.drift_rates(inp.odometry[0])
+    settings = make_settings(vehicle, sensor, params, n_true, truth_landmarks is not None, motion, sector, drift)
+    if motion is not None and len(motion.segment_dt) != T:
+        raise ValueError(f"motion: segment_dt has {len(motion.segment_dt)} steps, the odometry {T}")
+    segment_dt = (np.zeros(1) if motion is None else np.ascontiguousarray(motion.segment_dt, dtype=float))
+    noise_scale = np.zeros(1) if motion is None else np.ascontiguousarray(motion.noise_scale())
+    step_length = vehicle.dt if motion is None else segment_dt
     truth_steps = (np.asarray(truth_landmarks, dtype=float) if truth_landmarks is not None
                    else np.zeros((n_true, 2)))
     if truth_steps.ndim == 2:
@@ -355,7 +478,9 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     evaluated = snapshot_of >= 0
     n_snapshots = int(evaluated.sum())
     truth_poses = None if inp.truth_poses is None else np.asarray(inp.truth_poses, dtype=float)
-    travelled = np.cumsum(np.abs(inp.odometry[:, :, 0]) * vehicle.dt, axis=1)[:, obs_step - 1] \
+    # The distance before each step (a recording's first scan may come before any control step).
+    travelled = np.concatenate([np.zeros((G, 1)), np.cumsum(np.abs(inp.odometry[:, :, 0]) * step_length, axis=1)],
+                               axis=1)[:, obs_step] \
         if unknown.any() else np.zeros((G, J))
     records = {name: np.zeros((J, B), dtype=bool if name == "resampled" else float)
                for name in RECORD_FIELDS + ASSOCIATION_FIELDS}
@@ -373,16 +498,19 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         # ahead of any scan that could fill them, so the kernel only touches memory a map can use.
         # New entries take the first free slot, so the slots, and every number, do not depend on it.
         any_unknown = bool(unknown[rows].any())
-        max_slots = 3 * n_true + (I - n_true) if any_unknown else I
+        max_slots = (3 * n_true + (I - n_true) if map_limit is None else max(int(map_limit), I)) if any_unknown \
+            else I
         M = I if not any_unknown else min(max_slots, n_true + int(scan_size.max(initial=0)) if map_capacity is None
                                          else max(int(map_capacity), 1))
         ps = ParticleSet.start(inp.start_pose, len(rows), N, M, existence=existence, origin=bool(unknown.any()))
+        if initial_map is not None:
+            _start_with_map(ps, initial_map, n_true, any_unknown)
         inputs = state.Inputs(
             odometry=np.ascontiguousarray(inp.odometry[g], dtype=float), intervals=intervals,
             obs_lap=np.asarray(inp.obs_lap, dtype=np.int64), z=np.ascontiguousarray(inp.z[:, g], dtype=float),
             detected=np.ascontiguousarray(mine), unknown=np.ascontiguousarray(unknown[rows]),
             travelled=np.ascontiguousarray(travelled[g]), scan_size=scan_size, truth=maps.truth,
-            truth_index=maps.state_of)
+            truth_index=maps.state_of, segment_dt=segment_dt, noise_scale=noise_scale)
         group_policies = state.Policies(*(np.ascontiguousarray(a[rows]) for a in policies))
         scratch = make_scratch(N, M, I, int(intervals.max(initial=1)), int(scan_size.max(initial=0)))
         rec = make_records(J, len(rows), M, n_snapshots, I)
@@ -415,6 +543,25 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         rows_done.append(rows)
     final = concatenate_sets(finals, np.argsort(np.concatenate(rows_done)))
     return BatchResult(records=records, pruned_ids=pruned_ids, final=final, best=np.argmax(final.logw, axis=1))
+
+
+def _start_with_map(ps: ParticleSet, initial_map, n_true: int, any_unknown: bool):
+    """Every particle of ``ps`` holds the landmarks ``initial_map = (means (n_true, 2), sigma)`` in
+    their id's slots, seen once, with the covariance ``sigma^2 I`` (known association only)."""
+    means, sigma = initial_map
+    means = np.asarray(means, dtype=float)
+    if any_unknown:
+        raise ValueError("initial_map: only for rows with known association")
+    if means.shape != (n_true, 2) or not np.all(np.isfinite(means)):
+        raise ValueError(f"initial_map: expected finite means of shape ({n_true}, 2), got {means.shape}")
+    if not (math.isfinite(sigma) and sigma > 0):
+        raise ValueError(f"initial_map: sigma must be > 0, got {sigma!r}")
+    ps.means[:, :, :n_true] = means
+    ps.covs[:, :, :n_true] = np.eye(2) * float(sigma) ** 2
+    ps.exists[:, :, :n_true] = True
+    ps.seen[:, :, :n_true] = 1
+    ps.anchor[:, :n_true] = means
+    ps.spread[:, :n_true] = 0.0
 
 
 def concatenate_sets(sets, order):

@@ -5,6 +5,8 @@ its odometry and prediction noise) through the observation steps, and for each s
 order of the protocol (``docs/protocol.md``)::
 
     predict            the step's control steps, noise drawn here from the group's numpy Generator
+                       (Bailey's bicycle at a fixed step, or a recording's unicycle or Ackermann car
+                       at each step's own duration, :func:`predict_recorded`)
     expected set       the map before the update, tested exactly only on the candidates of a bound
     update             known association: weight and EKF-update each detected id, or start it;
                        unknown association: per-particle maximum likelihood (:func:`associate_row`)
@@ -43,6 +45,8 @@ from numba import njit
 from fastslam_lite.model.detection import CONSTANT as PD_CONSTANT
 from fastslam_lite.model.detection import RANGE as PD_RANGE
 from fastslam_lite.slam.state import (
+    ACKERMANN,
+    BICYCLE,
     COUNTER,
     COUNTER_THRESHOLD,
     ELLIPSE,
@@ -55,6 +59,7 @@ from fastslam_lite.slam.state import (
     EXISTENCE_INITIAL,
     EXISTENCE_MISS,
     EXISTENCE_PRUNE,
+    UNICYCLE,
 )
 
 LOG_2PI = math.log(2.0 * math.pi)
@@ -199,15 +204,34 @@ def in_view(dx, dy, cos_h, sin_h, max_range, cos_fov, half_disc):
 
 
 @njit(cache=True, inline="always")
+def in_sector(dx, dy, cos_h, sin_h, min_range, max_range, bearing_min, bearing_max):
+    """Landmark at offset ``(dx, dy)`` inside the sector ``min_range <= r <= max_range``,
+    ``bearing_min <= bearing <= bearing_max`` (a recorded sensor's field of view, which need not be
+    symmetric: MRCLAM's cameras look up to 0.1 rad to one side).  The bearing is that of the offset
+    in the vehicle frame, ``atan2(-dx sin + dy cos, dx cos + dy sin)``."""
+    q = dx * dx + dy * dy
+    if not (min_range * min_range <= q <= max_range * max_range):
+        return False
+    bearing = math.atan2(dy * cos_h - dx * sin_h, dx * cos_h + dy * sin_h)
+    return bearing_min <= bearing <= bearing_max
+
+
+@njit(cache=True, inline="always")
 def detection_probability(dx, dy, cos_h, sin_h, settings):
     """``Pd`` of a landmark at world offset ``(dx, dy)`` from a particle with heading cosine and sine
     ``(cos_h, sin_h)``: the detection model times the edge taper, 0 outside the field of view
-    (:meth:`fastslam_lite.model.detection.DetectionModel.probability`, whose arithmetic this is)."""
+    (:meth:`fastslam_lite.model.detection.DetectionModel.probability`, whose arithmetic this is).  With
+    a recorded sensor's sector (``settings.sector``) the field of view is :func:`in_sector`'s and the
+    taper only knows the range edge (a fitted table already falls towards the bearing edges)."""
     along = dx * cos_h + dy * sin_h
     lateral = dy * cos_h - dx * sin_h
     r = math.hypot(along, lateral)
     d = settings.max_range - r
-    if settings.cos_fov != -1.0:  # a full circle has no bearing edge
+    if settings.sector:  # a recorded sensor's sector: Pd is 0 wherever the expected set is not tested
+        if not in_sector(dx, dy, cos_h, sin_h, settings.min_range, settings.max_range, settings.bearing_min,
+                         settings.bearing_max):
+            return 0.0
+    elif settings.cos_fov != -1.0:  # a full circle has no bearing edge
         side = settings.sin_fov * along - settings.cos_fov * abs(lateral)
         if settings.cos_fov * along + settings.sin_fov * abs(lateral) < 0.0:
             side = r
@@ -411,6 +435,64 @@ def predict_row(poses, v, odometry, start, K, noise, settings, work):
         poses[v, n, 2] = wrap(phi0 + dphi)
 
 
+@njit(cache=True)
+def predict_recorded(poses, v, odometry, segment_dt, noise_scale, start, K, noise, settings):
+    """Sample the K recorded control steps of every particle of row ``v`` (unicycle or Ackermann).
+
+    Step k (``t = start + k``) holds the command ``u_t = odometry[t]`` for ``dt_t = segment_dt[t]``
+    seconds; particle n drives it with ``u_t + sigma * noise_scale[t] * e`` (``sigma = (sigma_speed,
+    sigma_steer)``, ``noise_scale[t] = sqrt(noise_window / dt_t)``: white control noise whose
+    average over ``noise_window`` seconds has the standard deviation ``sigma``, so that the pose's
+    spread does not depend on how finely the log cuts the drive), the standard normals ``e`` laid
+    out as the bicycle's ``(2, N, K)`` block.
+
+    Unicycle (``u = (v, w)``), the exact arc (:func:`fastslam_lite.model.datasets.motion.unicycle`)
+    with ``theta = w dt``::
+
+        x' = x + v dt sinc(theta / 2) cos(phi + theta / 2),  y' likewise with sin,  phi' = phi + theta
+
+    Ackermann (``u = (V, G)``, the encoder speed and the steering), the data set's published Euler
+    step of the laser's pose (:func:`fastslam_lite.model.datasets.motion.ackermann`) with
+    ``Vc = V / (1 - tan(G) H / L)`` and ``r = Vc tan(G) / L``::
+
+        x' = x + dt (Vc cos phi - r (a sin phi + b cos phi))
+        y' = y + dt (Vc sin phi + r (a cos phi - b sin phi)),   phi' = phi + dt r
+
+    The heading is wrapped once, after the K steps.
+    """
+    N = poses.shape[1]
+    NK = N * K
+    sigma_0, sigma_1 = settings.sigma_speed, settings.sigma_steer
+    unicycle = settings.motion == UNICYCLE
+    L, H = settings.wheelbase, settings.encoder_offset
+    a, b = settings.laser_ahead, settings.laser_side
+    for n in range(N):
+        x, y, phi = poses[v, n, 0], poses[v, n, 1], poses[v, n, 2]
+        for k in range(K):
+            t = start + k
+            dt = segment_dt[t]
+            u0 = odometry[t, 0] + sigma_0 * noise_scale[t] * noise[n * K + k]
+            u1 = odometry[t, 1] + sigma_1 * noise_scale[t] * noise[NK + n * K + k]
+            if unicycle:
+                half = 0.5 * u1 * dt
+                chord = u0 * dt * (math.sin(half) / half if half != 0.0 else 1.0)
+                mid = phi + half
+                x += chord * math.cos(mid)
+                y += chord * math.sin(mid)
+                phi += 2.0 * half
+            else:
+                tan_g = math.tan(u1)
+                vc = u0 / (1.0 - tan_g * H / L)
+                rate = vc * tan_g / L
+                c, s = math.cos(phi), math.sin(phi)
+                x += dt * (vc * c - rate * (a * s + b * c))
+                y += dt * (vc * s + rate * (a * c - b * s))
+                phi += dt * rate
+        poses[v, n, 0] = x
+        poses[v, n, 1] = y
+        poses[v, n, 2] = wrap(phi)
+
+
 # --------------------------------------------------------------------------- the expected set
 
 
@@ -433,6 +515,8 @@ def expect_row(ps, v, settings, scratch):
     expect, cand, trig, slots = scratch.expect, scratch.cand, scratch.trig, scratch.slots
     N, M = exists.shape[1], exists.shape[2]
     max_range, cos_fov, half_disc = settings.max_range, settings.cos_fov, settings.half_disc
+    sector, min_range, bearing_min, bearing_max = settings.sector, settings.min_range, settings.bearing_min, \
+        settings.bearing_max
     for n in range(N):
         trig[n, 0] = math.cos(poses[v, n, 2])
         trig[n, 1] = math.sin(poses[v, n, 2])
@@ -461,8 +545,12 @@ def expect_row(ps, v, settings, scratch):
             seen = False
             if exists[v, n, m]:
                 checks += 1
-                seen = in_view(means[v, n, m, 0] - poses[v, n, 0], means[v, n, m, 1] - poses[v, n, 1],
-                               trig[n, 0], trig[n, 1], max_range, cos_fov, half_disc)
+                if sector:
+                    seen = in_sector(means[v, n, m, 0] - poses[v, n, 0], means[v, n, m, 1] - poses[v, n, 1],
+                                     trig[n, 0], trig[n, 1], min_range, max_range, bearing_min, bearing_max)
+                else:
+                    seen = in_view(means[v, n, m, 0] - poses[v, n, 0], means[v, n, m, 1] - poses[v, n, 1],
+                                   trig[n, 0], trig[n, 1], max_range, cos_fov, half_disc)
             expect[n, m] = seen
             expected += seen
     return expected, checks
@@ -1338,7 +1426,11 @@ def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch
         K = inputs.intervals[j]
         draw_noise(motion_rng, scratch.noise, 2 * N * K)
         for v in range(V):
-            predict_row(ps.poses, v, inputs.odometry, done, K, scratch.noise, settings, scratch.work)
+            if settings.motion == BICYCLE:
+                predict_row(ps.poses, v, inputs.odometry, done, K, scratch.noise, settings, scratch.work)
+            else:
+                predict_recorded(ps.poses, v, inputs.odometry, inputs.segment_dt, inputs.noise_scale, done, K,
+                                 scratch.noise, settings)
             expected, checks = expect_row(ps, v, settings, scratch)
             rec.expected[j, v] = expected / N
             rec.checks[j, v] = checks

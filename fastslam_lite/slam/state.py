@@ -148,7 +148,9 @@ presence : (V,)
 """
 
 Inputs = namedtuple("Inputs", ("odometry", "intervals", "obs_lap", "z", "detected", "unknown", "travelled",
-                               "scan_size", "truth", "truth_index"))
+                               "scan_size", "truth", "truth_index", "segment_dt", "noise_scale"),
+                    # The bicycle's placeholders (writable like every input, so that numba sees one type).
+                    defaults=(np.zeros(1), np.zeros(1)))
 Inputs.__doc__ = """One odometry group's inputs.
 
 odometry : (T, 2)
@@ -171,13 +173,25 @@ truth : (C, n_true, 2)
     The true landmarks, one array per change of the world (only to score the map).
 truth_index : (J,) int64
     Which of them holds at each step.
+segment_dt : (T,) or (1,)
+    A recorded motion model (``Settings.motion`` not :data:`BICYCLE`): the duration of each control
+    step (s).  A (1,) placeholder for the bicycle, whose step is ``Settings.dt``.
+noise_scale : (T,) or (1,)
+    A recorded motion model: ``sqrt(Settings.noise_window / segment_dt)``, the factor of the
+    control noise of each step (white noise of the given standard deviation over the window).  A
+    (1,) placeholder for the bicycle.
 """
 
 Settings = namedtuple("Settings", ("n_particles", "sigma_speed", "sigma_steer", "dt", "wheelbase", "max_range",
                                    "cos_fov", "half_disc", "R", "gate", "drift", "neff_fraction",
                                    "resample_from_lap", "stratified", "n_true", "has_truth", "log_n",
                                    "pd_kind", "pd0", "pd_edge", "sin_fov", "miss_floor", "pd_range_edges",
-                                   "pd_bearing_edges", "pd_table"))
+                                   "pd_bearing_edges", "pd_table",
+                                   "motion", "noise_window", "encoder_offset", "laser_ahead", "laser_side",
+                                   "sector", "bearing_min", "bearing_max", "min_range"),
+                      # Neutral: the bicycle, the symmetric field of view (one type per field for
+                      # every model, so that numba compiles the kernel once).
+                      defaults=(0, 1.0, 0.0, 0.0, 0.0, False, -math.pi, math.pi, 0.0))
 Settings.__doc__ = """The scalars of one run of the kernel: N; the vehicle's prediction noise, control step and
 wheelbase; the sensor's range, ``cos`` of its half field of view (``half_disc`` when that is 90 deg)
 and noise ``R`` (2, 2); the association gate on d^2 and the drift rates ``(q_s, q_phi)`` per metre;
@@ -185,7 +199,21 @@ the resampling threshold ``neff_fraction * N`` applies from lap ``resample_from_
 systematic; ids below ``n_true`` are true landmarks; ``log_n = log N``.  The detection model of the
 weight's miss term (:mod:`fastslam_lite.model.detection`): its code ``pd_kind``, ``Pd`` (``pd0``), the
 edge buffer in metres, ``sin`` of the half field of view, the floor ``epsilon`` of ``r Pd`` and
-``1 - r Pd``, and the table's bins (Br + 1,), (Bb + 1,) and values (Br, Bb)."""
+``1 - r Pd``, and the table's bins (Br + 1,), (Bb + 1,) and values (Br, Bb).
+
+Recorded data (:mod:`fastslam_lite.model.datasets`) add, at the end: ``motion``, the motion model's
+code (:data:`BICYCLE`, Bailey's vehicle at the fixed ``dt``; :data:`UNICYCLE`, ``(v, w)`` on the
+exact arc; :data:`ACKERMANN`, the Victoria Park car's published model of the laser's pose), whose
+control noise ``sigma_speed``, ``sigma_steer`` (the second control: steering angle or turn rate) is
+the standard deviation of its average over ``noise_window`` seconds; the Ackermann geometry
+``wheelbase`` (L), ``encoder_offset`` (H), ``laser_ahead`` (a), ``laser_side`` (b); and, with
+``sector``, a field of view that is the sector ``bearing_min <= bearing <= bearing_max``,
+``min_range <= range <= max_range`` instead of the symmetric ``cos_fov`` test."""
+
+#: Motion models of the kernel (``Settings.motion``): Bailey's bicycle at a fixed step, and the
+#: recorded data's unicycle and Ackermann car at per-step durations (``Inputs.segment_dt``).
+BICYCLE, UNICYCLE, ACKERMANN = 0, 1, 2
+MOTION_MODELS = ("bicycle", "unicycle", "ackermann")
 
 RECORD_FIELDS = ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "map_size",
                  "map_rmse", "pruned", "pruned_streak", "observed", "missed", "expected", "updates", "checks", "neff",

@@ -1,0 +1,252 @@
+"""Run tables of the real-data study (:mod:`fastslam_lite.experiment.real`) in, metrics and figures out.
+
+* :func:`load_real_set` - a run set's files with their metadata (final maps, models), refusing
+  mixed parameters or code versions unless allowed;
+* :func:`run_metrics` - one row per run: position RMSE over the run against the reference (Vicon or
+  GPS), mean error, map RMSE against the Vicon landmarks as estimated and after a rigid alignment,
+  final GOSPA, landmarks mapped, true landmarks pruned, prunes;
+* :func:`per_minute` - each run's position RMSE per minute of the drive;
+* :func:`headline_for_inference` - the metrics in the columns :mod:`fastslam_lite.analysis.inference`
+  reads (a recording is a cluster, its seeds the runs);
+* figures: :func:`error_over_time`, :func:`map_figure`, :func:`detection_figure`.
+
+Position error is taken at the scans (the filter estimates there); over a long gap between camera
+images the error grows unseen until the next scan, which is where it is then measured.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from fastslam_lite.experiment import records
+from fastslam_lite.model.datasets.gps import rigid_fit
+
+#: Colours of the variants and references in every figure of the study.
+COLOURS = {"original": "#1f77b4", "counter": "#d62728", "ellipse": "#2ca02c", "existence": "#9467bd",
+           "true-map": "0.2", "dead-reckoning": "#ff7f0e"}
+#: The runs' key columns.
+RUN_COLUMNS = ("environment", "variant", "association", "seed")
+
+
+class RealSetError(ValueError):
+    """A real-data run set that cannot be analysed as it is."""
+
+
+@dataclass
+class RealSet:
+    """The files of a real-data run set: ``tables`` (one tidy table per recording) and ``meta``
+    (their metadata: config, ``final_maps``, ``models``, ``landmarks``)."""
+
+    directory: Path
+    tables: dict
+    meta: dict
+
+    @property
+    def frame(self) -> pd.DataFrame:
+        return pd.concat(self.tables.values(), ignore_index=True)
+
+
+def load_real_set(directory, allow_mixed: bool = False) -> RealSet:
+    """Read every run file of a set; refuse unreadable files and, unless ``allow_mixed``, files of
+    different settings (the configuration without its recording) or code versions."""
+    directory = Path(directory)
+    paths = sorted(directory.glob("*.parquet"))
+    if not paths:
+        raise RealSetError(f"{directory}: no run files; run `fastslam-lite sweep --study real` first")
+    tables, meta, bad = {}, {}, []
+    for p in paths:
+        try:
+            df, m = records.read_run(p)
+        except Exception as e:  # noqa: BLE001 - every unreadable file is named
+            bad.append(f"{p.name} ({type(e).__name__}: {e})")
+            continue
+        key = (m.get("config") or {}).get("recording", p.stem)
+        tables[key], meta[key] = df, m
+    if bad:
+        raise RealSetError(f"{directory}: cannot read {'; '.join(bad)}")
+    signatures = {json.dumps({**{k: v for k, v in m["config"].items() if k != "recording"},
+                              "code_hash": m.get("code_hash")}, sort_keys=True) for m in meta.values()}
+    if len(signatures) > 1 and not allow_mixed:
+        raise RealSetError(f"{directory}: the run files were made with different parameters or code versions; "
+                           "rerun the sweep or allow mixed files")
+    return RealSet(directory, tables, meta)
+
+
+def _rms(x):
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x ** 2))) if x.size else math.nan
+
+
+def map_errors(entries: dict, landmarks) -> dict:
+    """A final map's errors against the true landmarks ``(L, 2)``.
+
+    ``entries`` holds ``x, y, id`` (id the true landmark of each entry, -1 for none).  Returns
+    ``map_rmse`` (entries of true landmarks against their truth), ``map_rmse_aligned`` (the same
+    after the least-squares rigid motion of those entries onto their truths: the map's shape, without
+    the frame offset a drifting pose leaves in it; NaN with fewer than 3), ``landmarks_mapped``
+    (distinct true landmarks held), ``entries`` and ``spurious`` (entries of no true landmark).
+    """
+    xy = np.column_stack([entries["x"], entries["y"]]) if len(entries["x"]) else np.zeros((0, 2))
+    ids = np.asarray(entries["id"], dtype=int)
+    true = ids >= 0
+    out = {"entries": int(len(ids)), "spurious": int((~true).sum()), "landmarks_mapped": int(len(set(ids[true])))}
+    if landmarks is None or not true.any():
+        return {**out, "map_rmse": math.nan, "map_rmse_aligned": math.nan}
+    landmarks = np.asarray(landmarks, dtype=float)
+    est, ref = xy[true], landmarks[ids[true]]
+    out["map_rmse"] = _rms(np.hypot(*(est - ref).T))
+    if true.sum() >= 3:
+        theta, shift = rigid_fit(est, ref)
+        c, s = math.cos(theta), math.sin(theta)
+        moved = est @ np.array([[c, s], [-s, c]]) + shift
+        out["map_rmse_aligned"] = _rms(np.hypot(*(moved - ref).T))
+    else:
+        out["map_rmse_aligned"] = math.nan
+    return out
+
+
+def run_metrics(real: RealSet) -> pd.DataFrame:
+    """One row per run (recording, variant, association, seed).
+
+    Columns: ``position_rmse`` (RMS over the scans with a reference of the highest-weight
+    particle's position error), ``position_mean`` (its mean: Victoria Park's metric against GPS),
+    ``heading_rmse``, ``final_error``; for the filter runs the final best map's errors
+    (:func:`map_errors`), ``gospa`` (the last evaluated), ``pruned`` (prunes summed over particles
+    and scans), ``pruned_true`` (true landmarks pruned at least once in some particle) and
+    ``pruned_true_final`` (true landmarks once mapped, then absent from the final best map).
+    """
+    rows = []
+    for key, df in real.tables.items():
+        meta = real.meta[key]
+        landmarks = meta.get("landmarks")
+        maps = {(m["variant"], m["association"], m["seed"]): m for m in meta.get("final_maps", [])}
+        for (variant, mode, seed), run in df.groupby(["variant", "association", "seed"], sort=False):
+            row = {"environment": key, "variant": variant, "association": mode, "seed": int(seed),
+                   "position_rmse": _rms(run["position_error"]),
+                   "position_mean": float(np.nanmean(run["position_error"])),
+                   "heading_rmse": _rms(run["heading_error"]),
+                   "final_error": float(run["position_error"].dropna().iloc[-1]) if run["position_error"].notna().any()
+                   else math.nan,
+                   "reference_scans": int(run["position_error"].notna().sum()),
+                   "pruned": int(run["pruned"].sum())}
+            fm = maps.get((variant, mode, int(seed)))
+            if fm is not None:
+                row.update(map_errors(fm, landmarks))
+                gospa = run["gospa"].dropna()
+                row["gospa"] = float(gospa.iloc[-1]) if len(gospa) else math.nan
+                pruned = np.asarray(fm["pruned"])
+                row["pruned_true"] = int((pruned > 0).sum())
+                held = set(i for i in fm["id"] if i >= 0)
+                row["pruned_true_final"] = int(sum(1 for i in np.flatnonzero(pruned > 0) if i not in held))
+                row["map_size"] = float(run["map_size"].iloc[-1])
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def per_minute(df: pd.DataFrame) -> pd.DataFrame:
+    """Each run's position RMSE per minute of the drive: ``environment, variant, association,
+    seed, minute, rmse, scans``."""
+    minute = (df["time"] // 60).astype(int)
+    g = df.assign(minute=minute, sq=df["position_error"] ** 2).groupby(
+        ["environment", "variant", "association", "seed", "minute"], sort=False)
+    out = g.agg(msq=("sq", "mean"), scans=("sq", "count")).reset_index()
+    out["rmse"] = np.sqrt(out.pop("msq"))
+    return out
+
+
+def headline_for_inference(metrics: pd.DataFrame, value: str, association: str) -> pd.DataFrame:
+    """The runs of one association mode (and ``original``'s of the same mode) in the columns of
+    :func:`fastslam_lite.analysis.inference.cluster_table`: a recording is a cluster (``environment``),
+    ``landmarks`` and ``miss_rate`` are constants."""
+    part = metrics[(metrics["association"] == association)].copy()
+    part["landmarks"], part["miss_rate"] = 0, 0.0
+    part = part[np.isfinite(part[value]) & (part[value] > 0)]
+    return part[["environment", "landmarks", "miss_rate", "seed", "variant", value]]
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def error_over_time(df: pd.DataFrame, seed: int, runs, ax=None, title: str = ""):
+    """Position error over the drive of each ``(variant, association)`` run of one seed, with the
+    scans' reference (Vicon or GPS); ticks at the bottom mark the scans with a detection."""
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(10, 3.6), layout="constrained")
+    else:
+        fig = ax.figure
+    run0 = df[df["seed"] == seed]
+    for variant, mode in runs:
+        r = run0[(run0["variant"] == variant) & (run0["association"] == mode)]
+        if r.empty:
+            continue
+        label = variant if mode in ("known", "none") else f"{variant} ({mode})"
+        ax.plot(r["time"], r["position_error"], lw=1.0, color=COLOURS.get(variant, "0.5"), label=label,
+                ls="-" if mode != "unknown" else "--")
+    seen = run0[(run0["observed"] > 0)].drop_duplicates("step")["time"]
+    ax.plot(seen, np.zeros(len(seen)), "|", color="0.6", ms=4, label="scan with a detection")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("position error (m)")
+    ax.set_title(title)
+    ax.legend(fontsize=8, ncol=3, loc="upper left")
+    return fig
+
+
+def map_figure(df: pd.DataFrame, meta: dict, seed: int, runs, panel_size: float = 4.5):
+    """One panel per run: the reference path (grey), the estimated path, the true landmarks (+),
+    the best particle's final map (dots) and the true landmarks pruned at least once (red rings)."""
+    maps = {(m["variant"], m["association"], m["seed"]): m for m in meta.get("final_maps", [])}
+    landmarks = np.asarray(meta["landmarks"]) if meta.get("landmarks") is not None else None
+    ncols = min(len(runs), 4)
+    nrows = math.ceil(len(runs) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size * ncols, panel_size * nrows * 0.75), squeeze=False,
+                             layout="constrained")
+    for ax, (variant, mode) in zip(axes.flat, runs):
+        run = df[(df["seed"] == seed) & (df["variant"] == variant) & (df["association"] == mode)]
+        fm = maps.get((variant, mode, seed))
+        ax.plot(run["x_true"], run["y_true"], "-", color="0.65", lw=0.8, label="reference path")
+        ax.plot(run["x_est"], run["y_est"], "-", color=COLOURS.get(variant, "0.5"), lw=0.7, label="estimate")
+        if landmarks is not None:
+            ax.plot(landmarks[:, 0], landmarks[:, 1], "k+", ms=7, label="true landmarks")
+        if fm is not None:
+            ax.plot(fm["x"], fm["y"], "o", ms=3, color=COLOURS.get(variant, "0.5"), ls="none",
+                    label=f"final map ({len(fm['x'])})")
+            pruned = np.asarray(fm["pruned"])
+            if landmarks is not None and (pruned > 0).any():
+                k = np.flatnonzero(pruned > 0)
+                ax.scatter(landmarks[k, 0], landmarks[k, 1], s=25 + 100 * pruned[k] / pruned.max(),
+                           facecolors="none", edgecolors="red", lw=0.8, label=f"pruned ({len(k)})")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(f"{variant} ({mode}), seed {seed}", fontsize=9)
+        ax.legend(fontsize=6, loc="best")
+    for ax in list(axes.flat)[len(runs):]:
+        ax.axis("off")
+    return fig
+
+
+def detection_figure(models_by_recording: dict):
+    """Fitted per-image detection probability against range, one line per robot and bearing bin
+    (the documented table of each run file's ``models.detection_table``)."""
+    fig, ax = plt.subplots(figsize=(7, 3.6), layout="constrained")
+    for i, (key, models) in enumerate(models_by_recording.items()):
+        table = models.get("detection_table")
+        if table is None:
+            continue
+        edges = np.asarray(table["bin_edges_range"])
+        centre = 0.5 * (edges[1:] + edges[:-1])
+        pd_, trials = np.asarray(table["pd"]), np.asarray(table["trials"])
+        pooled = (pd_ * trials).sum(axis=1) / np.maximum(trials.sum(axis=1), 1)
+        ax.plot(centre, pooled, "o-", color=plt.cm.tab10(i), label=key)
+    ax.set_xlabel("range (m)")
+    ax.set_ylabel("Pd per image")
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=8)
+    ax.set_title("Detection probability in the field of view, pooled over bearing")
+    return fig
