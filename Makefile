@@ -9,7 +9,7 @@ WORKERS ?= 2
 # pytest's processes (pytest-xdist); each test file runs in one of them, so its fixtures are built once.
 TEST_WORKERS ?= 2
 
-.PHONY: test reproduce reproduce-dynamic reproduce-all lab lock bench bench-study parameters answers clean-venv
+.PHONY: test reproduce reproduce-dynamic reproduce-real reproduce-all lab lock bench bench-study parameters answers clean-venv
 
 # The venv is rebuilt whenever environment.lock or pyproject.toml is newer than it.
 $(STAMP): environment.lock pyproject.toml
@@ -34,7 +34,15 @@ reproduce-dynamic: $(STAMP)
 	$(BIN)/fastslam-lite sweep --study dynamic --seeds $(SEEDS) --workers $(WORKERS)
 	$(BIN)/python -m fastslam_lite.study.answers
 
-reproduce-all: reproduce reproduce-dynamic
+# The third study (real robots, issue 25): the five MRCLAM-6 robots, known association, every variant and
+# both references, 10 seeds, the whole drive (docs/protocol.md); data/runs/real, reports/real.  The data
+# are read from ../shared/datasets/ (REAL_DATA=--set dataset_folder=... for a download elsewhere).
+REAL_RECORDINGS ?= mrclam-1,mrclam-2,mrclam-3,mrclam-4,mrclam-5
+reproduce-real: $(STAMP)
+	$(BIN)/fastslam-lite sweep --study real --seeds $(SEEDS) --workers $(WORKERS) --recordings $(REAL_RECORDINGS) \
+		--set association=known $(REAL_DATA)
+
+reproduce-all: reproduce reproduce-dynamic reproduce-real
 
 # JupyterLab refuses to start as root (a container's usual user) unless told --allow-root.
 lab: $(STAMP)

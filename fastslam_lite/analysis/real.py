@@ -250,3 +250,71 @@ def detection_figure(models_by_recording: dict):
     ax.legend(fontsize=8)
     ax.set_title("Detection probability in the field of view, pooled over bearing")
     return fig
+
+
+# --------------------------------------------------------------------------- the study's tables
+
+
+def references_table(metrics: pd.DataFrame) -> pd.DataFrame:
+    """Per recording, the bounds beside ``original``: position RMSE (m) of the true-map
+    localisation (mean over seeds) and dead reckoning, and ``original``'s per association mode:
+    mean, standard deviation, min and max over seeds and the share of its runs below dead
+    reckoning's RMSE (the issue's numbers: true-map <= 0.35 m; original/known below dead reckoning
+    on average and in at least 95 % of the runs)."""
+    rows = []
+    for key, part in metrics.groupby("environment", sort=True):
+        dr = part.loc[part["variant"] == "dead-reckoning", "position_rmse"]
+        tm = part.loc[part["variant"] == "true-map", "position_rmse"]
+        dr_value = float(dr.mean()) if len(dr) else math.nan
+        row = {"recording": key, "true_map": float(tm.mean()) if len(tm) else math.nan,
+               "true_map_max": float(tm.max()) if len(tm) else math.nan, "dead_reckoning": dr_value}
+        for mode in ("known", "unknown"):
+            o = part.loc[(part["variant"] == "original") & (part["association"] == mode), "position_rmse"]
+            if len(o):
+                row.update({f"original_{mode}": float(o.mean()), f"original_{mode}_sd": float(o.std(ddof=1)),
+                            f"original_{mode}_min": float(o.min()), f"original_{mode}_max": float(o.max()),
+                            f"original_{mode}_below_dr": float((o < dr_value).mean())})
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def variant_table(metrics: pd.DataFrame, columns=("position_rmse", "map_rmse", "map_rmse_aligned",
+                                                   "landmarks_mapped", "pruned_true", "map_size")) -> pd.DataFrame:
+    """Per (recording, association, variant): the mean over seeds of each metric, and the position
+    RMSE's standard deviation over seeds."""
+    cols = [c for c in columns if c in metrics]
+    g = metrics.groupby(["environment", "association", "variant"], sort=True)
+    out = g[cols].mean()
+    out["position_rmse_sd"] = g["position_rmse"].std(ddof=1)
+    out["seeds"] = g.size()
+    return out.reset_index()
+
+
+def answer_table(metrics: pd.DataFrame, methods, values=("position_rmse", "map_rmse_aligned"), n_resamples=9999,
+                 alpha=0.05, rng=0) -> pd.DataFrame:
+    """Which use of negative information helps on real robots: per association mode, metric and
+    method, the geometric-mean ratio to ``original`` (same association, same seed: common random
+    numbers) with a two-stage cluster-bootstrap interval, the robots (recordings) being the
+    independent units and their seeds resampled within them
+    (:func:`fastslam_lite.analysis.inference.cluster_table`), and a verdict: *helps* where the whole
+    interval lies below 1, *hurts* above 1, *no difference* otherwise.  With five robots a t-test
+    has four degrees of freedom; the interval is the primary evidence."""
+    from fastslam_lite.analysis import inference
+
+    rows = []
+    for mode in sorted(set(metrics["association"]) - {"none"}):
+        for value in values:
+            part = headline_for_inference(metrics[metrics["variant"].isin(tuple(methods) + ("original",))], value, mode)
+            present = [m for m in methods if m in set(part["variant"])]
+            if not present or "original" not in set(part["variant"]):
+                continue
+            table = inference.cluster_table(part, methods=present, value=value, cluster=("environment",),
+                                            n_resamples=n_resamples, rng=rng, alpha=alpha)
+            table.insert(0, "metric", value)
+            table.insert(0, "association", mode)
+            rows.append(table)
+    if not rows:
+        return pd.DataFrame()
+    out = pd.concat(rows, ignore_index=True)
+    out["verdict"] = np.where(out["gm_ci_high"] < 1, "helps", np.where(out["gm_ci_low"] > 1, "hurts", "no difference"))
+    return out

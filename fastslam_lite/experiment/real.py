@@ -43,6 +43,7 @@ from fastslam_lite.experiment.real_config import (
     MRCLAM_NOISE_WINDOW,
     REAL_SCHEMA,
     REAL_VARIANTS,
+    REAL_WEIGHED,
     TRUE_MAP_SIGMA,
     VP_DETECTION_PROBABILITY,
     VP_FALSE_ALARM,
@@ -59,6 +60,7 @@ from fastslam_lite.model.datasets.motion import AckermannParams, dead_reckoning
 from fastslam_lite.model.datasets.mrclam import load_mrclam
 from fastslam_lite.model.datasets.recording import Recording
 from fastslam_lite.model.datasets.victoria_park import MAX_RANGE, MIN_RANGE, load_victoria_park
+from fastslam_lite.model.detection import DetectionModel
 from fastslam_lite.model.sensor import SensorParams
 from fastslam_lite.slam.filter import BatchInput, FilterParams, RecordedMotion, SensorSector, run_batch
 from fastslam_lite.slam.policies import Counter, Ellipse, Existence, Original
@@ -149,6 +151,9 @@ class RealModels:
         The field of view the expected set tests.
     detection_probability : float
         Pd of the existence policy.
+    detection : DetectionModel
+        ``Pd(x, m)`` of the weight's miss term: MRCLAM's table fitted against Vicon (per image, by
+        range and bearing; 0 in a bin without trials), Victoria Park's constant ``detection_probability``.
     false_alarm : float
     calibration : Calibration or None
         MRCLAM's calibration against Vicon.
@@ -161,6 +166,7 @@ class RealModels:
     sensor: SensorParams
     sector: SensorSector
     detection_probability: float
+    detection: DetectionModel
     false_alarm: float
     calibration: Calibration | None
 
@@ -185,7 +191,8 @@ def setup(config: RealConfig) -> RealModels:
                               sigma_bearing=sigma_b)
         sector = SensorSector(-math.pi / 2, math.pi / 2, MIN_RANGE)
         pd_ = VP_DETECTION_PROBABILITY if config.detection_probability is None else config.detection_probability
-        return RealModels(rec, motion, controls, after, sensor, sector, float(pd_), VP_FALSE_ALARM, None)
+        return RealModels(rec, motion, controls, after, sensor, sector, float(pd_), DetectionModel("constant", float(pd_)),
+                          VP_FALSE_ALARM, None)
     cal = _calibration(config.recording, str(config.folder), float(config.command_lag))
     if config.merge_commands:
         controls, dt, after = merge_segments(controls, dt, after)
@@ -198,7 +205,10 @@ def setup(config: RealConfig) -> RealModels:
     sector = SensorSector(fov.bearing_min, fov.bearing_max, fov.range_min)
     summary = cal.summary()
     pd_ = summary["pd_image"] if config.detection_probability is None else config.detection_probability
-    return RealModels(rec, motion, controls, after, sensor, sector, float(pd_), MRCLAM_FALSE_ALARM, cal)
+    table = cal.detection
+    detection = DetectionModel("table", range_edges=tuple(table.bin_edges_range), bearing_edges=tuple(table.bin_edges_bearing),
+                               table=table.pd)
+    return RealModels(rec, motion, controls, after, sensor, sector, float(pd_), detection, MRCLAM_FALSE_ALARM, cal)
 
 
 def policy_of(variant: str, config: RealConfig, models: RealModels):
@@ -209,8 +219,10 @@ def policy_of(variant: str, config: RealConfig, models: RealModels):
         return Counter(config.counter_threshold)
     if variant == "ellipse":
         return Ellipse(config.ellipse_factor, config.ellipse_threshold)
-    if variant == "existence":
+    if variant in ("existence", "existence+weigh"):
         return Existence.from_sensor(models.detection_probability, models.false_alarm)
+    if variant == "weigh":
+        return Original()
     raise ConfigError(f"variants: unknown {variant!r}; allowed: {', '.join(REAL_VARIANTS)}")
 
 
@@ -308,9 +320,11 @@ def run_recording(config: RealConfig, return_result: bool = False, models: RealM
             detected=np.broadcast_to(detected[:, None], (J, S * V, detected.shape[1])),
             policies=tuple(p for _ in range(S) for p in policies), n_true=L,
             new_landmark_likelihood=p0, unknown_association=np.full(S * V, mode == "unknown"),
-            truth_poses=truth)
+            truth_poses=truth, miss_likelihood=np.array([v in REAL_WEIGHED for _ in range(S) for v in config.variants]),
+            presence=float(config.presence))
         fparams = FilterParams(n_particles=config.particles, resampler=config.resampler, resample_from_lap=1,
-                               gate_probability=config.gate_probability)
+                               gate_probability=config.gate_probability, detection=models.detection,
+                               miss_floor=float(config.miss_floor))
         tic = time.perf_counter()
         result = run_batch(inp, [np.random.default_rng(st[0]) for st in streams],
                            [np.random.default_rng(st[1]) for st in streams for _ in range(V)],

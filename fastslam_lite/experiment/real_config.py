@@ -23,7 +23,10 @@ DEFAULT_COMMAND_LAG = 0.17
 #: The recordings: the five robots of MRCLAM data set 6, and Victoria Park.
 MRCLAM_ROBOTS = (1, 2, 3, 4, 5)
 RECORDINGS = tuple(f"mrclam-{r}" for r in MRCLAM_ROBOTS) + ("victoria-park",)
-REAL_VARIANTS = ("original", "counter", "ellipse", "existence")
+REAL_VARIANTS = ("original", "counter", "ellipse", "existence", "weigh", "existence+weigh")
+#: The variants whose particle weights take the likelihood of what was and was not detected (issue
+#: 24's term, with the recording's detection model: MRCLAM's fitted table, Victoria Park's constant).
+REAL_WEIGHED = ("weigh", "existence+weigh")
 REAL_REFERENCES = ("true-map", "dead-reckoning")
 ASSOCIATION_CHOICES = ("known", "unknown", "both")
 
@@ -97,6 +100,10 @@ class RealConfig:
         None, "Pd of the existence policy; None: MRCLAM's per-image rate in the field of view fitted against Vicon, "
         "0.5 for Victoria Park", "models", kind=float, optional=True, low=0.0, low_open=True, high=1.0,
         high_open=True)
+    presence: float = parameter(1.0, "weigh: r, the probability that a map entry exists, for the variants without "
+                                "an existence filter", "models", low=0.0, high=1.0)
+    miss_floor: float = parameter(1e-3, "weigh: epsilon, the floor of r Pd and 1 - r Pd in the weight's term",
+                                  "models", low=0.0, low_open=True, high=1.0, high_open=True)
     # ----------------------------------------------------------------------- the policies
     counter_threshold: float = parameter(1.0, "counter: prune when seen / missed < this", "policies", low=0.0,
                                          low_open=True)
@@ -182,7 +189,7 @@ REAL_SCHEMA = {
     "environment": "the recording (mrclam-R or victoria-park)",
     "dataset": "the recording's name (MRCLAM6 robot R, Victoria Park)",
     "seed": "seed of the run",
-    "variant": "original, counter, ellipse, existence; a reference: true-map, dead-reckoning",
+    "variant": "original, counter, ellipse, existence, weigh, existence+weigh; a reference: true-map, dead-reckoning",
     "association": "known (barcodes), unknown (per-particle maximum likelihood), none (dead reckoning)",
     "step": "scan index (0-based)",
     "time": "seconds since the drive's start",
