@@ -463,8 +463,10 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     settings = make_settings(vehicle, sensor, params, n_true, truth_landmarks is not None, motion, sector, drift)
     if motion is not None and len(motion.segment_dt) != T:
         raise ValueError(f"motion: segment_dt has {len(motion.segment_dt)} steps, the odometry {T}")
-    segment_dt = (np.zeros(1) if motion is None else np.ascontiguousarray(motion.segment_dt, dtype=float))
-    noise_scale = np.zeros(1) if motion is None else np.ascontiguousarray(motion.noise_scale())
+    # Writable copies: a recording's arrays are read-only, and numba would compile the kernel again
+    # for read-only inputs (one type per input keeps one compiled kernel).
+    segment_dt = np.zeros(1) if motion is None else np.array(motion.segment_dt, dtype=float)
+    noise_scale = np.zeros(1) if motion is None else np.array(motion.noise_scale(), dtype=float)
     step_length = vehicle.dt if motion is None else segment_dt
     truth_steps = (np.asarray(truth_landmarks, dtype=float) if truth_landmarks is not None
                    else np.zeros((n_true, 2)))
