@@ -323,7 +323,8 @@ def run_recording(config: RealConfig, return_result: bool = False, models: RealM
             truth_poses=truth, miss_likelihood=np.array([v in REAL_WEIGHED for _ in range(S) for v in config.variants]),
             presence=float(config.presence))
         fparams = FilterParams(n_particles=config.particles, resampler=config.resampler, resample_from_lap=1,
-                               gate_probability=config.gate_probability, detection=models.detection,
+                               gate_probability=config.gate_probability, gate_drift=config.gate_drift_factor,
+                               detection=models.detection,
                                miss_floor=float(config.miss_floor))
         tic = time.perf_counter()
         result = run_batch(inp, [np.random.default_rng(st[0]) for st in streams],

@@ -86,6 +86,11 @@ class RealConfig:
     resampler: str = parameter("stratified", "resampling scheme", "filter", choices=("stratified", "systematic"))
     gate_probability: float = parameter(0.99, "unknown association: chi-square gate probability", "filter",
                                         low=0.0, low_open=True, high=1.0, high_open=True)
+    gate_drift: float | None = parameter(
+        None, "unknown association: factor on the dead-reckoning drift since a landmark was last seen that widens "
+        "its gate and sighting test; None: 1 for MRCLAM (gaps of a minute without an image), 0 for Victoria Park "
+        "(a scan every fraction of a second among trees a few metres apart, which wider gates merge)", "filter",
+        kind=float, optional=True, low=0.0)
     evaluate_every: int = parameter(10, "GOSPA, spurious and missing entries and NEES at every this many scans "
                                     "(and the last); NaN between", "filter", low=1)
     merge_commands: bool = parameter(True, "MRCLAM: merge consecutive equal commands between scans into one "
@@ -152,6 +157,13 @@ class RealConfig:
         if self.is_victoria_park:
             return ("unknown",)
         return ("known", "unknown") if self.association == "both" else (self.association,)
+
+    @property
+    def gate_drift_factor(self) -> float:
+        """``gate_drift``, or its default for the recording."""
+        if self.gate_drift is not None:
+            return float(self.gate_drift)
+        return 0.0 if self.is_victoria_park else 1.0
 
     @property
     def folder(self) -> Path:
