@@ -305,7 +305,9 @@ def run_recording(config: RealConfig, return_result: bool = False, models: RealM
     if J == 0:
         raise ConfigError(f"duration: the slice of {rec.name} holds no scan")
     S = config.seeds
-    odometry = np.ascontiguousarray(np.broadcast_to(models.controls, (S,) + models.controls.shape))
+    # Writable copies (np.array), not read-only broadcast views: numba compiles the kernel once per
+    # input type, and a read-only array is another type than the warm-up's.
+    odometry = np.array(np.broadcast_to(models.controls, (S,) + models.controls.shape))
     truth = rec.truth_at(rec.scan_time) if rec.truth_time is not None else None
     frames, finals, results, seconds = [], [], {}, 0.0
     for mode in config.associations:
@@ -316,8 +318,8 @@ def run_recording(config: RealConfig, return_result: bool = False, models: RealM
         inp = BatchInput(
             start_pose=rec.start_pose, odometry=odometry, group=np.repeat(np.arange(S), V),
             obs_step=models.obs_step, obs_lap=np.ones(J, dtype=np.int64),
-            z=np.broadcast_to(z[:, None], (J, S) + z.shape[1:]),
-            detected=np.broadcast_to(detected[:, None], (J, S * V, detected.shape[1])),
+            z=np.array(np.broadcast_to(z[:, None], (J, S) + z.shape[1:])),
+            detected=np.array(np.broadcast_to(detected[:, None], (J, S * V, detected.shape[1]))),
             policies=tuple(p for _ in range(S) for p in policies), n_true=L,
             new_landmark_likelihood=p0, unknown_association=np.full(S * V, mode == "unknown"),
             truth_poses=truth, miss_likelihood=np.array([v in REAL_WEIGHED for _ in range(S) for v in config.variants]),
@@ -368,10 +370,10 @@ def _true_map(config, models, z, detected, truth):
     L = len(rec.landmark_ids)
     streams = [_streams(s) for s in config.seed_list]
     inp = BatchInput(
-        start_pose=rec.start_pose, odometry=np.ascontiguousarray(np.broadcast_to(models.controls, (S,) + models.controls.shape)),
+        start_pose=rec.start_pose, odometry=np.array(np.broadcast_to(models.controls, (S,) + models.controls.shape)),
         group=np.arange(S), obs_step=models.obs_step, obs_lap=np.ones(J, dtype=np.int64),
-        z=np.broadcast_to(z[:, None], (J, S) + z.shape[1:]),
-        detected=np.broadcast_to(detected[:, None], (J, S, L)), policies=(Original(),) * S, n_true=L,
+        z=np.array(np.broadcast_to(z[:, None], (J, S) + z.shape[1:])),
+        detected=np.array(np.broadcast_to(detected[:, None], (J, S, L))), policies=(Original(),) * S, n_true=L,
         truth_poses=truth)
     fparams = FilterParams(n_particles=config.particles, resampler=config.resampler, resample_from_lap=1,
                            neff_fraction=0.5)
