@@ -4,6 +4,7 @@ import numpy as np
 
 from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.experiment.parameters import declared
+from fastslam_lite.experiment.real_config import REAL_SCHEMA, RealConfig
 from fastslam_lite.experiment.records import DECLARED_COLUMNS, SCHEMA
 from fastslam_lite.experiment.run import run_configuration
 from fastslam_lite.study.studies import STUDIES
@@ -11,10 +12,14 @@ from fastslam_lite.study.studies import STUDIES
 
 def test_every_axis_of_every_study_is_a_declared_column():
     columns = {name for name, (_, p) in declared(ExperimentConfig).items() if p.column}
+    real_columns = {name for name, (_, p) in declared(RealConfig).items() if p.column}
     for study in STUDIES.values():
+        # A study's configuration class is the one its ``configure`` classmethod builds.
+        own = real_columns if getattr(study.configure, "__self__", None) is RealConfig else columns
         for axis in study.axes:
-            assert axis.parameter in columns, (study.name, axis.parameter)
+            assert axis.parameter in own, (study.name, axis.parameter)
     assert columns <= set(SCHEMA)
+    assert real_columns <= set(REAL_SCHEMA)
 
 
 def test_a_declared_column_is_in_every_row(monkeypatch):
