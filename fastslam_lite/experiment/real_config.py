@@ -35,7 +35,10 @@ ASSOCIATION_CHOICES = ("known", "unknown", "both")
 MRCLAM_NOISE_WINDOW = 0.5
 #: Victoria Park's stated noise: encoder speed (m/s) and steering angle (rad) averaged over
 #: :data:`VP_NOISE_WINDOW` seconds, range (m) and bearing (rad).
-VP_NOISE_WINDOW = 1.0
+# Per encoder sample (40 Hz): white noise stated over a 1 s window would put 0.25 rad of steering
+# noise on each 25 ms step, and tan(G) in the Ackermann model then flings particles away (the whole
+# cloud was 0.2-2 km off after ~850 s).
+VP_NOISE_WINDOW = 0.025
 VP_MOTION_SIGMA = (0.3, 0.02)
 VP_SENSOR_SIGMA = (1.0, math.radians(2.0))
 #: Victoria Park's detection probability for the existence policy (no truth to fit one to) and the
