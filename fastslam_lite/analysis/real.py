@@ -318,3 +318,15 @@ def answer_table(metrics: pd.DataFrame, methods, values=("position_rmse", "map_r
     out = pd.concat(rows, ignore_index=True)
     out["verdict"] = np.where(out["gm_ci_high"] < 1, "helps", np.where(out["gm_ci_low"] > 1, "hurts", "no difference"))
     return out
+
+
+def answer_sentences(answer: pd.DataFrame) -> list:
+    """One sentence per association mode of :func:`answer_table`: which methods help and which hurt
+    the pose and the map (their geometric-mean ratios to ``original``)."""
+    def names(mode, metric, verdict):
+        rows = answer[(answer["association"] == mode) & (answer["metric"] == metric) & (answer["verdict"] == verdict)]
+        return ", ".join(f"`{m}` ({g:.2f})" for m, g in zip(rows["method"], rows["gm_ratio"])) or "none"
+
+    return [f"{mode} association: the pose - helps: {names(mode, 'position_rmse', 'helps')}; hurts: "
+            f"{names(mode, 'position_rmse', 'hurts')}. The map - helps: {names(mode, 'map_rmse_aligned', 'helps')}; "
+            f"hurts: {names(mode, 'map_rmse_aligned', 'hurts')}." for mode in sorted(set(answer["association"]))]

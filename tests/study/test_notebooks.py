@@ -40,7 +40,8 @@ def _outputs(nb, kind):
 
 def test_the_notebooks_are_there():
     assert [p.name for p in NOTEBOOKS] == ["00_environments.ipynb", "10_configuration.ipynb", "20_aggregate.ipynb",
-                                           "30_sensitivity.ipynb", "40_dynamic.ipynb"]
+                                           "30_sensitivity.ipynb", "40_dynamic.ipynb", "50_real_configuration.ipynb",
+                                           "60_real.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -230,5 +231,7 @@ def test_provenance_comes_last(path):
     assert cells[headings[-1]].source.splitlines()[0] == "## Provenance"
     shown = {"20_aggregate": "Markdown(runfiles.provenance_line(runs, command))",
              "40_dynamic": "Markdown(runfiles.provenance_line(runs, command))",
-             "10_configuration": "Markdown(runfiles.provenance_line())"}.get(path.stem, "Markdown(runfiles.provenance_line(command=command))")
+             "10_configuration": "Markdown(runfiles.provenance_line())",
+             "50_real_configuration": "Markdown(runfiles.provenance_line())",
+             "60_real": "Markdown(runfiles.provenance_line())"}.get(path.stem, "Markdown(runfiles.provenance_line(command=command))")
     assert [i for i, c in enumerate(cells) if c.cell_type == "code" and c.source.strip() == shown] == [len(cells) - 1]
