@@ -272,6 +272,31 @@ def limitations(study, numbers=None) -> str:
     return "\n".join(f"* {line}" for line in common + specific) + "\n"
 
 
+def uses_summary(tables_dir) -> str:
+    """One line per scenario from ``uses_of_negative_information``: which use of negative
+    information (edit the map, weigh the particles, both) helps the map and which the pose, with the
+    association modes in which it does, and any that hurts."""
+    uses = read_table(tables_dir, "uses_of_negative_information").fillna("")
+    columns = [c for c in uses.columns if c not in ("scenario", "association", "quantity")]
+    lines = []
+    for scenario, group in uses.groupby("scenario", sort=False):
+        parts = []
+        for quantity in ("map", "pose"):
+            sub = group[group["quantity"] == quantity]
+            said = []
+            for word in ("helps", "hurts"):
+                found = []
+                for use in columns:
+                    modes = [r["association"] for r in sub.to_dict("records") if word in str(r[use])]
+                    if modes:
+                        found.append(f"{use} ({', '.join(modes)})")
+                if found:
+                    said.append(f"{word}: {'; '.join(found)}")
+            parts.append(f"{quantity} — " + (" / ".join(said) if said else "no use changes it"))
+        lines.append(f"- **{scenario}**: " + "; ".join(parts) + "\n")
+    return "".join(lines)
+
+
 # --------------------------------------------------------------------------- the README and results.md
 
 
@@ -298,6 +323,7 @@ SECTIONS = {
     ("docs/results.md", "dynamic-answer"): ("dynamic", _bullets("reports/dynamic/tables", dynamic_findings)),
     ("docs/results.md", "dynamic-verdicts"): ("dynamic", _file("reports/dynamic/tables/answer.md")),
     ("docs/results.md", "dynamic-references"): ("dynamic", _file("reports/dynamic/tables/references.md")),
+    ("README.md", "dynamic-uses"): ("dynamic", lambda root: uses_summary(Path(root) / "reports/dynamic/tables")),
     ("docs/results.md", "dynamic-uses"): ("dynamic", _file("reports/dynamic/tables/uses_of_negative_information.md")),
     ("docs/results.md", "dynamic-hypotheses"): ("dynamic", _file("reports/dynamic/tables/miss_term_hypotheses.md")),
 }

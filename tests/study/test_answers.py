@@ -69,3 +69,20 @@ def test_findings_are_three_to_six_sentences_with_their_evidence():
 def test_a_section_without_its_markers_is_refused():
     with pytest.raises(ValueError, match="thesis-answer"):
         answers.document_text("README.md", "no markers here")
+
+
+def test_the_uses_summary_names_what_helps_and_hurts_per_scenario(tmp_path):
+    rows = [("clutter", "known", "map", "helps (counter, existence); equivalent (ellipse)", "equivalent", "helps"),
+            ("clutter", "unknown", "map", "helps (counter)", "inconclusive", "inconclusive"),
+            ("clutter", "known", "pose", "inconclusive", "hurts", "inconclusive"),
+            ("clutter", "unknown", "pose", "inconclusive", "inconclusive", "inconclusive"),
+            ("static", "known", "map", "equivalent", "equivalent", "equivalent"),
+            ("static", "known", "pose", "equivalent", "equivalent", "equivalent")]
+    pd.DataFrame(rows, columns=["scenario", "association", "quantity", "edit the map", "weigh the particles",
+                                "both"]).to_csv(tmp_path / "uses_of_negative_information.csv", index=False)
+    lines = answers.uses_summary(tmp_path).splitlines()
+    assert lines == [
+        "- **clutter**: map — helps: edit the map (known, unknown); both (known); "
+        "pose — hurts: weigh the particles (known)",
+        "- **static**: map — no use changes it; pose — no use changes it",
+    ]
