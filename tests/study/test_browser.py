@@ -169,9 +169,12 @@ def test_make_answers_fills_the_readme_from_the_tables_and_leaves_a_stale_study_
             rows |= {(f"{r.ratio:.3f}", f"{r.ratio_low:.3f}", f"{r.ratio_high:.3f}") for r in table.itertuples()}
     printed = re.findall(r"(\d\.\d{3}) \[(\d\.\d{3}), (\d\.\d{3})\]", readme)
     assert printed and set(printed) <= rows
-    # The dynamic tables made before the rule: its sections stay, the thesis's are remade, and it says so.
+    # The dynamic tables made before the rule (which had a verdict column, but no p_verdict, nor the
+    # rule's interval): its sections stay, the thesis's are remade, and it says so.
     helps = tmp_path / "reports" / "dynamic" / "tables" / "when_it_helps.csv"
-    pd.read_csv(helps).drop(columns="verdict").to_csv(helps, index=False)
+    old = pd.read_csv(helps).drop(columns=["p_verdict", "ratio", "ratio_low", "ratio_high", "ci_level"])
+    old.assign(verdict=old["verdict"].replace({"equivalent": "no difference", "inconclusive": "no difference"})).to_csv(
+        helps, index=False)
     begin, end = answers.markers("dynamic-answer")
     before = readme.split(begin)[1].split(end)[0]
     said.clear()
