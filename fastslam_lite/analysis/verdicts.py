@@ -34,7 +34,6 @@ has no t-test: its interval is that one ratio, its p is NaN and the verdict foll
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 from scipy import stats as _st
 
 from fastslam_lite.analysis.tables import format_p
@@ -113,6 +112,20 @@ def classify(low, high, margin=MARGIN):
     return "inconclusive"
 
 
+def matching_half_width(n, sd, factor, alpha=ALPHA):
+    """Step 3's interval: the half-width t_{1 - alpha / (2c), n - 1} sd / sqrt(n) of the t-interval of
+    a mean at the level 1 - alpha / c that matches a Holm-corrected test with factor c
+    (:func:`holm_multipliers`; NaN factor: c = 1), 0 where sd is 0; and c.  Arrays of one shape."""
+    n, sd = np.asarray(n, dtype=float), np.asarray(sd, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        se = sd / np.sqrt(n)
+        dof = np.where(n >= 2, n - 1, np.nan)
+        c = np.where(np.isfinite(factor), factor, 1.0)
+        crit = _st.t.ppf(1 - alpha / (2 * c), dof)
+        half = np.where(sd == 0, 0.0, crit * se)
+    return half, c
+
+
 def decide(table, n="n", mean="log_mean", sd="log_sd", p="log_t_p", alpha=ALPHA, margin=MARGIN, family=None):
     """Apply the verdict rule to the rows of ``table``; returns a copy with :data:`COLUMNS` added.
 
@@ -145,12 +158,10 @@ def decide(table, n="n", mean="log_mean", sd="log_sd", p="log_t_p", alpha=ALPHA,
         holm_p[rows], factor[rows] = holm_multipliers(out[p].to_numpy(dtype=float)[rows])
     k = out[n].to_numpy(dtype=float)
     mu, s = out[mean].to_numpy(dtype=float), out[sd].to_numpy(dtype=float)
+    half, c = matching_half_width(k, s, factor, alpha)
     with np.errstate(divide="ignore", invalid="ignore"):
         se = s / np.sqrt(k)
         dof = np.where(k >= 2, k - 1, np.nan)
-        c = np.where(np.isfinite(factor), factor, 1.0)
-        crit = _st.t.ppf(1 - alpha / (2 * c), dof)
-        half = np.where(s == 0, 0.0, crit * se)
         delta = np.log1p(margin)
         tost = np.maximum(_st.t.sf((mu + delta) / se, dof), _st.t.sf((delta - mu) / se, dof))
         tost = np.where(s == 0, np.where(np.abs(mu) < delta, 0.0, 1.0), tost)

@@ -38,12 +38,10 @@ hold* when none did (and *contradicted* when one came out opposite and none as p
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from fastslam_lite.analysis import verdicts
 from fastslam_lite.analysis.inference import LAYOUT_KEYS
@@ -110,11 +108,8 @@ def check_row(pairs: pd.DataFrame, check: Check) -> dict:
         d = np.log(x[ok] / r[ok])
     else:
         d = x - r
-    n = len(d)
-    mean = float(np.mean(d)) if n else math.nan
-    sd = float(np.std(d, ddof=1)) if n >= 2 else math.nan
-    p = float(stats.ttest_1samp(d, 0.0).pvalue) if n >= 2 and np.ptp(d) > 0 else math.nan
-    return {"n": n, "mean": mean, "sd": sd, "p": p}
+    summary = verdicts.log_ratio_summary(d)  # the same statistics of differences as of log ratios
+    return {"n": summary["n"], "mean": summary["log_mean"], "sd": summary["log_sd"], "p": summary["log_t_p"]}
 
 
 def outcome(verdict: str, direction: int) -> str:
@@ -146,10 +141,8 @@ def checks_table(head: pd.DataFrame, checks=CHECKS, alpha: float = verdicts.ALPH
     table = pd.DataFrame(rows, columns=["hypothesis", "scenario", "association", "method", "reference", "metric",
                                         "kind", "predicted", "direction", "n", "mean", "sd", "p"])
     holm_p, factor = verdicts.holm_multipliers(table["p"].to_numpy(dtype=float))
-    c = np.where(np.isfinite(factor), factor, 1.0)
-    n, mean, sd = (table[k].to_numpy(dtype=float) for k in ("n", "mean", "sd"))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        half = np.where(sd > 0, stats.t.ppf(1 - alpha / (2 * c), n - 1) * sd / np.sqrt(n), 0.0)
+    mean = table["mean"].to_numpy(dtype=float)
+    half, c = verdicts.matching_half_width(table["n"], table["sd"], factor, alpha)
     low, high = mean - half, mean + half
     ratio = (table["kind"] == "ratio").to_numpy()
     table["estimate"] = np.where(ratio, np.exp(mean), mean)
@@ -193,10 +186,7 @@ def h1_verdicts(log_ratios: dict, alpha: float = verdicts.ALPHA, margin: float =
     rows = []
     for method, d in log_ratios.items():
         d = np.asarray(d, dtype=float)
-        d = d[np.isfinite(d)]
-        p = float(stats.ttest_1samp(d, 0.0).pvalue) if len(d) >= 2 and np.ptp(d) > 0 else math.nan
-        rows.append({"method": method, "n": len(d), "log_mean": float(np.mean(d)) if len(d) else math.nan,
-                     "log_sd": float(np.std(d, ddof=1)) if len(d) >= 2 else math.nan, "log_t_p": p})
+        rows.append({"method": method, **verdicts.log_ratio_summary(d[np.isfinite(d)])})
     out = verdicts.decide(pd.DataFrame(rows), alpha=alpha, margin=margin)
     out["held"] = out["verdict"].map({"equivalent": "held", "helps": "did not hold",
                                       "hurts": "did not hold"}).fillna("not shown")
@@ -226,10 +216,10 @@ def uses_table(helps: pd.DataFrame, by: str = "scenario") -> pd.DataFrame:
             row = {by: key, "association": mode, "quantity": quantity}
             for use, methods in USES:
                 present = [m for m in methods if m in sub.index]
-                verdicts = {}
+                by_verdict = {}
                 for m in present:
-                    verdicts.setdefault(sub[m], []).append(m)
+                    by_verdict.setdefault(sub[m], []).append(m)
                 row[use] = "; ".join(f"{v} ({', '.join(ms)})" if len(present) > 1 else v
-                                     for v, ms in verdicts.items()) if present else ""
+                                     for v, ms in by_verdict.items()) if present else ""
             rows.append(row)
     return pd.DataFrame(rows, columns=[by, "association", "quantity", *(use for use, _ in USES)])
