@@ -25,7 +25,7 @@ from fastslam_lite.model.scenarios import DEFAULT_SEVERITY, SCENARIOS, WORLD_CHA
 from fastslam_lite.model.sensor import SensorParams
 from fastslam_lite.model.world import World
 from fastslam_lite.slam.policies import Counter, Ellipse, Existence, Original, false_alarm_probability
-from fastslam_lite.slam.state import RESAMPLERS
+from fastslam_lite.slam.state import PROPOSALS, RESAMPLERS
 
 VARIANTS = ("original-nomiss", "original", "counter", "ellipse")
 #: Ablations of method 2: its two effects separately.
@@ -109,6 +109,15 @@ class ExperimentConfig:
         None, "p0, weight factor of an observation that starts a landmark; None: 1 (known association) or "
         "the likelihood of a re-observation at the gate's edge (unknown)", "filter", kind=float, optional=True,
         low=0.0, low_open=True)
+    proposal: str = parameter("fastslam1", "where each particle's pose is drawn from: fastslam1, the motion model "
+                              "(the thesis); fastslam2, the motion model refined by the scan's associated landmarks "
+                              "(Montemerlo et al. 2003)", "filter", choices=PROPOSALS, column=True)
+    confirm_hits: int = parameter(1, "tentative landmarks: a new entry joins the map at its confirm_hits-th detection "
+                                  "(until then it is associated but neither weighed nor expected); 1: at once",
+                                  "filter", low=1, column=True)
+    confirm_window: int = parameter(3, "tentative landmarks: a tentative entry not confirmed within this many "
+                                    "observation steps of its start is dropped (at least confirm_hits)", "filter",
+                                    low=1)
     evaluate_every: int = parameter(1, "the costly evaluation records (GOSPA and its parts, spurious and missing "
                                     "entries, NEES) at every this many observation steps and at every lap's end, NaN "
                                     "between; 1: every step", "filter", low=1)
@@ -172,6 +181,9 @@ class ExperimentConfig:
             raise ConfigError("detection_table: give a table file exactly when detection_model is 'table' "
                               f"(detection_model {self.detection_model!r}, detection_table {self.detection_table!r})")
         self.detection()
+        if self.confirm_hits > self.confirm_window:
+            raise ConfigError(f"confirm_hits: {self.confirm_hits} detections cannot come within confirm_window "
+                              f"{self.confirm_window} observation steps; need confirm_hits <= confirm_window")
 
     @classmethod
     def from_parameters(cls, values: dict) -> "ExperimentConfig":

@@ -1,5 +1,5 @@
-"""FastSLAM 1.0 batched over runs and particles, on a compiled kernel: the parameters, the input, and
-:func:`run_batch`.
+"""FastSLAM 1.0 and 2.0 batched over runs and particles, on a compiled kernel: the parameters, the
+input, and :func:`run_batch`.
 
 A batch is B independent runs (the variants and seeds of one configuration) that share G odometry
 streams (the seeds): the rows of one group share its odometry and prediction noise.  :func:`run_batch`
@@ -12,7 +12,9 @@ named tuples of :mod:`fastslam_lite.slam.state`.
 Every observation step runs, in this order (``docs/protocol.md``): prediction through the step's
 control steps -> expected set from the map before the update -> weights and EKF updates of the
 re-observed landmarks -> initialisation of new ones -> misses (count, then the policy: inflate and/or
-prune) -> weight normalisation, estimate and the resampling test.
+prune) -> weight normalisation, estimate and the resampling test.  FastSLAM 2.0 (``FilterParams.proposal``)
+predicts each pose's mean and covariance instead of sampling it, and draws the pose at the update from
+the proposal that the scan's associated landmarks refine (Montemerlo et al. 2003).
 
 The vectorised-numpy filter the kernel replaced lives on in :mod:`fastslam_lite.slam.oracle` as the
 test oracle: both give bit-identical results.
@@ -20,7 +22,9 @@ test oracle: both give bit-identical results.
 References
 ----------
 M. Montemerlo, S. Thrun, D. Koller, B. Wegbreit, "FastSLAM: A factored solution to the simultaneous
-localization and mapping problem", AAAI 2002.  T. Bailey, J. Nieto, FastSLAM 1.0 MATLAB code (2004).
+localization and mapping problem", AAAI 2002.  M. Montemerlo, S. Thrun, D. Koller, B. Wegbreit,
+"FastSLAM 2.0: An improved particle filtering algorithm for simultaneous localization and mapping that
+provably converges", IJCAI 2003.  T. Bailey, J. Nieto, FastSLAM 1.0 and 2.0 MATLAB code (2004).
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ from fastslam_lite.slam.state import RESAMPLERS, ParticleSet
 
 @dataclass(frozen=True)
 class FilterParams:
-    """FastSLAM 1.0 parameters.
+    """FastSLAM parameters.
 
     Attributes
     ----------
@@ -65,6 +69,14 @@ class FilterParams:
     miss_floor : float
         epsilon in (0, 1): ``r Pd`` and ``1 - r Pd`` are clamped below by it, so that a miss at
         ``Pd = r = 1`` (or a detection at ``Pd = 0``) costs ``log epsilon`` instead of ``-inf``.
+    proposal : {'fastslam1', 'fastslam2'}
+        Where each particle's pose is drawn from: the motion model (FastSLAM 1.0), or the motion
+        model refined by the scan's associated landmarks (FastSLAM 2.0, Bailey's bicycle only).
+    confirm_hits, confirm_window : int
+        Tentative landmarks: a new entry joins the map at its ``confirm_hits``-th detection and is
+        dropped when that has not come within ``confirm_window`` observation steps of its start;
+        until then it takes part in association but not in the weight, and is never expected
+        (1, 1: every new entry joins at once).
     """
 
     n_particles: int = 100
@@ -75,6 +87,9 @@ class FilterParams:
     gate_drift: float = 1.0
     detection: DetectionModel = DetectionModel()
     miss_floor: float = 1e-3
+    proposal: str = "fastslam1"
+    confirm_hits: int = 1
+    confirm_window: int = 1
 
     def __post_init__(self):
         if isinstance(self.n_particles, bool) or not isinstance(self.n_particles, (int, np.integer)) or self.n_particles < 1:
@@ -96,6 +111,15 @@ class FilterParams:
             raise ValueError(f"miss_floor: must be in (0, 1), got {e!r}")
         if not isinstance(self.detection, DetectionModel):
             raise ValueError(f"detection: must be a DetectionModel, got {self.detection!r}")
+        if self.proposal not in state.PROPOSALS:
+            raise ValueError(f"proposal: unknown {self.proposal!r}; allowed: {', '.join(state.PROPOSALS)}")
+        for name in ("confirm_hits", "confirm_window"):
+            k = getattr(self, name)
+            if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+                raise ValueError(f"{name}: must be an integer >= 1, got {k!r}")
+        if self.confirm_hits > self.confirm_window:
+            raise ValueError(f"confirm_hits: {self.confirm_hits} detections cannot come within confirm_window "
+                             f"{self.confirm_window} observation steps; need confirm_hits <= confirm_window")
 
     @property
     def gate(self) -> float:
@@ -346,8 +370,12 @@ def make_settings(vehicle: VehicleParams, sensor: SensorParams, params: FilterPa
         pd_kind=params.detection.code, pd0=float(params.detection.pd), pd_edge=float(params.detection.edge),
         sin_fov=math.sin(sensor.fov_half_angle), miss_floor=float(params.miss_floor),
         pd_range_edges=params.detection.arrays()[0], pd_bearing_edges=params.detection.arrays()[1],
-        pd_table=params.detection.arrays()[2])
+        pd_table=params.detection.arrays()[2], proposal=state.PROPOSALS.index(params.proposal),
+        confirm_hits=int(params.confirm_hits), confirm_window=int(params.confirm_window))
     if motion is not None:
+        if params.proposal == "fastslam2":
+            raise ValueError("proposal: fastslam2 predicts with Bailey's bicycle only, not a recording's "
+                             f"{motion.model} model; use fastslam1")
         settings = settings._replace(
             motion=motion.code, sigma_speed=float(motion.sigma[0]), sigma_steer=float(motion.sigma[1]), dt=0.0,
             noise_window=float(motion.noise_window), wheelbase=float(motion.wheelbase),
@@ -366,14 +394,14 @@ def make_scratch(N, M, n_ids, K, D):
     detections per step."""
     D, W = max(D, 1), max(M, 1)
     return state.Scratch(
-        noise=np.zeros(2 * N * max(K, 1)), work=np.zeros(max(4 * K, N, n_ids, M)), trig=np.zeros((N, 2)),
+        noise=np.zeros(max(2 * N * K, 3 * N, 1)), work=np.zeros(max(4 * K, N, n_ids, M)), trig=np.zeros((N, 2)),
         expect=np.zeros((N, M), dtype=bool), cand=np.zeros(M, dtype=bool), shifted=np.zeros(N), w=np.zeros(N),
         w2=np.zeros(N), cdf=np.zeros(N), ancestors=np.zeros(N, dtype=np.int64), uniforms=np.zeros(N),
         pose_cov=np.zeros((3, 3)), obs=np.zeros(max(n_ids, 1), dtype=np.int64), slots=np.zeros(W, dtype=np.int64),
         pair_ok=np.zeros((D, W), dtype=bool), pair_ll=np.zeros((D, W)), pair_d2=np.zeros((D, W)),
         taken_obs=np.zeros(D, dtype=np.int64), taken_k=np.zeros(D, dtype=np.int64), slot_used=np.zeros(W, dtype=bool),
         near=np.zeros(W, dtype=np.int64), geo=np.zeros((W, kernel.N_GEO)), opened=np.zeros(W, dtype=bool),
-        cos_zb=np.zeros(D), sin_zb=np.zeros(D), at_x=np.zeros(D), at_y=np.zeros(D))
+        cos_zb=np.zeros(D), sin_zb=np.zeros(D), at_x=np.zeros(D), at_y=np.zeros(D), proposal_cov=np.zeros((N, 6)))
 
 
 def make_records(J, V, M, n_snapshots, n_ids):
@@ -401,7 +429,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
               truth_landmarks=None, truth_present=None, map_capacity=None, evaluate_every: int = 1,
               motion: RecordedMotion | None = None, sector: SensorSector | None = None,
               initial_map=None, map_limit: int | None = None) -> BatchResult:
-    """Run FastSLAM 1.0 for every row of a batch.
+    """Run FastSLAM (1.0 or 2.0, ``params.proposal``) for every row of a batch.
 
     Parameters
     ----------
@@ -409,7 +437,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     motion_rngs : sequence of G numpy.random.Generator
         Prediction noise of each group: per observation interval of K control steps one
         ``(2, N, K)`` standard-normal block, shared by the rows of the group (the same draws an
-        identically seeded stream per row would give).
+        identically seeded stream per row would give); with FastSLAM 2.0 one ``(N, 3)`` block per
+        observation step instead, the samples of the particles' proposals.
     resample_rngs : sequence of B numpy.random.Generator
         Resampling draws of each row: N uniforms (stratified) or 1 (systematic) per resampling.
     truth_landmarks : (n_true, 2) or (J, n_true, 2) ndarray, optional
@@ -504,7 +533,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
             else I
         M = I if not any_unknown else min(max_slots, n_true + int(scan_size.max(initial=0)) if map_capacity is None
                                          else max(int(map_capacity), 1))
-        ps = ParticleSet.start(inp.start_pose, len(rows), N, M, existence=existence, origin=bool(unknown.any()))
+        ps = ParticleSet.start(inp.start_pose, len(rows), N, M, existence=existence, origin=bool(unknown.any()),
+                               tentative=params.confirm_hits > 1)
         if initial_map is not None:
             _start_with_map(ps, initial_map, n_true, any_unknown)
         inputs = state.Inputs(

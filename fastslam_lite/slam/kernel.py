@@ -6,10 +6,14 @@ order of the protocol (``docs/protocol.md``)::
 
     predict            the step's control steps, noise drawn here from the group's numpy Generator
                        (Bailey's bicycle at a fixed step, or a recording's unicycle or Ackermann car
-                       at each step's own duration, :func:`predict_recorded`)
+                       at each step's own duration, :func:`predict_recorded`); FastSLAM 2.0: the
+                       noiseless motion and its covariance (:func:`predict_proposal_row`)
     expected set       the map before the update, tested exactly only on the candidates of a bound
     update             known association: weight and EKF-update each detected id, or start it;
-                       unknown association: per-particle maximum likelihood (:func:`associate_row`)
+                       unknown association: per-particle maximum likelihood (:func:`associate_row`);
+                       FastSLAM 2.0 first draws the pose from the proposal the scan refines
+                       (:func:`refine_proposal`, :func:`sample_proposal`); tentative landmarks
+                       join the map when confirmed, or expire (:func:`expire_tentative`)
     misses             expected and not detected: count, then the row's policy may inflate or prune
     weights            log-sum-exp normalisation, Neff
     estimate           best particle, weighted mean pose and circular mean heading, the cloud's
@@ -59,6 +63,7 @@ from fastslam_lite.slam.state import (
     EXISTENCE_INITIAL,
     EXISTENCE_MISS,
     EXISTENCE_PRUNE,
+    FASTSLAM2,
     UNICYCLE,
 )
 
@@ -493,6 +498,163 @@ def predict_recorded(poses, v, odometry, segment_dt, noise_scale, start, K, nois
         poses[v, n, 2] = wrap(phi)
 
 
+# --------------------------------------------------------------------------- FastSLAM 2.0's proposal
+
+
+@njit(cache=True)
+def predict_proposal_row(poses, v, odometry, start, K, settings, cov):
+    """FastSLAM 2.0's prediction of row v through K control steps: each particle's pose moves by
+    the noiseless bicycle, and its covariance, zero after the last observation step's sample, grows
+    by the linearised control noise (Bailey & Nieto's FastSLAM 2.0 ``predict`` with the prediction
+    noise switched off).  Per step, with ``s = V dt``, ``a = phi + G`` and ``Q = diag(sigma_V^2,
+    sigma_G^2)``::
+
+        x' = x + s cos a,   y' = y + s sin a,   phi' = phi + s sin(G) / B
+        P' = G_x P G_x^T + G_u Q G_u^T
+        G_x = [[1, 0, -s sin a], [0, 1, s cos a], [0, 0, 1]]
+        G_u = [[dt cos a, -s sin a], [dt sin a, s cos a], [dt sin(G) / B, s cos(G) / B]]
+
+    (the Jacobians at the pose before the step).  ``cov[n]`` gets ``P00, P01, P02, P11, P12, P22``.
+    """
+    N = poses.shape[1]
+    qv, qg = settings.sigma_speed * settings.sigma_speed, settings.sigma_steer * settings.sigma_steer
+    dt, wheelbase = settings.dt, settings.wheelbase
+    for n in range(N):
+        x, y, phi = poses[v, n, 0], poses[v, n, 1], poses[v, n, 2]
+        p00, p01, p02, p11, p12, p22 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for k in range(K):
+            speed, steer = odometry[start + k, 0], odometry[start + k, 1]
+            s = speed * dt
+            a = phi + steer
+            ca, sa = math.cos(a), math.sin(a)
+            al, be = -s * sa, s * ca
+            # G_x P G_x^T: the heading's column moves x by al and y by be per radian.
+            p00, p01, p11, p02, p12 = (p00 + 2.0 * al * p02 + al * al * p22,
+                                       p01 + al * p12 + be * p02 + al * be * p22,
+                                       p11 + 2.0 * be * p12 + be * be * p22,
+                                       p02 + al * p22, p12 + be * p22)
+            u0, u1, u2 = dt * ca, dt * sa, dt * math.sin(steer) / wheelbase
+            w0, w1, w2 = al, be, s * math.cos(steer) / wheelbase
+            p00 += qv * u0 * u0 + qg * w0 * w0
+            p01 += qv * u0 * u1 + qg * w0 * w1
+            p02 += qv * u0 * u2 + qg * w0 * w2
+            p11 += qv * u1 * u1 + qg * w1 * w1
+            p12 += qv * u1 * u2 + qg * w1 * w2
+            p22 += qv * u2 * u2 + qg * w2 * w2
+            x += s * ca
+            y += s * sa
+            phi += s * math.sin(steer) / wheelbase
+        poses[v, n, 0], poses[v, n, 1], poses[v, n, 2] = x, y, wrap(phi)
+        cov[n, 0], cov[n, 1], cov[n, 2], cov[n, 3], cov[n, 4], cov[n, 5] = p00, p01, p02, p11, p12, p22
+
+
+@njit(cache=True, inline="always")
+def refine_proposal(poses, means, covs, v, n, m, zr, zb, R, cov):
+    """One associated landmark refines FastSLAM 2.0's proposal of particle (v, n), the Gaussian
+    ``N(x_v, P_v)`` of ``poses[v, n]`` and ``cov[n]``; returns the log likelihood of the detection
+    under it, ``log N(nu; 0, L)``.
+
+    At the current mean, with the landmark's Jacobian ``H_f`` and ``S_f = H_f P_f H_f^T + R``
+    (:func:`landmark_geometry`), the pose's Jacobian ``H_v = [[-a, -b, 0], [-c, -d, -1]]`` and the
+    innovation ``nu = z - h(x_v, m)`` (bearing wrapped)::
+
+        L   = H_v P_v H_v^T + S_f
+        x_v <- x_v + P_v H_v^T L^-1 nu,      P_v <- P_v - P_v H_v^T L^-1 H_v P_v
+
+    the Kalman form of ``P_v <- (H_v^T S_f^-1 H_v + P_v^-1)^-1`` (Montemerlo et al. 2003), which
+    needs no ``P_v^-1`` (singular after one control step).  Landmark after landmark, each ``L`` is
+    the predictive covariance of its detection given the ones before, so the sum of the returned
+    terms is the log marginal likelihood of the scan, ``log p(z | x_{t-1}, u, m)``, in the
+    linearised model: the weight of FastSLAM 2.0 (Probabilistic Robotics, table 13.3).
+    """
+    ddx, ddy, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11 = landmark_geometry(poses, means, covs, v, n, m, R)
+    p00, p01, p02, p11, p12, p22 = cov[n, 0], cov[n, 1], cov[n, 2], cov[n, 3], cov[n, 4], cov[n, 5]
+    # P H_v^T, one row per pose component.
+    h00, h01 = -(a * p00 + bb * p01), -(c * p00 + d * p01 + p02)
+    h10, h11 = -(a * p01 + bb * p11), -(c * p01 + d * p11 + p12)
+    h20, h21 = -(a * p02 + bb * p12), -(c * p02 + d * p12 + p22)
+    l00 = -(a * h00 + bb * h10) + s00
+    l01 = -(a * h01 + bb * h11) + s01
+    l11 = -(c * h01 + d * h11 + h21) + s11
+    i00, i01, i11, det_n, sc = inverse_symmetric(l00, l01, l11)
+    v0 = zr - r
+    v1 = wrap(zb - (math.atan2(ddy, ddx) - poses[v, n, 2]))
+    w0 = i00 * v0 + i01 * v1
+    w1 = i01 * v0 + i11 * v1
+    loglik = -0.5 * (v0 * w0 + v1 * w1) - 0.5 * (math.log(det_n) + 2.0 * math.log(sc)) - LOG_2PI
+    poses[v, n, 0] += h00 * w0 + h01 * w1
+    poses[v, n, 1] += h10 * w0 + h11 * w1
+    poses[v, n, 2] = wrap(poses[v, n, 2] + h20 * w0 + h21 * w1)
+    # K = P H_v^T L^-1; P <- P - K (P H_v^T)^T.
+    k00, k01 = h00 * i00 + h01 * i01, h00 * i01 + h01 * i11
+    k10, k11 = h10 * i00 + h11 * i01, h10 * i01 + h11 * i11
+    k20, k21 = h20 * i00 + h21 * i01, h20 * i01 + h21 * i11
+    cov[n, 0] = p00 - (k00 * h00 + k01 * h01)
+    cov[n, 1] = p01 - (k00 * h10 + k01 * h11)
+    cov[n, 2] = p02 - (k00 * h20 + k01 * h21)
+    cov[n, 3] = p11 - (k10 * h10 + k11 * h11)
+    cov[n, 4] = p12 - (k10 * h20 + k11 * h21)
+    cov[n, 5] = p22 - (k20 * h20 + k21 * h21)
+    return loglik
+
+
+@njit(cache=True, inline="always")
+def sample_proposal(poses, v, n, cov, noise):
+    """Draw particle (v, n)'s pose from its proposal ``N(x_v, P_v)``: ``x = x_v + C e`` with the
+    Cholesky factor ``C`` of ``P_v`` and the standard normals ``e = noise[3 n : 3 n + 3]`` (numpy's
+    ``(N, 3)`` block).  A pivot below ``1e-15 tr P_v`` (a direction the proposal has no spread in,
+    such as every direction after zero control steps) is taken as zero, so rounding never makes a
+    factor out of noise.  The covariance is reset to zero: the pose is now a sample."""
+    p00, p01, p02, p11, p12, p22 = cov[n, 0], cov[n, 1], cov[n, 2], cov[n, 3], cov[n, 4], cov[n, 5]
+    tiny = 1e-15 * (abs(p00) + abs(p11) + abs(p22))
+    c00 = math.sqrt(p00) if p00 > tiny else 0.0
+    c10 = p01 / c00 if c00 > 0.0 else 0.0
+    c20 = p02 / c00 if c00 > 0.0 else 0.0
+    t11 = p11 - c10 * c10
+    c11 = math.sqrt(t11) if t11 > tiny else 0.0
+    c21 = (p12 - c20 * c10) / c11 if c11 > 0.0 else 0.0
+    t22 = p22 - c20 * c20 - c21 * c21
+    c22 = math.sqrt(t22) if t22 > tiny else 0.0
+    e0, e1, e2 = noise[3 * n], noise[3 * n + 1], noise[3 * n + 2]
+    poses[v, n, 0] += c00 * e0
+    poses[v, n, 1] += c10 * e0 + c11 * e1
+    poses[v, n, 2] = wrap(poses[v, n, 2] + c20 * e0 + c21 * e1 + c22 * e2)
+    for i in range(6):
+        cov[n, i] = 0.0
+
+
+@njit(cache=True, inline="always")
+def tentative(born, v, n, m, hits):
+    """Whether entry m of particle (v, n) is still tentative: only with tentative landmarks
+    (``hits = Settings.confirm_hits`` > 1; ``born`` is a placeholder otherwise), until confirmed."""
+    return hits > 1 and born[v, n, m] >= 0
+
+
+@njit(cache=True, inline="always")
+def confirm_hit(born, seen, v, n, m, hits):
+    """A tentative entry's detection is counted (in ``seen``, by the caller); it joins the map at
+    ``seen >= hits``."""
+    if seen[v, n, m] >= hits:
+        born[v, n, m] = -1
+
+
+@njit(cache=True)
+def expire_tentative(ps, v, j, settings):
+    """Drop row v's tentative entries that were started ``confirm_window`` observation steps ago
+    (at step ``j - confirm_window + 1`` or before) and have not been confirmed; returns how many."""
+    exists, born = ps.exists, ps.born
+    N, M = exists.shape[1], exists.shape[2]
+    last = j - settings.confirm_window + 1
+    dropped = 0
+    for n in range(N):
+        for m in range(M):
+            if exists[v, n, m] and 0 <= born[v, n, m] <= last:
+                exists[v, n, m] = False
+                born[v, n, m] = -1
+                dropped += 1
+    return dropped
+
+
 # --------------------------------------------------------------------------- the expected set
 
 
@@ -506,13 +668,16 @@ def expect_row(ps, v, settings, scratch):
     increasing order into ``slots`` and, for them, ``expect[n, m]`` (the other entries are never
     read); ``trig`` (N, 2) gets each particle's heading cosine and sine.
 
+    Tentative entries (:func:`tentative`) are never expected.
+
     Returns
     -------
     (int, int)
         The expected entries, and the map entries tested exactly.
     """
-    poses, means, exists, anchor, spread = ps.poses, ps.means, ps.exists, ps.anchor, ps.spread
+    poses, means, exists, anchor, spread, born = ps.poses, ps.means, ps.exists, ps.anchor, ps.spread, ps.born
     expect, cand, trig, slots = scratch.expect, scratch.cand, scratch.trig, scratch.slots
+    hits = settings.confirm_hits
     N, M = exists.shape[1], exists.shape[2]
     max_range, cos_fov, half_disc = settings.max_range, settings.cos_fov, settings.half_disc
     sector, min_range, bearing_min, bearing_max = settings.sector, settings.min_range, settings.bearing_min, \
@@ -543,7 +708,8 @@ def expect_row(ps, v, settings, scratch):
         n_cand += 1
         for n in range(N):
             seen = False
-            if exists[v, n, m]:
+            # A tentative entry is not in the map yet: nothing expects it.
+            if exists[v, n, m] and not tentative(born, v, n, m, hits):
                 checks += 1
                 if sector:
                     seen = in_sector(means[v, n, m, 0] - poses[v, n, 0], means[v, n, m, 1] - poses[v, n, 1],
@@ -735,9 +901,19 @@ def update_known(ps, policies, v, inputs, j, settings, scratch, rec):
     candidate bound widened; then every expected but undetected entry is missed.  A row that weighs
     what it did not see also takes :func:`log_detection` of each updated and each missed entry.
     Particle by particle (each particle's ids in increasing order, as the weights' sums need), so
-    that each map is read in order."""
+    that each map is read in order.
+
+    FastSLAM 2.0 (``settings.proposal``): first the detected entries of the map refine the
+    particle's proposal one after another (:func:`refine_proposal`, whose likelihoods are its
+    weight instead of the innovations'), the pose is drawn from it (:func:`sample_proposal`, the
+    normals in ``scratch.noise``), and the updates and new landmarks then start from that pose.
+    Tentative landmarks (``settings.confirm_hits`` > 1): a new entry is tentative; a detection of a
+    tentative entry updates it and weighs ``log p0``, as a new landmark's does, instead of its
+    likelihood and detection term, and the entry joins the map at its ``confirm_hits``-th detection."""
     poses, logw, means, covs, exists = ps.poses, ps.logw, ps.means, ps.covs, ps.exists
     seen, missed, streak, logodds, anchor, spread = ps.seen, ps.missed, ps.streak, ps.logodds, ps.anchor, ps.spread
+    born, hits, fastslam2 = ps.born, settings.confirm_hits, settings.proposal == FASTSLAM2
+    proposal_cov, noise = scratch.proposal_cov, scratch.noise
     kind, par, virtual, log_new = policies.kind[v], policies.par[v], policies.virtual[v], policies.log_new[v]
     weigh, presence = policies.weigh[v], policies.presence[v]
     z, detected, R = inputs.z, inputs.detected, settings.R
@@ -752,16 +928,33 @@ def update_known(ps, policies, v, inputs, j, settings, scratch, rec):
             n_det += 1
     updates = 0
     for n in range(N):
+        if fastslam2:
+            for k in range(n_det):
+                m = ids[k]
+                if exists[v, n, m] and not tentative(born, v, n, m, hits):
+                    logw[v, n] += refine_proposal(poses, means, covs, v, n, m, z[j, m, 0], z[j, m, 1], R,
+                                                  proposal_cov)
+            sample_proposal(poses, v, n, proposal_cov, noise)
+            trig[n, 0], trig[n, 1] = math.cos(poses[v, n, 2]), math.sin(poses[v, n, 2])
         for k in range(n_det):
             m = ids[k]
             zr, zb = z[j, m, 0], z[j, m, 1]
             if exists[v, n, m]:
-                term = log_detection(True, poses, means, logodds, trig, kind, presence, v, n, m, settings) \
-                    if weigh else 0.0
-                logw[v, n] += ekf_update(poses, means, covs, v, n, m, zr, zb, R)
-                if weigh:
-                    logw[v, n] += term
-                seen[v, n, m] += 1
+                if tentative(born, v, n, m, hits):
+                    ekf_update(poses, means, covs, v, n, m, zr, zb, R)
+                    if log_new != 0.0:
+                        logw[v, n] += log_new
+                    seen[v, n, m] += 1
+                    confirm_hit(born, seen, v, n, m, hits)
+                else:
+                    term = log_detection(True, poses, means, logodds, trig, kind, presence, v, n, m, settings) \
+                        if weigh else 0.0
+                    loglik = ekf_update(poses, means, covs, v, n, m, zr, zb, R)
+                    if not fastslam2:
+                        logw[v, n] += loglik
+                    if weigh:
+                        logw[v, n] += term
+                    seen[v, n, m] += 1
                 on_observe(kind, par, logodds, v, n, m)
                 updates += 1
             else:
@@ -771,6 +964,8 @@ def update_known(ps, policies, v, inputs, j, settings, scratch, rec):
                 seen[v, n, m] = 1
                 missed[v, n, m] = 0
                 exists[v, n, m] = True
+                if hits > 1:
+                    born[v, n, m] = j
                 on_create(kind, par, logodds, v, n, m)
             streak[v, n, m] = 0
     for k in range(n_det):
@@ -1005,8 +1200,8 @@ def assign_greedy(n_obs, n_near, n_cand, slots, near, slot_used, taken_obs, take
 
 @njit(cache=True, inline="always")
 def apply_associations(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting,
-                       anchor, spread, policies, trig, v, n, zj, obs, n_obs, slots, n_cand, geo, taken_obs, taken_k,
-                       pair_d2, settings, travelled):
+                       anchor, spread, born, policies, trig, v, n, j, inputs, obs, n_obs, slots, n_cand, geo,
+                       taken_obs, taken_k, pair_d2, settings):
     """Particle (v, n) takes its scan: an associated entry is weighted by its likelihood and
     EKF-updated (its last consistent sighting renewed when ``v^T S^-1 v <= gate``); a detection left
     over starts a landmark in the first free slot, with the weight factor ``log p0``; a row that
@@ -1014,11 +1209,19 @@ def apply_associations(poses, logw, means, covs, exists, seen, missed, streak, l
     only, an entry keeps the true id of the detection that created it (``origin``, -1 for a false
     detection), and a true landmark's detection is *correct* when it goes to the entry its landmark
     created, or starts one when no candidate entry of that landmark existed.  A full map drops the
-    new landmark (an overflow).  Returns ``(updates, correct, overflow)``."""
+    new landmark (an overflow).  FastSLAM 2.0 has sampled the pose after the association: its
+    updates start from that pose (their geometry computed again) and its weight has the proposal's
+    likelihoods instead of theirs.  A tentative entry (:func:`tentative`) is updated and weighs
+    ``log p0``, as in :func:`update_known`; a new entry is tentative (its ``born`` the step ``j``)
+    when there are tentative landmarks.  Returns ``(updates, correct, overflow)``."""
     M = exists.shape[2]
     R, n_true = settings.R, settings.n_true
+    hits, fastslam2 = settings.confirm_hits, settings.proposal == FASTSLAM2
     kind, par, log_new = policies.kind[v], policies.par[v], policies.log_new[v]
     weigh, presence = policies.weigh[v], policies.presence[v]
+    # Taken from ``inputs`` here: CPython passes a call of more than 30 arguments as ``*args``,
+    # which numba cannot inline.
+    zj, travelled = inputs.z[j], inputs.travelled[j]
     updates, correct, overflow = 0, 0, 0
     for o in range(n_obs):
         s = obs[o]
@@ -1027,13 +1230,25 @@ def apply_associations(poses, logw, means, covs, exists, seen, missed, streak, l
         if m >= 0:
             k = taken_k[o]
             g = geo[k]
-            term = log_detection(True, poses, means, logodds, trig, kind, presence, v, n, m, settings) if weigh else 0.0
-            logw[v, n] += ekf_apply(poses, means, covs, v, n, m, zr, zb, g[GEO_BEARING], g[GEO_LOGDET], R, g[GEO_R],
-                                    g[GEO_A], g[GEO_B], g[GEO_C], g[GEO_D], g[GEO_HP00], g[GEO_HP01], g[GEO_HP10],
-                                    g[GEO_HP11], g[GEO_I00], g[GEO_I01], g[GEO_I11])
-            if weigh:
-                logw[v, n] += term
+            is_tentative = tentative(born, v, n, m, hits)
+            term = log_detection(True, poses, means, logodds, trig, kind, presence, v, n, m, settings) \
+                if weigh and not is_tentative else 0.0
+            if fastslam2:
+                loglik = ekf_update(poses, means, covs, v, n, m, zr, zb, R)
+            else:
+                loglik = ekf_apply(poses, means, covs, v, n, m, zr, zb, g[GEO_BEARING], g[GEO_LOGDET], R, g[GEO_R],
+                                   g[GEO_A], g[GEO_B], g[GEO_C], g[GEO_D], g[GEO_HP00], g[GEO_HP01], g[GEO_HP10],
+                                   g[GEO_HP11], g[GEO_I00], g[GEO_I01], g[GEO_I11])
+            if is_tentative:
+                logw[v, n] += log_new
+            else:
+                if not fastslam2:
+                    logw[v, n] += loglik
+                if weigh:
+                    logw[v, n] += term
             seen[v, n, m] += 1
+            if is_tentative:
+                confirm_hit(born, seen, v, n, m, hits)
             streak[v, n, m] = 0
             if pair_d2[o, k] <= settings.gate:
                 last_seen[v, n, m] = travelled
@@ -1064,6 +1279,8 @@ def apply_associations(poses, logw, means, covs, exists, seen, missed, streak, l
         missed[v, n, free] = 0
         streak[v, n, free] = 0
         exists[v, n, free] = True
+        if hits > 1:
+            born[v, n, free] = j
         origin[v, n, free] = s if s < n_true else -1
         last_seen[v, n, free] = travelled
         place_sighting(poses, sighting, v, n, free, zr, zb, travelled)
@@ -1077,9 +1294,25 @@ def apply_associations(poses, logw, means, covs, exists, seen, missed, streak, l
 @njit(cache=True)
 def associate_row(ps, policies, v, inputs, j, settings, scratch, rec):
     """Unknown data association for row v at step j: the cloud's pose covariance (the gate allows
-    for it, :func:`pose_covariance`), then :func:`associate_scan`."""
+    for it, :func:`pose_covariance`; with FastSLAM 2.0 plus the particles' mean proposal covariance,
+    the spread the noiseless prediction has not drawn yet), then :func:`associate_scan`."""
     pose_covariance(ps.poses, v, scratch.pose_cov)
+    if settings.proposal == FASTSLAM2:
+        add_mean_proposal(scratch.proposal_cov, scratch.pose_cov)
     associate_scan(ps, policies, v, inputs, j, settings, scratch, rec)
+
+
+@njit(cache=True)
+def add_mean_proposal(proposal_cov, pose_cov):
+    """``pose_cov += mean_n P_v[n]`` ((3, 3), from the (N, 6) upper triangles)."""
+    N = proposal_cov.shape[0]
+    index = ((0, 1, 2), (1, 3, 4), (2, 4, 5))
+    for i in range(3):
+        for k in range(3):
+            total = 0.0
+            for n in range(N):
+                total += proposal_cov[n, index[i][k]]
+            pose_cov[i, k] += total / N
 
 
 @njit(cache=True)
@@ -1090,8 +1323,11 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
 
     For each particle: place the detections (:func:`place_detections`), find the entries some
     detection can reach (:func:`near_entries`), gate and weigh the pairs (:func:`gate_pairs`), take
-    them greedily (:func:`assign_greedy`), update and start entries (:func:`apply_associations`);
-    then every candidate entry expected before the update and left without a detection is missed.
+    them greedily (:func:`assign_greedy`), with FastSLAM 2.0 refine the proposal with the map
+    entries taken and draw the pose from it (:func:`refine_proposal`, :func:`sample_proposal`: the
+    association is decided at the predicted pose), update and start entries
+    (:func:`apply_associations`); then every candidate entry expected before the update and left
+    without a detection is missed.
 
     FastSLAM 1.0 never corrects a particle's pose, so after a loop closes the whole cloud can sit off
     its old map by more than ``S`` allows, and the offset stays in every later innovation of those
@@ -1110,6 +1346,8 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
     cos_zb, sin_zb, at_x, at_y, pose_cov = scratch.cos_zb, scratch.sin_zb, scratch.at_x, scratch.at_y, scratch.pose_cov
     geo, near, opened, taken_obs, taken_k = scratch.geo, scratch.near, scratch.opened, scratch.taken_obs, scratch.taken_k
     pair_ok, pair_d2, pair_ll, pruned_ids = scratch.pair_ok, scratch.pair_d2, scratch.pair_ll, rec.pruned_ids
+    born, hits, fastslam2 = ps.born, settings.confirm_hits, settings.proposal == FASTSLAM2
+    proposal_cov, noise, R = scratch.proposal_cov, scratch.noise, settings.R
     N, M = exists.shape[1], exists.shape[2]
     zj = inputs.z[j]
     travelled = inputs.travelled[j]
@@ -1137,9 +1375,17 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
         gate_pairs(poses, means, sighting, v, n, zj, obs, n_obs, slots, near, n_near, at_x, at_y, geo, opened, pose_cov,
                    pair_ok, pair_d2, pair_ll, taken_obs, settings, travelled)
         assign_greedy(n_obs, n_near, n_cand, slots, near, slot_used, taken_obs, taken_k, pair_ok, pair_ll)
+        if fastslam2:  # the associated map entries refine the proposal, in the order of the detections
+            for o in range(n_obs):
+                m = taken_obs[o]
+                if m >= 0 and not tentative(born, v, n, m, hits):
+                    logw[v, n] += refine_proposal(poses, means, covs, v, n, m, zj[obs[o], 0], zj[obs[o], 1], R,
+                                                  proposal_cov)
+            sample_proposal(poses, v, n, proposal_cov, noise)
+            trig[n, 0], trig[n, 1] = math.cos(poses[v, n, 2]), math.sin(poses[v, n, 2])
         u, right, f = apply_associations(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin,
-                                         last_seen, sighting, anchor, spread, policies, trig, v, n, zj, obs, n_obs,
-                                         slots, n_cand, geo, taken_obs, taken_k, pair_d2, settings, travelled)
+                                         last_seen, sighting, anchor, spread, born, policies, trig, v, n, j, inputs,
+                                         obs, n_obs, slots, n_cand, geo, taken_obs, taken_k, pair_d2, settings)
         updates += u
         correct += right
         overflow += f
@@ -1205,7 +1451,7 @@ def estimate(ps, v, j, settings, inputs, scratch, rec, snapshot):
 
     The means sum in ``einsum``'s order (one term after the other), the trigonometric sums in
     numpy's pairwise order.  With ``snapshot`` >= 0 the best particle's map is copied into that
-    snapshot for the evaluation after the run.
+    snapshot for the evaluation after the run.  Tentative entries are not in the map.
     """
     poses, logw, means, exists = ps.poses, ps.logw, ps.means, ps.exists
     N, M = exists.shape[1], exists.shape[2]
@@ -1238,9 +1484,10 @@ def estimate(ps, v, j, settings, inputs, scratch, rec, snapshot):
             for b in range(3):  # einsum("n,ni,nj->ij") multiplies left to right: (w d_a) d_b
                 cloud[j, v, 3 * a + b] += wd * d[b]
     unknown = inputs.unknown[v]
+    born, hits = ps.born, settings.confirm_hits
     if snapshot >= 0:
         for m in range(M):
-            held = exists[v, k, m]
+            held = exists[v, k, m] and not tentative(born, v, k, m, hits)
             rec.snapshot_exists[snapshot, v, m] = held
             rec.snapshot_means[snapshot, v, m, 0] = means[v, k, m, 0] if held else 0.0
             rec.snapshot_means[snapshot, v, m, 1] = means[v, k, m, 1] if held else 0.0
@@ -1255,7 +1502,7 @@ def estimate(ps, v, j, settings, inputs, scratch, rec, snapshot):
         terms = 0
         for m in range(M):
             o = ps.origin[v, k, m]
-            if exists[v, k, m] and o >= 0:
+            if exists[v, k, m] and o >= 0 and not tentative(born, v, k, m, hits):
                 e0 = means[v, k, m, 0] - truth[o, 0]
                 e1 = means[v, k, m, 1] - truth[o, 1]
                 work[terms] = e0 * e0 + e1 * e1
@@ -1264,7 +1511,7 @@ def estimate(ps, v, j, settings, inputs, scratch, rec, snapshot):
     else:
         terms = truth.shape[0]
         for m in range(terms):  # the true landmarks' ids; false detections' come after
-            if exists[v, k, m]:
+            if exists[v, k, m] and not tentative(born, v, k, m, hits):
                 e0 = means[v, k, m, 0] - truth[m, 0]
                 e1 = means[v, k, m, 1] - truth[m, 1]
                 work[m] = e0 * e0 + e1 * e1
@@ -1278,8 +1525,8 @@ def estimate(ps, v, j, settings, inputs, scratch, rec, snapshot):
 
 
 @njit(cache=True, inline="always")
-def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b, dst,
-                  src, used):
+def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, born, b,
+                  dst, src, used):
     """Particle ``src`` of row b, map included, overwrites particle ``dst``: ``means``, ``covs`` and
     ``sighting`` as the row's flat (N, 2 M), (N, 4 M), (N, 3 M) views, the rest as they are.
 
@@ -1312,6 +1559,9 @@ def copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, ori
             last_seen[b, dst, m] = last_seen[b, src, m]
         for k in range(3 * used):
             sighting[dst, k] = sighting[src, k]
+    if born.shape == exists.shape:  # likewise without tentative landmarks
+        for m in range(used):
+            born[b, dst, m] = born[b, src, m]
 
 
 @njit(cache=True)
@@ -1343,7 +1593,7 @@ def resample_row(ps, b, a):
         if a[n] < a[n - 1]:
             raise ValueError("resample_row: ancestors must be sorted")
     poses, exists, seen, missed, streak = ps.poses, ps.exists, ps.seen, ps.missed, ps.streak
-    logodds, origin, last_seen = ps.logodds, ps.origin, ps.last_seen
+    logodds, origin, last_seen, born = ps.logodds, ps.origin, ps.last_seen, ps.born
     M = exists.shape[2]
     means = ps.means[b].reshape(N, 2 * M)
     covs = ps.covs[b].reshape(N, 4 * M)
@@ -1351,12 +1601,12 @@ def resample_row(ps, b, a):
     used = used_slots(exists, b)
     for n in range(N):
         if a[n] > n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b,
-                          n, a[n], used)
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting,
+                          born, b, n, a[n], used)
     for n in range(N - 1, -1, -1):
         if a[n] < n:
-            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting, b,
-                          n, a[n], used)
+            copy_particle(poses, means, covs, exists, seen, missed, streak, logodds, origin, last_seen, sighting,
+                          born, b, n, a[n], used)
 
 
 @njit(cache=True)
@@ -1424,9 +1674,13 @@ def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch
         if M < max_slots and slots_in_use(ps.exists) + inputs.scan_size[j] > M:
             return j, done
         K = inputs.intervals[j]
-        draw_noise(motion_rng, scratch.noise, 2 * N * K)
+        fastslam2 = settings.proposal == FASTSLAM2
+        # FastSLAM 1.0 draws the step's control noise, FastSLAM 2.0 the samples of its proposals.
+        draw_noise(motion_rng, scratch.noise, 3 * N if fastslam2 else 2 * N * K)
         for v in range(V):
-            if settings.motion == BICYCLE:
+            if fastslam2:
+                predict_proposal_row(ps.poses, v, inputs.odometry, done, K, settings, scratch.proposal_cov)
+            elif settings.motion == BICYCLE:
                 predict_row(ps.poses, v, inputs.odometry, done, K, scratch.noise, settings, scratch.work)
             else:
                 predict_recorded(ps.poses, v, inputs.odometry, inputs.segment_dt, inputs.noise_scale, done, K,
@@ -1442,6 +1696,8 @@ def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch
                     observed += inputs.detected[j, v, m]
                 rec.observed[j, v] = observed
                 update_known(ps, policies, v, inputs, j, settings, scratch, rec)
+            if settings.confirm_hits > 1:
+                expire_tentative(ps, v, j, settings)
             rec.missed[j, v] /= N  # the misses of the step's particles, per particle
             neff = normalise_weights(ps.logw, v, scratch)
             rec.neff[j, v] = neff
@@ -1453,7 +1709,7 @@ def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch
             total = 0
             for n in range(N):
                 for m in range(M):
-                    total += ps.exists[v, n, m]
+                    total += ps.exists[v, n, m] and not tentative(ps.born, v, n, m, settings.confirm_hits)
             rec.map_size[j, v] = total / N
         done += K
     return J, done

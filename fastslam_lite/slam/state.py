@@ -24,7 +24,7 @@ from collections import namedtuple
 import numpy as np
 
 _PARTICLE_FIELDS = ("poses", "logw", "means", "covs", "exists", "seen", "missed", "streak", "logodds", "origin",
-                    "last_seen", "sighting", "anchor", "spread")
+                    "last_seen", "sighting", "anchor", "spread", "born")
 
 
 class ParticleSet(namedtuple("ParticleSet", _PARTICLE_FIELDS)):
@@ -53,14 +53,17 @@ class ParticleSet(namedtuple("ParticleSet", _PARTICLE_FIELDS)):
     anchor, spread : (V, M, 2), (V, M)
         A bound on the entries' means: every particle's mean of slot m lies within ``spread[v, m]``
         of ``anchor[v, m]`` (``-inf``: no particle holds it yet), for the expected set's candidates.
+    born : (V, N, M) int32
+        Tentative landmarks (``Settings.confirm_hits`` > 1): the observation step at which a still
+        tentative entry was started, -1 for an entry of the map.  A (1, 1, 1) placeholder otherwise.
     """
 
     __slots__ = ()
 
     @classmethod
-    def start(cls, start_pose, n_rows, n_particles, n_slots, existence=False, origin=False):
-        """All particles at ``start_pose`` with weight 1/N and an empty map (``existence``, ``origin``:
-        with those arrays rather than their placeholders)."""
+    def start(cls, start_pose, n_rows, n_particles, n_slots, existence=False, origin=False, tentative=False):
+        """All particles at ``start_pose`` with weight 1/N and an empty map (``existence``, ``origin``,
+        ``tentative``: with those arrays rather than their placeholders)."""
         V, N, M = n_rows, n_particles, n_slots
         poses = np.broadcast_to(np.asarray(start_pose, float), (V, N, 3)).copy()
         covs = np.zeros((V, N, M, 2, 2))
@@ -80,6 +83,7 @@ class ParticleSet(namedtuple("ParticleSet", _PARTICLE_FIELDS)):
             sighting=np.zeros((V, N, M, 3) if origin else (1, 1, 1, 3)),
             anchor=np.zeros((V, M, 2)),
             spread=np.full((V, M), -np.inf),
+            born=np.full((V, N, M) if tentative else (1, 1, 1), -1, dtype=np.int32),
         )
 
     @staticmethod
@@ -96,13 +100,18 @@ class ParticleSet(namedtuple("ParticleSet", _PARTICLE_FIELDS)):
     def has_origin(self) -> bool:
         return self.origin.shape == self.exists.shape
 
+    @property
+    def has_tentative(self) -> bool:
+        return self.born.shape == self.exists.shape
+
     def grown(self, n_slots):
         """The same particles with ``n_slots`` map slots (no fewer than now), the new ones empty as in
         :meth:`start`."""
         V, N, M = self.exists.shape
         if n_slots < M:
             raise ValueError(f"n_slots: {n_slots} is fewer than the {M} slots held")
-        new = ParticleSet.start(np.zeros(3), V, N, n_slots, existence=self.has_existence, origin=self.has_origin)
+        new = ParticleSet.start(np.zeros(3), V, N, n_slots, existence=self.has_existence, origin=self.has_origin,
+                               tentative=self.has_tentative)
         for name in self._fields:
             old, to = getattr(self, name), getattr(new, name)
             if old.shape == to.shape:  # no slot axis, or a placeholder
@@ -114,7 +123,9 @@ class ParticleSet(namedtuple("ParticleSet", _PARTICLE_FIELDS)):
 
     @property
     def map_size(self):
-        """Landmarks per particle map, (V, N)."""
+        """Landmarks per particle map, (V, N), tentative ones not counted."""
+        if self.has_tentative:
+            return (self.exists & (self.born < 0)).sum(axis=2)
         return self.exists.sum(axis=2)
 
 
@@ -188,10 +199,12 @@ Settings = namedtuple("Settings", ("n_particles", "sigma_speed", "sigma_steer", 
                                    "pd_kind", "pd0", "pd_edge", "sin_fov", "miss_floor", "pd_range_edges",
                                    "pd_bearing_edges", "pd_table",
                                    "motion", "noise_window", "encoder_offset", "laser_ahead", "laser_side",
-                                   "sector", "bearing_min", "bearing_max", "min_range"),
-                      # Neutral: the bicycle, the symmetric field of view (one type per field for
-                      # every model, so that numba compiles the kernel once).
-                      defaults=(0, 1.0, 0.0, 0.0, 0.0, False, -math.pi, math.pi, 0.0))
+                                   "sector", "bearing_min", "bearing_max", "min_range",
+                                   "proposal", "confirm_hits", "confirm_window"),
+                      # Neutral: the bicycle, the symmetric field of view, FastSLAM 1.0, no tentative
+                      # landmarks (one type per field for every model, so that numba compiles the
+                      # kernel once).
+                      defaults=(0, 1.0, 0.0, 0.0, 0.0, False, -math.pi, math.pi, 0.0, 0, 1, 1))
 Settings.__doc__ = """The scalars of one run of the kernel: N; the vehicle's prediction noise, control step and
 wheelbase; the sensor's range, ``cos`` of its half field of view (``half_disc`` when that is 90 deg)
 and noise ``R`` (2, 2); the association gate on d^2 and the drift rates ``(q_s, q_phi)`` per metre;
@@ -208,7 +221,18 @@ control noise ``sigma_speed``, ``sigma_steer`` (the second control: steering ang
 the standard deviation of its average over ``noise_window`` seconds; the Ackermann geometry
 ``wheelbase`` (L), ``encoder_offset`` (H), ``laser_ahead`` (a), ``laser_side`` (b); and, with
 ``sector``, a field of view that is the sector ``bearing_min <= bearing <= bearing_max``,
-``min_range <= range <= max_range`` instead of the symmetric ``cos_fov`` test."""
+``min_range <= range <= max_range`` instead of the symmetric ``cos_fov`` test.
+
+Last, the filter: ``proposal``, :data:`FASTSLAM1` (the pose sampled from the motion model) or
+:data:`FASTSLAM2` (from the proposal refined by the scan, :func:`fastslam_lite.slam.kernel.refine_proposal`);
+``confirm_hits``, ``confirm_window``: a new entry is tentative until it has been detected
+``confirm_hits`` times, and is dropped when that has not happened within ``confirm_window``
+observation steps of its start (1, 1: every new entry joins the map at once)."""
+
+#: The filter's proposals (``Settings.proposal``): FastSLAM 1.0 samples the pose from the motion
+#: model; FastSLAM 2.0 from the motion model refined by the scan's associated landmarks.
+PROPOSALS = ("fastslam1", "fastslam2")
+FASTSLAM1, FASTSLAM2 = 0, 1
 
 #: Motion models of the kernel (``Settings.motion``): Bailey's bicycle at a fixed step, and the
 #: recorded data's unicycle and Ackermann car at per-step durations (``Inputs.segment_dt``).
@@ -230,9 +254,10 @@ of its map: ``snapshot_means`` (J, V, M, 2), ``snapshot_exists`` (J, V, M), ``sn
 Scratch = namedtuple("Scratch", ("noise", "work", "trig", "expect", "cand", "shifted", "w", "w2", "cdf",
                                  "ancestors", "uniforms", "pose_cov", "obs", "slots", "pair_ok", "pair_ll", "pair_d2",
                                  "taken_obs", "taken_k", "slot_used", "near", "geo", "opened", "cos_zb", "sin_zb",
-                                 "at_x", "at_y"))
+                                 "at_x", "at_y", "proposal_cov"))
 Scratch.__doc__ = """Working memory of one group's run, allocated once (and again when the maps grow):
 the step's prediction noise (2 N K_max), per-particle work arrays, the expected set (V, N, M) and its
 candidates (V, M), the weights, the resampling CDF and ancestors, and the association's arrays
 (:func:`fastslam_lite.slam.kernel.associate_row`; ``geo`` holds one row of named columns per
-entry near a detection, ``GEO_*`` in the kernel)."""
+entry near a detection, ``GEO_*`` in the kernel), and FastSLAM 2.0's pose covariance of each
+particle, ``proposal_cov`` (N, 6): ``P00, P01, P02, P11, P12, P22`` of the pose (x, y, phi)."""

@@ -53,6 +53,10 @@ BAD = [
     ({"new_landmark_likelihood": 0.0}, "new_landmark_likelihood: must be > 0.0"),
     ({"particles": None}, "particles: must be given"),
     ({"references": ("true-map", "true-map")}, "references: must be distinct"),
+    ({"proposal": "fastslam3"}, "proposal: unknown 'fastslam3'; allowed: fastslam1, fastslam2"),
+    ({"confirm_hits": 0}, "confirm_hits: must be >= 1"),
+    ({"confirm_hits": 4, "confirm_window": 3}, "confirm_hits: 4 detections cannot come within confirm_window 3"),
+    ({"confirm_window": 1.5}, "confirm_window: must be an integer"),
 ]
 
 

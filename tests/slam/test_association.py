@@ -360,12 +360,12 @@ def test_maps_that_grow_as_they_fill_give_the_numbers_of_maps_allocated_in_full(
 
 def test_a_grown_particle_set_keeps_its_maps_and_adds_empty_slots():
     rng = np.random.default_rng(3)
-    ps = ParticleSet.start(np.array([1.0, 2.0, 0.3]), 2, 3, 4, existence=True, origin=True)
+    ps = ParticleSet.start(np.array([1.0, 2.0, 0.3]), 2, 3, 4, existence=True, origin=True, tentative=True)
     for name in ParticleSet._fields:
         a = getattr(ps, name)
         a[...] = rng.integers(0, 2, a.shape) if a.dtype == bool else rng.integers(-5, 5, a.shape)
     big = ps.grown(7)
-    empty = ParticleSet.start(np.zeros(3), 2, 3, 7, existence=True, origin=True)
+    empty = ParticleSet.start(np.zeros(3), 2, 3, 7, existence=True, origin=True, tentative=True)
     np.testing.assert_array_equal(big.poses, ps.poses)
     np.testing.assert_array_equal(big.logw, ps.logw)
     for name in ParticleSet._fields:

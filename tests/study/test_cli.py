@@ -82,6 +82,10 @@ BAD = [
     (["--detection-model", "sigmoid"], "detection_model"),
     (["--detection-edge", "3"], "detection_edge"),
     (["--detection-model", "table"], "detection_table"),
+    (["--proposal", "fastslam3"], "proposal"),
+    (["--confirm-hits", "0"], "confirm_hits"),
+    (["--confirm-hits", "4", "--confirm-window", "3"], "confirm_hits"),
+    (["--confirm-window", "0"], "confirm_window"),
 ]
 
 
