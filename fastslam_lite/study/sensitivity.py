@@ -152,6 +152,52 @@ def weight_term_verdict(frame: pd.DataFrame, margin: float = 0.05) -> pd.DataFra
                 "verdict", "held"]]
 
 
+#: The thesis's two methods and their reference, run under each proposal by :func:`proposal_comparison`.
+PROPOSAL_METHODS = ("original", "counter", "ellipse")
+
+
+def proposal_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0.1, 0.25, 0.5), seeds=3,
+                        particles=100, workers=1) -> pd.DataFrame:
+    """The thesis's methods under FastSLAM 1.0 and 2.0: ``original``, ``counter`` and ``ellipse``
+    with each proposal on the same seeds (the thesis's protocol otherwise), per environment and miss
+    rate.
+
+    Returns
+    -------
+    DataFrame
+        Headline rows plus ``proposal`` and ``ratio``: the last-lap error over the same seed's
+        ``original`` with the same proposal (1 for ``original`` itself).
+    """
+    jobs = []
+    for proposal in ("fastslam1", "fastslam2"):
+        for e in environments:
+            for p in miss_rates:
+                cfg = ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=p, seeds=seeds,
+                                       particles=particles, variants=PROPOSAL_METHODS, proposal=proposal)
+                jobs.append((cfg, [(v, *policy_for(v, cfg), "variant", math.nan) for v in PROPOSAL_METHODS]))
+    parts = [normalise(part, reference="original").assign(proposal=cfg.proposal)
+             for part, (cfg, _) in zip(_map(jobs, workers), jobs)]
+    return pd.concat(parts, ignore_index=True).rename(columns={"normalised": "ratio"})
+
+
+def proposal_verdict(frame: pd.DataFrame, margin: float = 0.05) -> pd.DataFrame:
+    """Does method 1 or 2 still lose with FastSLAM 2.0?  The one verdict rule on a
+    :func:`proposal_comparison`, per (proposal, method): the environments' log ratios to
+    ``original`` (each environment's mean over its seeds and miss rates), Holm over the four rows."""
+    log_ratios = {}
+    for proposal in ("fastslam1", "fastslam2"):
+        for method in PROPOSAL_METHODS[1:]:
+            sub = frame[(frame["proposal"] == proposal) & (frame["variant"] == method)]
+            log_ratios[(proposal, method)] = np.log(sub["ratio"]).groupby(sub["environment"]).mean().to_numpy()
+    out = h1_verdicts(log_ratios, margin=margin)
+    out.insert(0, "proposal", [k[0] for k in out["method"]])
+    out["method"] = [k[1] for k in out["method"]]
+    original = frame[frame["variant"] == "original"].groupby("proposal")["last_lap_error"].mean()
+    out.insert(2, "original_error", out["proposal"].map(original).to_numpy())
+    return out[["proposal", "method", "original_error", "n", "ratio", "ratio_low", "ratio_high", "ci_level",
+                "p_verdict", "verdict"]]
+
+
 def summarise(grid: pd.DataFrame) -> pd.DataFrame:
     """One row per grid variant: median normalised error, the share of runs worse than ``original``,
     mean final map size and prunes per run."""

@@ -14,6 +14,8 @@ from fastslam_lite.study.sensitivity import (
     miss_model_comparison,
     parameter_sweep,
     policy_grid,
+    proposal_comparison,
+    proposal_verdict,
     weight_term_comparison,
     weight_term_verdict,
 )
@@ -88,4 +90,32 @@ def test_the_weight_term_comparison_pairs_each_weighed_run_with_its_twin():
         sub = frame[frame["variant"] == method]
         per_env = np.log(sub["ratio"]).groupby(sub["environment"]).mean()
         assert row["ratio"] == pytest.approx(math.exp(per_env.mean()), rel=1e-12)
+        assert row["ratio_low"] <= row["ratio"] <= row["ratio_high"]
+
+
+def test_the_proposal_comparison_divides_by_the_same_proposals_original():
+    frame = proposal_comparison(environments=("1", "3"), landmarks=25, miss_rates=(0.25,), seeds=2, particles=12)
+    # Each proposal's runs are those of the configuration run on its own with that proposal.
+    for proposal in ("fastslam1", "fastslam2"):
+        alone = headline(run_configuration(ExperimentConfig(environment="3", landmarks=25, miss_rate=0.25, seeds=2,
+                                                            particles=12, variants=("original", "counter", "ellipse"),
+                                                            proposal=proposal)))
+        got = frame[(frame["environment"] == "3") & (frame["proposal"] == proposal)].sort_values(["variant", "seed"])
+        want = alone.sort_values(["variant", "seed"])
+        np.testing.assert_array_equal(got["last_lap_error"].to_numpy(), want["last_lap_error"].to_numpy())
+    keys = ["environment", "miss_rate", "seed", "proposal"]
+    base = frame[frame["variant"] == "original"]
+    m = frame.merge(base, on=keys, suffixes=("", "_original"))
+    np.testing.assert_allclose(m["ratio"], m["last_lap_error"] / m["last_lap_error_original"], rtol=1e-12)
+    # The two proposals are different filters: their errors differ.
+    one, two = (frame[frame["proposal"] == p].sort_values(["environment", "variant", "seed"]) for p in
+                ("fastslam1", "fastslam2"))
+    assert not np.array_equal(one["last_lap_error"].to_numpy(), two["last_lap_error"].to_numpy())
+    verdict = proposal_verdict(frame)
+    assert list(zip(verdict["proposal"], verdict["method"])) == [
+        ("fastslam1", "counter"), ("fastslam1", "ellipse"), ("fastslam2", "counter"), ("fastslam2", "ellipse")]
+    for _, row in verdict.iterrows():
+        sub = frame[(frame["proposal"] == row["proposal"]) & (frame["variant"] == row["method"])]
+        per_env = np.log(sub["ratio"]).groupby(sub["environment"]).mean()
+        assert row["n"] == 2 and row["ratio"] == pytest.approx(math.exp(per_env.mean()), rel=1e-12)
         assert row["ratio_low"] <= row["ratio"] <= row["ratio_high"]
