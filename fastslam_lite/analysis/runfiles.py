@@ -30,11 +30,15 @@ class RunSet:
     headline: pd.DataFrame
 
 
+#: The configuration parameters that a study's grid varies (the simulated studies' axes).
+GRID_KEYS = ("environment", "landmarks", "miss_rate", "scenario", "proposal")
+
+
 def _signature(meta: dict) -> dict:
     """What must agree between the files of one analysis: the settings (the configuration without
     its grid coordinates) and the code version.  ``meta`` was read from JSON, so its values compare
     as stored."""
-    config = {k: v for k, v in (meta.get("config") or {}).items() if k not in ("environment", "landmarks", "miss_rate", "scenario")}
+    config = {k: v for k, v in (meta.get("config") or {}).items() if k not in GRID_KEYS}
     return {**config, "code_hash": meta.get("code_hash")}
 
 
@@ -84,6 +88,11 @@ def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
     if set(scenarios.values()) != {"static"}:
         heads = {p: h.assign(scenario=scenarios[p]) for p, h in heads.items()}
         keys.append("scenario")
+    # Likewise the proposal, for a set that runs FastSLAM 2.0 beside 1.0 (the dynamic study).
+    proposals = {p: (metas[p]["config"] or {}).get("proposal", "fastslam1") for p in paths}
+    if set(proposals.values()) != {"fastslam1"}:
+        heads = {p: h.assign(proposal=proposals[p]) for p, h in heads.items()}
+        keys.append("proposal")
     headline = pd.concat(heads.values(), ignore_index=True)
     owner = pd.concat([pd.Series(p.name, index=pd.MultiIndex.from_frame(h[keys])) for p, h in heads.items()])
     dup = owner.index.duplicated(keep=False)
@@ -97,6 +106,7 @@ def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
         "landmarks": metas[p]["config"].get("landmarks"),
         "miss_rate": metas[p]["config"].get("miss_rate"),
         **({"scenario": scenarios[p]} if "scenario" in keys else {}),
+        **({"proposal": proposals[p]} if "proposal" in keys else {}),
         "seeds": metas[p]["config"].get("seeds"),
         "particles": metas[p]["config"].get("particles"),
         "rows": len(frames[p]),

@@ -112,9 +112,10 @@ class ExperimentConfig:
     proposal: str = parameter("fastslam1", "where each particle's pose is drawn from: fastslam1, the motion model "
                               "(the thesis); fastslam2, the motion model refined by the scan's associated landmarks "
                               "(Montemerlo et al. 2003)", "filter", choices=PROPOSALS, column=True)
-    confirm_hits: int = parameter(1, "tentative landmarks: a new entry joins the map at its confirm_hits-th detection "
-                                  "(until then it is associated but neither weighed nor expected); 1: at once",
-                                  "filter", low=1, column=True)
+    confirm_hits: int | None = parameter(None, "tentative landmarks: a new entry joins the map at its confirm_hits-th "
+                                         "detection (until then it is associated but neither weighed nor expected); "
+                                         "1: at once; None: 1 with fastslam1, 2 with fastslam2", "filter", kind=int,
+                                         optional=True, low=1)
     confirm_window: int = parameter(3, "tentative landmarks: a tentative entry not confirmed within this many "
                                     "observation steps of its start is dropped (at least confirm_hits)", "filter",
                                     low=1)
@@ -181,8 +182,8 @@ class ExperimentConfig:
             raise ConfigError("detection_table: give a table file exactly when detection_model is 'table' "
                               f"(detection_model {self.detection_model!r}, detection_table {self.detection_table!r})")
         self.detection()
-        if self.confirm_hits > self.confirm_window:
-            raise ConfigError(f"confirm_hits: {self.confirm_hits} detections cannot come within confirm_window "
+        if self.hits_to_confirm > self.confirm_window:
+            raise ConfigError(f"confirm_hits: {self.hits_to_confirm} detections cannot come within confirm_window "
                               f"{self.confirm_window} observation steps; need confirm_hits <= confirm_window")
 
     @classmethod
@@ -234,6 +235,14 @@ class ExperimentConfig:
     def level(self) -> float | None:
         """The scenario's severity in effect (``severity`` or ``DEFAULT_SEVERITY``)."""
         return DEFAULT_SEVERITY[self.scenario] if self.severity is None else float(self.severity)
+
+    @property
+    def hits_to_confirm(self) -> int:
+        """``confirm_hits`` in effect: as given, else 1 for FastSLAM 1.0 (the thesis) and 2 for
+        FastSLAM 2.0 (run with tentative landmarks, as against clutter it is)."""
+        if self.confirm_hits is not None:
+            return int(self.confirm_hits)
+        return 2 if self.proposal == "fastslam2" else 1
 
     @property
     def sensor_clutter_rate(self) -> float:

@@ -80,7 +80,7 @@ def run_configuration(config: ExperimentConfig, vehicle: VehicleParams = Vehicle
     fparams = FilterParams(n_particles=config.particles, resampler=config.resampler,
                            gate_probability=config.gate_probability, gate_drift=float(config.gate_drift),
                            detection=config.detection(), miss_floor=float(config.miss_floor),
-                           proposal=config.proposal, confirm_hits=config.confirm_hits,
+                           proposal=config.proposal, confirm_hits=config.hits_to_confirm,
                            confirm_window=config.confirm_window)
     truth, obs_step, visible, z_true = _visibility(world, config.laps, vehicle, sensor)
     obs_lap = truth.lap[obs_step]

@@ -45,6 +45,7 @@ DYNAMIC_EVIDENCE = {
     "references": ("#references", "reports/dynamic/tables/references.md"),
     "consistency": ("#consistency", "reports/dynamic/tables/consistency.md"),
     "miss_term": ("#miss-term", "reports/dynamic/tables/miss_term_hypotheses.md"),
+    "fastslam2": ("#fastslam2", "reports/dynamic/tables/verdict_changes_fastslam2.md"),
 }
 
 
@@ -198,6 +199,32 @@ def dynamic_findings(tables_dir, page=True) -> list:
     return out
 
 
+def fastslam2_finding(tables_dir, page=True) -> str:
+    """The sentence on FastSLAM 2.0 (with tentative landmarks) beside FastSLAM 1.0: how many verdicts
+    change and which, and what the better filter does with unknown association in clutter ("" for
+    a set of FastSLAM 1.0 alone); ``page``: a link to the summary page's section, else to the file."""
+    if not (Path(tables_dir) / "verdict_changes_fastslam2.csv").is_file():
+        return ""
+    ev = lambda text, key: _link(text, key, DYNAMIC_EVIDENCE, page)  # noqa: E731
+    changes = read_table(tables_dir, "verdict_changes_fastslam2")
+    changed = changes[changes["changed"].astype(bool)]
+    shown = 4  # the front door has room for a few; the page and results.md list every row
+    listed = "; ".join(f"{_row_name(r)} on the {'pose' if r.metric == 'last_lap_error' else 'map'}: "
+                       f"{r.verdict_fastslam1} → {r.verdict_fastslam2}" for r in changed.head(shown).itertuples())
+    if len(changed) > shown:
+        listed += f"; and {len(changed) - shown} more"
+    text = (f"**With FastSLAM 2.0 and tentative landmarks** {len(changed)} of {len(changes)} verdicts change"
+            + (f" ({listed})" if listed else ""))
+    filters = read_table(tables_dir, "filters")
+    clutter = filters[filters["scenario"] == "clutter"].set_index("proposal")
+    if {"fastslam1", "fastslam2"} <= set(clutter.index):
+        text += (f"; in clutter with unknown association `original` ends the last lap "
+                 f"{clutter.loc['fastslam1', 'original/unknown']:.2f} m off with FastSLAM 1.0 and "
+                 f"{clutter.loc['fastslam2', 'original/unknown']:.2f} m with FastSLAM 2.0 (dead reckoning "
+                 f"{clutter.loc['fastslam2', 'dead-reckoning']:.2f} m)")
+    return text + f" ({ev('FastSLAM 2.0', 'fastslam2')})."
+
+
 # --------------------------------------------------------------------------- pages
 
 
@@ -308,6 +335,11 @@ def _file(path):
     return lambda root: (Path(root) / path).read_text(encoding="utf-8")
 
 
+def _file_if(path, missing=""):
+    """:func:`_file`, or ``missing`` while the file does not exist (a set made before it)."""
+    return lambda root: (Path(root) / path).read_text(encoding="utf-8") if (Path(root) / path).is_file() else missing
+
+
 #: Each study's tables folder and the table whose ``verdict`` column says they were made by the
 #: verdict rule (tables made before it cannot be read by the findings).
 STUDY_TABLES = {"thesis": ("reports/thesis/tables", "table1"), "dynamic": ("reports/dynamic/tables", "when_it_helps")}
@@ -324,8 +356,13 @@ SECTIONS = {
     ("docs/results.md", "dynamic-verdicts"): ("dynamic", _file("reports/dynamic/tables/answer.md")),
     ("docs/results.md", "dynamic-references"): ("dynamic", _file("reports/dynamic/tables/references.md")),
     ("README.md", "dynamic-uses"): ("dynamic", lambda root: uses_summary(Path(root) / "reports/dynamic/tables")),
+    ("README.md", "dynamic-fastslam2"): ("dynamic", lambda root: (
+        fastslam2_finding(Path(root) / "reports/dynamic/tables", page=False)
+        or "(Not yet run: `make reproduce-dynamic`.)") + "\n"),
     ("docs/results.md", "dynamic-uses"): ("dynamic", _file("reports/dynamic/tables/uses_of_negative_information.md")),
     ("docs/results.md", "dynamic-hypotheses"): ("dynamic", _file("reports/dynamic/tables/miss_term_hypotheses.md")),
+    ("docs/results.md", "dynamic-fastslam2"): ("dynamic", _file_if(
+        "reports/dynamic/tables/verdict_changes_fastslam2.md", "(Not yet run: `make reproduce-dynamic`.)\n")),
 }
 
 

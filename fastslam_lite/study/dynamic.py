@@ -9,6 +9,7 @@ from types import MappingProxyType
 from fastslam_lite.experiment.config import REFERENCES
 from fastslam_lite.model.environments import ENVIRONMENTS
 from fastslam_lite.model.scenarios import SCENARIOS
+from fastslam_lite.slam.state import PROPOSALS
 from fastslam_lite.study.simulated import SIMULATED_CONFIGURATION
 from fastslam_lite.study.spec import CANONICAL_SEEDS, NOTEBOOKS, Axis, ReportContext, ReportStep, Study
 
@@ -24,6 +25,9 @@ DYNAMIC_AXES = (
     Axis("environment", "environments", ENVIRONMENTS, str, "e", "environments"),
     Axis("landmarks", "landmarks", DYNAMIC_DENSITIES, int, "l", "landmark densities"),
     Axis("scenario", "scenarios", SCENARIOS, str, "s", "scenarios"),
+    # FastSLAM 2.0 (with its tentative landmarks) beside the thesis's FastSLAM 1.0: does each verdict
+    # hold for the better filter?
+    Axis("proposal", "proposals", PROPOSALS, str, "f", "proposals"),
 )
 
 
@@ -50,8 +54,9 @@ DYNAMIC = Study(
     title="The dynamic study: when does negative information help?",
     abstract=("Negative information in changing worlds: landmarks that vanish or move after lap 1, false detections, "
               "a sensor that drops detections; the methods " + ", ".join(DYNAMIC_METHODS) + ", each with known "
-              "and unknown association on the same data, against references; 6 environments × 25 and 75 landmarks "
-              "× 5 scenarios, 10 seeds, N = 100, 3 laps, the 12 layouts the independent units."),
+              "and unknown association on the same data, against references, with FastSLAM 1.0 and with FastSLAM "
+              "2.0 and tentative landmarks; 6 environments × 25 and 75 landmarks × 5 scenarios, 10 seeds, N = 100, "
+              "3 laps, the 12 layouts the independent units."),
     answer_figure="answer.png",
 )
 

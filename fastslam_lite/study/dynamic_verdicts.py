@@ -83,3 +83,23 @@ def helps_table(df, methods=None, reference="original", values=("last_lap_error"
                                  **{c: r[c] for c in ("gm_ratio", "gm_ci_low", "gm_ci_high", "median_ratio",
                                                       "share_worse", "log_mean", "log_sd", "log_t_p")}})
     return verdicts.decide(pd.DataFrame(rows), alpha=alpha, margin=margin, family="metric")
+
+
+def split_proposals(head):
+    """A headline table's runs per proposal, ``{proposal: runs}``, each without the ``proposal``
+    column: a set of FastSLAM 1.0 alone (no such column) is ``{'fastslam1': head}``, so that its
+    tables are those of a set made before FastSLAM 2.0 existed."""
+    if "proposal" not in head.columns:
+        return {"fastslam1": head}
+    return {p: g.drop(columns="proposal").reset_index(drop=True) for p, g in head.groupby("proposal", sort=True)}
+
+
+def verdict_changes(first, second, names=("fastslam1", "fastslam2")):
+    """Two "when it helps" tables (:func:`helps_table`) side by side: one row per (metric, scenario,
+    association, method) with each table's ratio and verdict (suffixed by ``names``) and
+    ``changed``, whether the verdicts differ."""
+    keys = ["metric", "scenario", "association", "method"]
+    a, b = (t[keys + ["ratio", "verdict"]] for t in (first, second))
+    out = a.merge(b, on=keys, how="outer", suffixes=tuple(f"_{n}" for n in names), sort=False)
+    out["changed"] = out[f"verdict_{names[0]}"] != out[f"verdict_{names[1]}"]
+    return out

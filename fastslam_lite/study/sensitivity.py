@@ -159,8 +159,9 @@ PROPOSAL_METHODS = ("original", "counter", "ellipse")
 def proposal_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0.1, 0.25, 0.5), seeds=3,
                         particles=100, workers=1) -> pd.DataFrame:
     """The thesis's methods under FastSLAM 1.0 and 2.0: ``original``, ``counter`` and ``ellipse``
-    with each proposal on the same seeds (the thesis's protocol otherwise), per environment and miss
-    rate.
+    with each proposal on the same seeds (the thesis's protocol otherwise, FastSLAM 2.0 without
+    tentative landmarks: with known ids and no false detections they have nothing to reject), per
+    environment and miss rate.
 
     Returns
     -------
@@ -173,7 +174,8 @@ def proposal_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0.1
         for e in environments:
             for p in miss_rates:
                 cfg = ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=p, seeds=seeds,
-                                       particles=particles, variants=PROPOSAL_METHODS, proposal=proposal)
+                                       particles=particles, variants=PROPOSAL_METHODS, proposal=proposal,
+                                       confirm_hits=1)
                 jobs.append((cfg, [(v, *policy_for(v, cfg), "variant", math.nan) for v in PROPOSAL_METHODS]))
     parts = [normalise(part, reference="original").assign(proposal=cfg.proposal)
              for part, (cfg, _) in zip(_map(jobs, workers), jobs)]

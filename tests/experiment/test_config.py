@@ -57,7 +57,15 @@ BAD = [
     ({"confirm_hits": 0}, "confirm_hits: must be >= 1"),
     ({"confirm_hits": 4, "confirm_window": 3}, "confirm_hits: 4 detections cannot come within confirm_window 3"),
     ({"confirm_window": 1.5}, "confirm_window: must be an integer"),
+    ({"proposal": "fastslam2", "confirm_window": 1}, "confirm_hits: 2 detections cannot come within confirm_window 1"),
 ]
+
+
+def test_fastslam2_comes_with_tentative_landmarks_unless_told_otherwise():
+    assert ExperimentConfig().hits_to_confirm == 1
+    assert ExperimentConfig(proposal="fastslam2").hits_to_confirm == 2
+    assert ExperimentConfig(proposal="fastslam2", confirm_hits=1).hits_to_confirm == 1
+    assert ExperimentConfig(confirm_hits=3).hits_to_confirm == 3
 
 
 @pytest.mark.parametrize("kwargs, message", BAD, ids=[m.split(":")[0] + str(i) for i, (_, m) in enumerate(BAD)])

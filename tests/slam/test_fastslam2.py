@@ -191,7 +191,7 @@ def test_a_loop_closure_fastslam1_gets_wrong_and_fastslam2_gets_right():
     config = dict(environment="4", landmarks=75, seeds=1, variants=("original",), miss_rate=0.0,
                   association="unknown")
     one = run_configuration(ExperimentConfig(**config, proposal="fastslam1"))
-    two = run_configuration(ExperimentConfig(**config, proposal="fastslam2"))
+    two = run_configuration(ExperimentConfig(**config, proposal="fastslam2", confirm_hits=1))
     assert _accuracy(one, [1]) > 0.99
     assert _accuracy(one, [2, 3]) < 0.7
     assert _accuracy(two) > 0.99

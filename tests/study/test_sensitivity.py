@@ -99,7 +99,7 @@ def test_the_proposal_comparison_divides_by_the_same_proposals_original():
     for proposal in ("fastslam1", "fastslam2"):
         alone = headline(run_configuration(ExperimentConfig(environment="3", landmarks=25, miss_rate=0.25, seeds=2,
                                                             particles=12, variants=("original", "counter", "ellipse"),
-                                                            proposal=proposal)))
+                                                            proposal=proposal, confirm_hits=1)))
         got = frame[(frame["environment"] == "3") & (frame["proposal"] == proposal)].sort_values(["variant", "seed"])
         want = alone.sort_values(["variant", "seed"])
         np.testing.assert_array_equal(got["last_lap_error"].to_numpy(), want["last_lap_error"].to_numpy())

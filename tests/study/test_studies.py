@@ -147,7 +147,7 @@ def test_the_dynamic_study_runs_end_to_end_on_a_small_grid(tiny_dynamic_sweep, c
     for every (scenario, association, method, metric), and status and resume know the set."""
     root, args, code, out = tiny_dynamic_sweep
     assert code == 0
-    assert "4 configurations: 4 done, 0 skipped, 0 failed" in out
+    assert "8 configurations: 8 done, 0 skipped, 0 failed" in out  # and both proposals
     assert (root / "reports" / "dynamic" / "summary.html").is_file()
     helps = pd.read_csv(root / "reports" / "dynamic" / "tables" / "when_it_helps.csv")
     methods = len(DYNAMIC_METHODS) - 1  # each against original
@@ -163,7 +163,17 @@ def test_the_dynamic_study_runs_end_to_end_on_a_small_grid(tiny_dynamic_sweep, c
     assert (refs["true-map"] < refs["dead-reckoning"]).all()
     # A static world costs nothing: its unchanged reference is its own original/known run.
     assert refs.loc[refs["scenario"] == "static", "change costs (original/known ÷ unchanged)"].item() == 1.0
+    # FastSLAM 2.0's verdicts beside FastSLAM 1.0's, row for row.
+    helps2 = pd.read_csv(root / "reports" / "dynamic" / "tables" / "when_it_helps_fastslam2.csv")
+    keys = ["metric", "scenario", "association", "method"]
+    assert sorted(map(tuple, helps2[keys].to_numpy())) == sorted(map(tuple, helps[keys].to_numpy()))
+    changes = pd.read_csv(root / "reports" / "dynamic" / "tables" / "verdict_changes_fastslam2.csv")
+    both = helps.merge(helps2, on=keys, suffixes=("_1", "_2"))
+    assert len(changes) == len(helps)
+    assert int(changes["changed"].sum()) == int((both["verdict_1"] != both["verdict_2"]).sum())
+    filters = pd.read_csv(root / "reports" / "dynamic" / "tables" / "filters.csv")
+    assert list(filters["proposal"]) == ["fastslam1", "fastslam2"] * 2
     assert cli.main(["status", "--root", str(root)]) == 0
-    assert "dynamic: 4 configurations: 4 done" in capsys.readouterr().out
+    assert "dynamic: 8 configurations: 8 done" in capsys.readouterr().out
     assert cli.main([*args, "--no-reports"]) == 0
-    assert "4 configurations: 0 done, 4 skipped, 0 failed" in capsys.readouterr().out
+    assert "8 configurations: 0 done, 8 skipped, 0 failed" in capsys.readouterr().out

@@ -1,0 +1,225 @@
+"""``make bench-fastslam2``: FastSLAM 2.0 against FastSLAM 1.0 (issue 23), into benchmarks/results.md.
+
+Not timed tests but the issue's table of numbers, each from the configurations' seeds (every run is
+reproducible with ``fastslam-lite run`` and the options named in the section):
+
+A. **association accuracy**, unknown association, lambda = 0, Pd = 1, p = 0, three laps, the six
+   environments x 10 seeds, 50 and 75 landmarks, ``original``: correct associations of true
+   landmarks' detections over all of them, pooled and per environment (the worst one shown).
+B. **clutter**, lambda = 0.5 false detections per scan (the dynamic study's ``clutter`` scenario),
+   unknown association, 10 seeds: ``original``'s last-lap error per environment against dead
+   reckoning on the same odometry, with each proposal, with and without tentative landmarks
+   (confirm_hits 2 of confirm_window 3).
+C. **particles**: the last-lap error against N = 1 ... 1,000, static world, known association,
+   p = 0, ``original``, the six environments x 5 seeds, both proposals (figure
+   ``benchmarks/fastslam2_particles.png``), and the NEES of the particle cloud per lap at N = 100.
+D. **cost**: the filter's seconds per particle-step of each proposal, environment 5, 50 landmarks,
+   p = 0.25, the four thesis variants x 10 seeds in one batch, N = 100; the two alternate over the
+   repeats and the minimum counts (as in ``bench.py``).
+
+    .venv/bin/python benchmarks/bench_fastslam2.py            # about 10 minutes; writes its section
+    .venv/bin/python benchmarks/bench_fastslam2.py --quick    # smoke run, printed, nothing written
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
+
+from _common import fmt, machine_header, machine_info, md_table, sample_load, write_section  # noqa: E402
+
+from fastslam_lite.experiment.config import ExperimentConfig  # noqa: E402
+from fastslam_lite.experiment.run import run_configuration  # noqa: E402
+from fastslam_lite.model.environments import ENVIRONMENTS  # noqa: E402
+from fastslam_lite.slam.filter import warm_up  # noqa: E402
+
+PROPOSALS = ("fastslam1", "fastslam2")
+
+
+def _run(kwargs: dict) -> pd.DataFrame:
+    df = run_configuration(ExperimentConfig(**kwargs))
+    df.attrs = {}
+    return df
+
+
+def _runs(jobs: list[dict], workers: int) -> list[pd.DataFrame]:
+    sample_load()
+    if workers <= 1:
+        out = [_run(j) for j in jobs]
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            out = list(pool.map(_run, jobs))
+    sample_load()
+    return out
+
+
+def accuracy(envs, seeds, workers, densities=(50, 75)):
+    jobs = [dict(environment=e, landmarks=d, seeds=seeds, variants=("original",), miss_rate=0.0,
+                 association="unknown", proposal=p) for d in densities for p in PROPOSALS for e in envs]
+    rows = []
+    for job, df in zip(jobs, _runs(jobs, workers)):
+        rows.append({"landmarks": job["landmarks"], "proposal": job["proposal"], "environment": job["environment"],
+                     "correct": df["associations_correct"].sum(), "all": df["associations"].sum(),
+                     "worst_seed": (df.groupby("seed")["associations_correct"].sum()
+                                    / df.groupby("seed")["associations"].sum()).min()})
+    per_env = pd.DataFrame(rows)
+    per_env["accuracy"] = per_env["correct"] / per_env["all"]
+    out = []
+    for (d, p), g in per_env.groupby(["landmarks", "proposal"]):
+        worst = g.loc[g["accuracy"].idxmin()]
+        out.append({"landmarks": d, "proposal": p, "pooled": g["correct"].sum() / g["all"].sum(),
+                    "worst_environment": f"{worst['accuracy']:.4f} (environment {worst['environment']})",
+                    "worst_seed": g["worst_seed"].min()})
+    return pd.DataFrame(out), per_env
+
+
+CLUTTER_FILTERS = (("fastslam1", 1), ("fastslam1", 2), ("fastslam2", 1), ("fastslam2", 2))
+
+
+def clutter(envs, seeds, workers):
+    jobs = [dict(environment=e, landmarks=50, seeds=seeds, variants=("original",), scenario="clutter",
+                 association="unknown", proposal=p, confirm_hits=h, confirm_window=3,
+                 references=("dead-reckoning",)) for p, h in CLUTTER_FILTERS for e in envs]
+    rows = []
+    for job, df in zip(jobs, _runs(jobs, workers)):
+        last = df[df["lap"] == df["lap"].max()]
+        err = last.groupby("variant")["position_error"].mean()
+        rows.append({"proposal": job["proposal"], "confirm_hits": job["confirm_hits"],
+                     "environment": job["environment"], "original": err["original"],
+                     "dead_reckoning": err["dead-reckoning"],
+                     "accuracy": df["associations_correct"].sum() / df["associations"].sum()})
+    per_env = pd.DataFrame(rows)
+    out = []
+    for (p, h), g in per_env.groupby(["proposal", "confirm_hits"]):
+        out.append({"proposal": p, "confirm_hits": h, "pooled_error": g["original"].mean(),
+                    "dead_reckoning": g["dead_reckoning"].mean(),
+                    "layouts_below_dead_reckoning": f"{int((g['original'] < g['dead_reckoning']).sum())} of {len(g)}",
+                    "worst_layout": g["original"].max(), "accuracy": g["accuracy"].mean()})
+    return pd.DataFrame(out), per_env
+
+
+def particles(envs, seeds, workers, counts):
+    jobs = [dict(environment=e, landmarks=50, seeds=seeds, variants=("original",), miss_rate=0.0, particles=n,
+                 proposal=p) for p in PROPOSALS for n in counts for e in envs]
+    rows, nees = [], []
+    for job, df in zip(jobs, _runs(jobs, workers)):
+        last = df[df["lap"] == df["lap"].max()]
+        for seed, g in last.groupby("seed"):
+            rows.append({"proposal": job["proposal"], "particles": job["particles"], "environment": job["environment"],
+                         "seed": seed, "error": g["position_error"].mean()})
+        if job["particles"] == 100:
+            nees.append(df.assign(proposal=job["proposal"])[["proposal", "lap", "nees"]])
+    curve = pd.DataFrame(rows)
+    table = curve.groupby(["proposal", "particles"])["error"].agg(["mean", "median"]).reset_index()
+    by_lap = pd.concat(nees).groupby(["proposal", "lap"])["nees"].median().unstack("lap")
+    return table, curve, by_lap
+
+
+def cost(repeats):
+    config = dict(environment="5", landmarks=50, miss_rate=0.25, seeds=10,
+                  variants=("original-nomiss", "original", "counter", "ellipse"))
+    seconds = {p: [] for p in PROPOSALS}
+    steps = None
+    for _ in range(repeats + 1):  # the first round untimed
+        for p in PROPOSALS:
+            df = run_configuration(ExperimentConfig(**config, proposal=p))
+            seconds[p].append(df.attrs["seconds"])
+            steps = int(df["step"].max()) * 40
+    sample_load()
+    per = {p: min(s[1:]) / (100 * steps) * 1e6 for p, s in seconds.items()}
+    return per, per["fastslam2"] / per["fastslam1"]
+
+
+def figure(curve, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    colours = {"fastslam1": "#E69F00", "fastslam2": "#0072B2"}
+    for p, g in curve.groupby("proposal"):
+        s = g.groupby("particles")["error"]
+        ax.plot(s.median().index, s.median().values, "o-", color=colours[p], label=f"{p} (median)")
+        ax.fill_between(s.median().index, s.quantile(0.25).values, s.quantile(0.75).values, color=colours[p],
+                        alpha=0.2, label=f"{p} (quartiles)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("particles N")
+    ax.set_ylabel("last-lap mean position error (m)")
+    ax.set_title("Static world, known association: error against N")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="tiny cases; printed, nothing written")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args(argv)
+    info = machine_info()
+    warm_up()
+    envs, seeds = (("5",), 1) if args.quick else (ENVIRONMENTS, 10)
+    counts = (1, 10, 100) if args.quick else (1, 3, 10, 30, 100, 300, 1000)
+    tic = time.perf_counter()
+    acc, acc_env = accuracy(envs, seeds, args.workers)
+    clut, clut_env = clutter(envs, seeds, args.workers)
+    curve_table, curve, nees = particles(envs, 2 if args.quick else 5, args.workers, counts)
+    per, ratio = cost(1 if args.quick else 3)
+    took = time.perf_counter() - tic
+
+    def n_le(p, n):
+        row = curve_table[(curve_table["proposal"] == p) & (curve_table["particles"] == n)]
+        return float(row["median"].iloc[0]) if len(row) else float("nan")
+
+    body = [machine_header(info), f"Took {took:.0f} s (`{' '.join(['benchmarks/bench_fastslam2.py', *(argv or [])])}`).",
+            "", "### A. Association accuracy (unknown association, lambda = 0, Pd = 1, 10 seeds per environment)", "",
+            md_table(acc.to_dict("records"), [("landmarks", "landmarks"), ("proposal", "proposal"),
+                                               ("pooled", "pooled"), ("worst_environment", "worst environment"),
+                                               ("worst_seed", "worst seed")]),
+            "", "Targets: fastslam2 at 50 landmarks >= 0.995 pooled and >= 0.99 in every environment; at 75 "
+            ">= 0.98 in every environment.", "",
+            "### B. Clutter, lambda = 0.5, unknown association (`original`, last lap, 10 seeds)", "",
+            md_table(clut.to_dict("records"), [("proposal", "proposal"), ("confirm_hits", "confirm_hits (of 3)"),
+                                                ("pooled_error", "pooled error (m)"),
+                                                ("dead_reckoning", "dead reckoning (m)"),
+                                                ("layouts_below_dead_reckoning", "layouts below dead reckoning"),
+                                                ("worst_layout", "worst layout (m)"), ("accuracy", "accuracy")]),
+            "", "Targets: below dead reckoning on every layout; <= 1.0 m pooled with fastslam2 and tentative "
+            "landmarks.", "",
+            "### C. Last-lap error against N (static world, known association, p = 0, 5 seeds per environment)", "",
+            md_table([{"particles": int(n), **{p: n_le(p, n) for p in PROPOSALS}} for n in counts],
+                     [("particles", "N"), ("fastslam1", "fastslam1 median (m)"), ("fastslam2", "fastslam2 median (m)")]),
+            "", f"FastSLAM 2.0 with N = 10: {fmt(n_le('fastslam2', 10))} m; FastSLAM 1.0 with N = 100: "
+            f"{fmt(n_le('fastslam1', 100))} m (target: no worse).  Figure: `benchmarks/fastslam2_particles.png`.", "",
+            "NEES of the weighted particle cloud (median over the steps and runs of each lap, N = 100; 3 is "
+            "consistent):", "",
+            md_table([{"proposal": p, **{f"lap {int(k)}": float(v) for k, v in row.items()}}
+                      for p, row in nees.iterrows()],
+                     [("proposal", "proposal")] + [(f"lap {int(k)}", f"lap {int(k)}") for k in nees.columns]),
+            "", "### D. Cost (environment 5, 50 landmarks, p = 0.25, 4 variants x 10 seeds, N = 100)", "",
+            f"fastslam1 {per['fastslam1']:.4f} µs per particle-step, fastslam2 {per['fastslam2']:.4f}: ratio "
+            f"{ratio:.2f} (target <= 2).", ""]
+    text = "\n".join(body)
+    print(text)
+    if not args.quick:
+        figure(curve, HERE / "fastslam2_particles.png")
+        write_section("bench_fastslam2", text)
+        pd.concat([acc_env.assign(table="accuracy"), clut_env.assign(table="clutter")]).to_csv(
+            HERE / "fastslam2_detail.csv", index=False)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
