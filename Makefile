@@ -9,7 +9,7 @@ WORKERS ?= 2
 # pytest's processes (pytest-xdist); each test file runs in one of them, so its fixtures are built once.
 TEST_WORKERS ?= 2
 
-.PHONY: test reproduce reproduce-dynamic reproduce-real reproduce-all lab lock bench bench-study parameters answers clean-venv
+.PHONY: test reproduce reproduce-dynamic reproduce-real reproduce-all lab lock bench bench-study bench-fastslam2 parameters answers clean-venv
 
 # The venv is rebuilt whenever environment.lock or pyproject.toml is newer than it.
 $(STAMP): environment.lock pyproject.toml
@@ -66,6 +66,11 @@ bench: $(STAMP)
 bench-study: $(STAMP)
 	$(BIN)/python benchmarks/bench_study.py
 	$(BIN)/python benchmarks/bench_study.py --study dynamic
+
+# bench-fastslam2: FastSLAM 2.0 against 1.0, issue 23's table (accuracy, clutter, error against N,
+# NEES, cost; about 10 minutes) and benchmarks/fastslam2_particles.png.
+bench-fastslam2: $(STAMP)
+	$(BIN)/python benchmarks/bench_fastslam2.py
 
 # Regenerate the pinned, hashed lock from pyproject.toml (needs uv: pip install uv).
 # uv keeps the versions already in the output file, so start from the current pins: adding a
