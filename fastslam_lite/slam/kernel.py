@@ -549,7 +549,7 @@ def predict_proposal_row(poses, v, odometry, start, K, settings, cov):
 
 
 @njit(cache=True, inline="always")
-def refine_proposal(poses, means, covs, v, n, m, zr, zb, R, cov):
+def refine_proposal(poses, means, covs, v, n, m, zr, zb, R, cov, gate):
     """One associated landmark refines FastSLAM 2.0's proposal of particle (v, n), the Gaussian
     ``N(x_v, P_v)`` of ``poses[v, n]`` and ``cov[n]``; returns the log likelihood of the detection
     under it, ``log N(nu; 0, L)``.
@@ -566,6 +566,11 @@ def refine_proposal(poses, means, covs, v, n, m, zr, zb, R, cov):
     the predictive covariance of its detection given the ones before, so the sum of the returned
     terms is the log marginal likelihood of the scan, ``log p(z | x_{t-1}, u, m)``, in the
     linearised model: the weight of FastSLAM 2.0 (Probabilistic Robotics, table 13.3).
+
+    A detection outside the ``gate`` of its predictive covariance (``nu^T L^-1 nu > gate``, the
+    association's chi^2 gate) leaves the proposal as it is and only weighs: the Gaussian would pull
+    the pose by as much as the innovation, metres for a landmark that moved or a wrong association,
+    while its likelihood already tells the particle's weight how unlikely it is.
     """
     ddx, ddy, r, a, bb, c, d, hp00, hp01, hp10, hp11, s00, s01, s11 = landmark_geometry(poses, means, covs, v, n, m, R)
     p00, p01, p02, p11, p12, p22 = cov[n, 0], cov[n, 1], cov[n, 2], cov[n, 3], cov[n, 4], cov[n, 5]
@@ -581,7 +586,10 @@ def refine_proposal(poses, means, covs, v, n, m, zr, zb, R, cov):
     v1 = wrap(zb - (math.atan2(ddy, ddx) - poses[v, n, 2]))
     w0 = i00 * v0 + i01 * v1
     w1 = i01 * v0 + i11 * v1
-    loglik = -0.5 * (v0 * w0 + v1 * w1) - 0.5 * (math.log(det_n) + 2.0 * math.log(sc)) - LOG_2PI
+    d2 = v0 * w0 + v1 * w1
+    loglik = -0.5 * d2 - 0.5 * (math.log(det_n) + 2.0 * math.log(sc)) - LOG_2PI
+    if not d2 <= gate:
+        return loglik
     poses[v, n, 0] += h00 * w0 + h01 * w1
     poses[v, n, 1] += h10 * w0 + h11 * w1
     poses[v, n, 2] = wrap(poses[v, n, 2] + h20 * w0 + h21 * w1)
@@ -933,7 +941,7 @@ def update_known(ps, policies, v, inputs, j, settings, scratch, rec):
                 m = ids[k]
                 if exists[v, n, m] and not tentative(born, v, n, m, hits):
                     logw[v, n] += refine_proposal(poses, means, covs, v, n, m, z[j, m, 0], z[j, m, 1], R,
-                                                  proposal_cov)
+                                                  proposal_cov, settings.gate)
             sample_proposal(poses, v, n, proposal_cov, noise)
             trig[n, 0], trig[n, 1] = math.cos(poses[v, n, 2]), math.sin(poses[v, n, 2])
         for k in range(n_det):
@@ -1380,7 +1388,7 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
                 m = taken_obs[o]
                 if m >= 0 and not tentative(born, v, n, m, hits):
                     logw[v, n] += refine_proposal(poses, means, covs, v, n, m, zj[obs[o], 0], zj[obs[o], 1], R,
-                                                  proposal_cov)
+                                                  proposal_cov, settings.gate)
             sample_proposal(poses, v, n, proposal_cov, noise)
             trig[n, 0], trig[n, 1] = math.cos(poses[v, n, 2]), math.sin(poses[v, n, 2])
         u, right, f = apply_associations(poses, logw, means, covs, exists, seen, missed, streak, logodds, origin,

@@ -49,7 +49,10 @@ def full(c):
     return np.array([[c[0], c[1], c[2]], [c[1], c[3], c[4]], [c[2], c[4], c[5]]])
 
 
-def refine(pose, Pv, landmarks, Pfs, zs, R=R):
+GATE = 9.21  # the association's chi^2 gate at 0.99
+
+
+def refine(pose, Pv, landmarks, Pfs, zs, R=R, gate=np.inf):
     """The kernel's proposal after the detections ``zs`` of ``landmarks``: (mean, covariance, the sum
     of the returned log likelihoods)."""
     L = len(landmarks)
@@ -60,7 +63,7 @@ def refine(pose, Pv, landmarks, Pfs, zs, R=R):
     total = 0.0
     for m, z in enumerate(zs):
         total += kernel.refine_proposal(poses, means, covs, 0, 0, m, float(z[0]), float(z[1]), np.ascontiguousarray(R),
-                                        cov)
+                                        cov, gate)
     return poses[0, 0], full(cov[0]), total
 
 
@@ -117,6 +120,20 @@ def test_the_scans_weight_is_its_marginal_likelihood_not_a_product_of_marginals(
     se = w.std() / w.mean() / math.sqrt(len(w))  # standard error of the log of the mean
     assert abs(sequential - brute) < max(6 * se, 0.02)
     assert abs(naive - brute) > 10 * max(se, abs(sequential - brute))
+
+
+def test_a_detection_outside_the_gate_weighs_but_does_not_move_the_proposal():
+    """A landmark that moved 2 m: its innovation is far outside the gate of L, so the proposal stays
+    the prior while the returned likelihood (the weight) is the Gaussian's, as inside the gate."""
+    z = h(POSE, LANDMARK + np.array([2.0, 0.0]))
+    mean, cov, loglik = refine(POSE, PV, [LANDMARK], [PF], [z], gate=GATE)
+    np.testing.assert_array_equal(mean, POSE)
+    np.testing.assert_array_equal(cov, PV)
+    _, _, ungated = refine(POSE, PV, [LANDMARK], [PF], [z])
+    assert loglik == ungated < -0.5 * GATE
+    # Inside the gate the same call refines.
+    z_near = h(POSE, LANDMARK) + np.array([0.12, -0.03])
+    assert not np.array_equal(refine(POSE, PV, [LANDMARK], [PF], [z_near], gate=GATE)[0], POSE)
 
 
 def test_with_an_exact_landmark_and_an_uninformative_sensor_the_proposal_is_the_motion_model():
