@@ -1,5 +1,5 @@
 """The summary and index pages as a reader gets them (the tiny thesis and dynamic sweeps of
-``conftest``, both fixtures used by this one file so that each is built once per test process).
+``conftest``, each swept once per test run).
 
 * The findings box is the first thing on each summary page, its sentences are the ones
   :mod:`fastslam_lite.study.answers` makes from the tables the page wrote (the README's come from the

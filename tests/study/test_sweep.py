@@ -2,7 +2,7 @@
 (the other executors and the failures: ``test_sweep_executors.py``).
 
 One tiny run set (2 configurations: environments 1 and 2, 25 landmarks, p = 0.5, 2 seeds,
-6 particles, 2 laps) is computed once per module with 2 workers and the reports; the other tests
+6 particles, 2 laps) is computed once per test run with 2 workers and the reports; the other tests
 compare against it.
 """
 

@@ -1,6 +1,6 @@
 """The sweep on other executors and through failures: one worker, a Dask local cluster, a failing
 notebook, a kernel that fails to start, a real SIGKILL half way, reused against fresh kernels; each
-ends with the data of the tiny run set (``conftest.tiny_sweep``) computed once per session."""
+ends with the data of the tiny run set (``conftest.tiny_sweep``) computed once per test run."""
 
 from __future__ import annotations
 
