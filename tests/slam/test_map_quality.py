@@ -69,8 +69,10 @@ def test_kernel_map_quality_equals_scipy_gospa(seed):
     # known association, its origin under unknown.
     origin = np.where(unknown[:, None], ps.origin[:, 1], np.where(np.arange(M) < n_true, np.arange(M), -1))
     maps = TrueMaps.of(truth[None], np.ones((1, n_true), dtype=bool))
-    out = evaluate_maps(ps.means[None, :, 1], ps.exists[None, :, 1], origin[None].astype(np.int32), np.zeros(1),
-                        maps, True)
+    # Contiguous, as the kernel's snapshots are: the strided views would make numba compile map_quality
+    # a second time (for 'A' layout arrays) in every fresh cache.
+    out = evaluate_maps(np.ascontiguousarray(ps.means[None, :, 1]), np.ascontiguousarray(ps.exists[None, :, 1]),
+                        origin[None].astype(np.int32), np.zeros(1), maps, True)
     spurious, missing = out["spurious"][0], out["missing"][0]
     parts = np.stack([out["gospa_localisation"][0], out["gospa_false"][0], out["gospa_missed"][0]], axis=1)
     for b in range(B):
