@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks" / "bench.py"
 RESULTS = ROOT / "benchmarks" / "results.md"
@@ -21,6 +23,7 @@ ROWS = {
 }
 
 
+@pytest.mark.slow
 def test_quick_bench_gives_every_row(tmp_path):
     before = RESULTS.read_bytes() if RESULTS.exists() else None
     out = tmp_path / "rows.json"

@@ -215,6 +215,7 @@ def test_batched_run_equals_one_run_at_a_time():
             pd.testing.assert_frame_equal(part, single, check_exact=True)
 
 
+@pytest.mark.slow
 def test_same_seed_is_bit_identical_in_two_processes(tmp_path):
     outs = []
     for i in range(2):

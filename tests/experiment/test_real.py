@@ -73,6 +73,7 @@ def test_true_map_localisation_within_the_issue_bound_and_original_below_dead_re
     assert np.isfinite(df[["x_est", "y_est", "heading_est", "position_error"]].to_numpy()).all()
 
 
+@pytest.mark.slow
 def test_real_configuration_is_deterministic_in_process_and_in_another_process():
     _mrclam_folder()
     first = _run(SLICE)

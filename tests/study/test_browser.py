@@ -30,6 +30,8 @@ from fastslam_lite.study import answers
 
 REPOSITORY = Path(__file__).resolve().parents[2]
 CHROMIUM = find_chromium()
+#: Every test here reads the tiny sweeps or drives a browser.
+pytestmark = pytest.mark.slow
 needs_chromium = pytest.mark.skipif(
     CHROMIUM is None, reason="no Chromium on the PATH (chromium, chromium-browser or google-chrome; set $CHROMIUM): "
                              "install the distribution's package, e.g. `apt-get install chromium`, as .ci/run does")

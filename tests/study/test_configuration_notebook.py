@@ -7,6 +7,7 @@ from pathlib import Path
 import nbformat
 import pandas as pd
 import papermill as pm
+import pytest
 
 from fastslam_lite.experiment import records
 from fastslam_lite.experiment.config import VARIANTS, ExperimentConfig
@@ -31,6 +32,7 @@ def _stdout(nb):
                    for c in nb.cells if c.cell_type == "code" for o in c.outputs)
 
 
+@pytest.mark.slow
 def test_default_output_is_named_after_the_configuration_and_prunes_are_printed(tmp_path):
     first = _run(tmp_path, "a")
     _run(tmp_path, "b", ellipse_threshold=0.05)

@@ -104,6 +104,7 @@ def executed(tmp_path_factory):
     return root, runs, books, params
 
 
+@pytest.mark.slow
 def test_configuration_notebook_writes_its_run_file(executed):
     root, runs, books, params = executed
     for env in ("1", "2"):
@@ -128,6 +129,7 @@ def test_configuration_notebook_writes_its_run_file(executed):
         assert table.shape == (2, 4)
 
 
+@pytest.mark.slow
 def test_aggregate_notebook_writes_figure_and_tables(executed):
     root, runs, books, _ = executed
     out = root / "reports" / "nbtest"
@@ -163,6 +165,7 @@ def test_aggregate_notebook_writes_figure_and_tables(executed):
     assert set(first["variant"]) == {"original-nomiss", "counter", "ellipse"} and len(first) == 3 * 2 * 2
 
 
+@pytest.mark.slow
 def test_table1_equals_scipy_ttest_rel(executed):
     """Table 1's t statistics and p-values are scipy.stats.ttest_rel on the headline metric, for
     the thesis's pairing (every configuration and seed) and the primary one (seeds averaged)."""
@@ -182,6 +185,7 @@ def test_table1_equals_scipy_ttest_rel(executed):
             assert row["thesis_p"] == thesis_claims.THESIS_P[method]
 
 
+@pytest.mark.slow
 def test_environments_notebook(tmp_path):
     nb = _execute("00_environments.ipynb", tmp_path / "env.ipynb", tmp_path, out_dir="layouts", figures_dir="figs")
     assert len(list((tmp_path / "layouts").glob("env*_*.csv"))) == 18
@@ -191,6 +195,7 @@ def test_environments_notebook(tmp_path):
     assert any("mean in view" in o["data"].get("text/html", "") for o in _outputs(nb, "text/html"))
 
 
+@pytest.mark.slow
 def test_sensitivity_notebook_writes_what_the_package_computes(tmp_path):
     from fastslam_lite.study import sensitivity
 

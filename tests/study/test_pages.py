@@ -149,6 +149,7 @@ def swept(tiny_sweep):
     return tiny_sweep
 
 
+@pytest.mark.slow
 def test_every_page_of_a_sweep_is_offline_with_its_images_inline(swept):
     root, plan, _ = swept
     htmls = sorted((root / "reports" / NAME).rglob("*.html"))
@@ -162,6 +163,7 @@ def test_every_page_of_a_sweep_is_offline_with_its_images_inline(swept):
     assert sum(s.startswith("data:image/png;base64,") for s in parse(plan.reports_dir / "summary.html").images) == 3
 
 
+@pytest.mark.slow
 def test_reader_pages_first_code_pages_beside_them(swept):
     root, plan, _ = swept
     rep = plan.reports_dir
@@ -183,6 +185,7 @@ def test_reader_pages_first_code_pages_beside_them(swept):
     assert f"<title>The thesis study: does pruning unseen landmarks make FastSLAM worse? · {NAME}</title>" in text
 
 
+@pytest.mark.slow
 def test_no_page_shows_a_temporary_or_absolute_path(swept):
     root, plan, _ = swept
     for path in plan.reports_dir.rglob("*.html"):
@@ -203,6 +206,7 @@ def test_no_page_shows_a_temporary_or_absolute_path(swept):
     assert 'data_dir = "data/runs"' in injected.source and 'reports_dir = "reports"' in injected.source
 
 
+@pytest.mark.slow
 def test_the_index_links_every_page_figure_and_table(swept):
     root, plan, summary = swept
     index = plan.reports_dir / "index.html"

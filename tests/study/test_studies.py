@@ -87,6 +87,7 @@ def test_the_thesis_is_one_value_of_the_registry(tmp_path):
         studies.get_study("nope")
 
 
+@pytest.mark.slow
 def test_a_second_study_declared_here_runs_end_to_end(tmp_path, monkeypatch, capsys):
     study = _tiny_study(tmp_path / "notebooks")
     monkeypatch.setitem(studies.STUDIES, study.name, study)

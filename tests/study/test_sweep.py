@@ -29,6 +29,7 @@ def tiny(tiny_sweep):
     return tiny_sweep
 
 
+@pytest.mark.slow
 def test_layout_and_summary(tiny):
     root, plan, summary = tiny
     assert (summary.done, summary.skipped, summary.failed, summary.exit_code) == (2, 0, {}, 0)
@@ -52,6 +53,7 @@ def test_layout_and_summary(tiny):
     assert any("injected-parameters" in c.metadata.get("tags", []) for c in nb.cells)
 
 
+@pytest.mark.slow
 def test_resume_skips_finished_work(tiny, capsys):
     root, plan, _ = tiny
     watched = [p for p in _files(root) if p.endswith(".parquet") or "/runs/" in p]
@@ -63,6 +65,7 @@ def test_resume_skips_finished_work(tiny, capsys):
     assert {p: os.stat(root / p).st_mtime_ns for p in watched} == before
 
 
+@pytest.mark.slow
 def test_status_lists_each_state(tiny, tmp_path, capsys):
     root, _, _ = tiny
     assert cli.main(["status", "--root", str(root), "--name", NAME]) == 0
@@ -122,6 +125,7 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path, capsys, extra
     assert _files(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_an_existing_set_is_never_redefined(tiny, capsys):
     root, _, _ = tiny
     before = _files(root)
@@ -131,6 +135,7 @@ def test_an_existing_set_is_never_redefined(tiny, capsys):
     assert _files(root) == before
 
 
+@pytest.mark.slow
 def test_load_run_set_refuses_corrupt_mixed_and_duplicate_files(tiny, tmp_path):
     root, _, _ = tiny
     src = root / "data" / "runs" / NAME
@@ -161,6 +166,7 @@ def test_load_run_set_refuses_corrupt_mixed_and_duplicate_files(tiny, tmp_path):
         runfiles.load_run_set(dup)
 
 
+@pytest.mark.slow
 def test_a_reused_kernel_gives_a_fresh_kernels_notebook(tmp_path):
     # A worker runs its configurations one after another in one kernel, reset in between: the
     # second notebook must see none of the first one's variables, run in its own folder, and give

@@ -32,6 +32,7 @@ def tiny(tiny_sweep):
     return tiny_sweep
 
 
+@pytest.mark.slow
 def test_one_worker_gives_the_same_data(tiny, tmp_path):
     root, _, _ = tiny
     summary = sweep.run_sweep(_plan(tmp_path), workers=1, reports=False, progress=False, log=lambda *a: None)
@@ -39,6 +40,7 @@ def test_one_worker_gives_the_same_data(tiny, tmp_path):
     _assert_same_data(_frames(tmp_path), _frames(root))
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_the_same_data(tiny, tmp_path):
     root, _, _ = tiny
     summary = sweep.run_sweep(_plan(tmp_path), workers=2, scheduler="local", reports=False, progress=False,
@@ -51,6 +53,7 @@ def test_dask_local_cluster_gives_the_same_data(tiny, tmp_path):
         assert a["config"] == b["config"] and a["code_hash"] == b["code_hash"]
 
 
+@pytest.mark.slow
 def test_a_failing_notebook_is_kept_and_the_rest_completes(tiny, tmp_path, capsys):
     """A cell that raises for one configuration (after validation) fails that one only."""
     nb = nbformat.read(thesis.THESIS.notebook, as_version=4)
@@ -136,6 +139,7 @@ def _alive(pid):
         return False
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_sigkill_half_way_then_resume(tiny, tmp_path):
     """Kill the sweep process with SIGKILL once the first run file is in place; its workers and
@@ -181,6 +185,7 @@ def test_sigkill_half_way_then_resume(tiny, tmp_path):
     _assert_same_data(_frames(tmp_path), _frames(tiny[0]))
 
 
+@pytest.mark.slow
 def test_reused_and_fresh_kernels_write_the_same_configuration(tiny, tmp_path):
     root, plan, _ = tiny
     c = plan.configurations[-1]  # the second of a worker's notebooks, if one worker ran both
