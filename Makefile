@@ -15,16 +15,11 @@ TEST_WORKERS ?= 2
 $(STAMP): environment.lock pyproject.toml
 	rm -rf $(VENV)
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-compile --require-hashes -r environment.lock
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --require-hashes -r environment.lock
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	$(BIN)/python -m ipykernel install --prefix $(VENV) --name python3 > /dev/null
-	@# Compile the numba filter kernels into their on-disk cache once (about 60 s of one core) and, beside
-	@# it on the other core, byte-compile the installed packages, which pip leaves to us (--no-compile:
-	@# done inside pip it took 45 of its 80 s).  Without the .pyc files every process would compile its imports
-	@# from source whenever PYTHONDONTWRITEBYTECODE is set.  A file that does not compile is skipped, as pip does.
-	$(BIN)/python -m compileall -q "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')" \
-		> $(VENV)/compileall.log 2>&1 & \
-	$(BIN)/python -c "from fastslam_lite.slam.filter import warm_up; warm_up()"; status=$$?; wait; exit $$status
+	@# Compile the numba filter kernels into their on-disk cache once (about 90 s).
+	$(BIN)/python -c "from fastslam_lite.slam.filter import warm_up; warm_up()"
 	touch $(STAMP)
 
 # Every test, the slow ones too (pytest -m "not slow" leaves out the sweeps, notebooks and subprocesses:
