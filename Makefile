@@ -22,8 +22,10 @@ $(STAMP): environment.lock pyproject.toml
 	$(BIN)/python -c "from fastslam_lite.slam.filter import warm_up; warm_up()"
 	touch $(STAMP)
 
+# Every test, the slow ones too (pytest -m "not slow" leaves out the sweeps, notebooks and subprocesses:
+# docs/usage.md); the longest files first, in the order of tests/conftest.py.
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 reproduce: $(STAMP)
 	$(BIN)/fastslam-lite sweep --name $(NAME) --seeds $(SEEDS) --workers $(WORKERS) --sensitivity

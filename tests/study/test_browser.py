@@ -1,5 +1,5 @@
 """The summary and index pages as a reader gets them (the tiny thesis and dynamic sweeps of
-``conftest``, both fixtures used by this one file so that each is built once per test process).
+``conftest``, each swept once per test run).
 
 * The findings box is the first thing on each summary page, its sentences are the ones
   :mod:`fastslam_lite.study.answers` makes from the tables the page wrote (the README's come from the
@@ -30,6 +30,8 @@ from fastslam_lite.study import answers
 
 REPOSITORY = Path(__file__).resolve().parents[2]
 CHROMIUM = find_chromium()
+#: Every test here reads the tiny sweeps or drives a browser.
+pytestmark = pytest.mark.slow
 needs_chromium = pytest.mark.skipif(
     CHROMIUM is None, reason="no Chromium on the PATH (chromium, chromium-browser or google-chrome; set $CHROMIUM): "
                              "install the distribution's package, e.g. `apt-get install chromium`, as .ci/run does")
