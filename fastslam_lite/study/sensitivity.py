@@ -23,12 +23,14 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pandas as pd
 
+from fastslam_lite.analysis import verdicts
 from fastslam_lite.analysis.inference import normalise
 from fastslam_lite.analysis.metrics import headline
 from fastslam_lite.experiment.config import MISS_MODELS, ExperimentConfig, policy_for
 from fastslam_lite.experiment.run import run_configuration
 from fastslam_lite.model.environments import ENVIRONMENTS
 from fastslam_lite.slam.policies import Counter, Ellipse, Original
+from fastslam_lite.slam.state import PROPOSALS
 from fastslam_lite.study.weight_hypotheses import h1_verdicts
 
 COUNTER_THRESHOLDS = (0.25, 0.5, 1.0, 2.0, 4.0)
@@ -170,7 +172,7 @@ def proposal_comparison(environments=ENVIRONMENTS, landmarks=50, miss_rates=(0.1
         ``original`` with the same proposal (1 for ``original`` itself).
     """
     jobs = []
-    for proposal in ("fastslam1", "fastslam2"):
+    for proposal in PROPOSALS:
         for e in environments:
             for p in miss_rates:
                 cfg = ExperimentConfig(environment=e, landmarks=landmarks, miss_rate=p, seeds=seeds,
@@ -186,14 +188,13 @@ def proposal_verdict(frame: pd.DataFrame, margin: float = 0.05) -> pd.DataFrame:
     """Does method 1 or 2 still lose with FastSLAM 2.0?  The one verdict rule on a
     :func:`proposal_comparison`, per (proposal, method): the environments' log ratios to
     ``original`` (each environment's mean over its seeds and miss rates), Holm over the four rows."""
-    log_ratios = {}
-    for proposal in ("fastslam1", "fastslam2"):
+    rows = []
+    for proposal in PROPOSALS:
         for method in PROPOSAL_METHODS[1:]:
             sub = frame[(frame["proposal"] == proposal) & (frame["variant"] == method)]
-            log_ratios[(proposal, method)] = np.log(sub["ratio"]).groupby(sub["environment"]).mean().to_numpy()
-    out = h1_verdicts(log_ratios, margin=margin)
-    out.insert(0, "proposal", [k[0] for k in out["method"]])
-    out["method"] = [k[1] for k in out["method"]]
+            d = np.log(sub["ratio"]).groupby(sub["environment"]).mean().to_numpy()
+            rows.append({"proposal": proposal, "method": method, **verdicts.log_ratio_summary(d[np.isfinite(d)])})
+    out = verdicts.decide(pd.DataFrame(rows), margin=margin)
     original = frame[frame["variant"] == "original"].groupby("proposal")["last_lap_error"].mean()
     out.insert(2, "original_error", out["proposal"].map(original).to_numpy())
     return out[["proposal", "method", "original_error", "n", "ratio", "ratio_low", "ratio_high", "ci_level",
