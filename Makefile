@@ -15,10 +15,15 @@ TEST_WORKERS ?= 2
 $(STAMP): environment.lock pyproject.toml
 	rm -rf $(VENV)
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check --require-hashes -r environment.lock
+	@# uv installs the lock in about 15 s (pip: about 60 s of one core); uv itself comes from the lock, by
+	@# its hashes.  pip does it all where uv cannot run.
+	awk '/^uv==/ {p = 1} p {print} p && !/\\$$/ {exit}' environment.lock > $(VENV)/uv.lock.txt
+	{ $(BIN)/python -m pip install --quiet --disable-pip-version-check --require-hashes --no-deps -r $(VENV)/uv.lock.txt \
+	  && $(BIN)/uv pip install --quiet --python $(BIN)/python --require-hashes --compile-bytecode -r environment.lock; } \
+	  || $(BIN)/python -m pip install --quiet --disable-pip-version-check --require-hashes -r environment.lock
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	$(BIN)/python -m ipykernel install --prefix $(VENV) --name python3 > /dev/null
-	@# Compile the numba filter kernels into their on-disk cache once (about 90 s).
+	@# Compile the numba filter kernels into their on-disk cache once (60-90 s).
 	$(BIN)/python -c "from fastslam_lite.slam.filter import warm_up; warm_up()"
 	touch $(STAMP)
 

@@ -295,8 +295,10 @@ def assert_run_table_is_finite(df: pd.DataFrame, particles: int, n_landmarks: in
     numeric = df.select_dtypes(include=["number", "bool"]).drop(columns=["map_rmse", "nees"])
     bad = [c for c in numeric if not np.all(np.isfinite(numeric[c].to_numpy(dtype=float)))]
     assert not bad, f"non-finite values in {bad}"
-    # (a 3-D covariance needs at least 4 particles of non-zero weight, so then Neff < 4)
-    assert (df.loc[~np.isfinite(df["nees"]), "neff"] < 4).all()
+    # A 3-D covariance needs at least 4 particles of non-zero weight, so then Neff < 4; with only 4
+    # particles in all, 4 nearly coplanar poses are numerically singular too (hypothesis found one).
+    if particles > 4:
+        assert (df.loc[~np.isfinite(df["nees"]), "neff"] < 4).all()
     assert np.all((df["neff"] >= 1 - 1e-9) & (df["neff"] <= particles * (1 + 1e-12)))
     assert np.all((df["heading_est"] >= -math.pi) & (df["heading_est"] < math.pi))
     assert np.all((df["map_size"] >= 0) & (df["map_size"] <= n_landmarks))
