@@ -9,7 +9,7 @@ WORKERS ?= 2
 # pytest's processes (pytest-xdist); each test file runs in one of them, so its fixtures are built once.
 TEST_WORKERS ?= 2
 
-.PHONY: test reproduce reproduce-dynamic reproduce-real reproduce-all lab lock bench bench-study bench-fastslam2 parameters answers clean-venv
+.PHONY: test reproduce reproduce-dynamic reproduce-real reproduce-real-vp reproduce-all lab lock bench bench-study bench-fastslam2 parameters answers clean-venv
 
 # The venv is rebuilt whenever environment.lock or pyproject.toml is newer than it.
 $(STAMP): environment.lock pyproject.toml
@@ -41,15 +41,21 @@ reproduce-dynamic: $(STAMP)
 	$(BIN)/fastslam-lite sweep --study dynamic --seeds $(SEEDS) --workers $(WORKERS)
 	$(BIN)/python -m fastslam_lite.study.answers
 
-# The third study (real robots, issue 25): the five MRCLAM-6 robots, known association, every variant and
-# both references, 10 seeds, the whole drive (docs/protocol.md); data/runs/real, reports/real.  The data
-# are read from ../shared/datasets/ (REAL_DATA=--set dataset_folder=... for a download elsewhere).
+# The third study (real robots, issue 25): the five MRCLAM-6 robots, known and unknown association, every
+# variant and both references, 10 seeds, the whole drive (docs/protocol.md); data/runs/real, reports/real
+# (about 4.5 min).  Victoria Park is a run set of its own (every variant, 10 seeds; about 11 min: one
+# configuration, so one worker): data/runs/real-vp, reports/real-vp.  The data are read from
+# ../shared/datasets/ (REAL_DATA=--set dataset_folder=... for a download elsewhere).
 REAL_RECORDINGS ?= mrclam-1,mrclam-2,mrclam-3,mrclam-4,mrclam-5
 reproduce-real: $(STAMP)
 	$(BIN)/fastslam-lite sweep --study real --seeds $(SEEDS) --workers $(WORKERS) --recordings $(REAL_RECORDINGS) \
-		--set association=known $(REAL_DATA)
+		--set association=both $(REAL_DATA)
 
-reproduce-all: reproduce reproduce-dynamic reproduce-real
+reproduce-real-vp: $(STAMP)
+	$(BIN)/fastslam-lite sweep --study real --name real-vp --seeds $(SEEDS) --workers 1 --recordings victoria-park \
+		$(REAL_DATA)
+
+reproduce-all: reproduce reproduce-dynamic reproduce-real reproduce-real-vp
 
 # JupyterLab refuses to start as root (a container's usual user) unless told --allow-root.
 lab: $(STAMP)

@@ -291,14 +291,17 @@ def variant_table(metrics: pd.DataFrame, columns=("position_rmse", "map_rmse", "
 
 
 def answer_table(metrics: pd.DataFrame, methods, values=("position_rmse", "map_rmse_aligned"), n_resamples=9999,
-                 alpha=0.05, rng=0) -> pd.DataFrame:
+                 alpha=0.05, rng=0, seeds_as_units=False) -> pd.DataFrame:
     """Which use of negative information helps on real robots: per association mode, metric and
     method, the geometric-mean ratio to ``original`` (same association, same seed: common random
     numbers) with a two-stage cluster-bootstrap interval, the robots (recordings) being the
     independent units and their seeds resampled within them
     (:func:`fastslam_lite.analysis.inference.cluster_table`), and a verdict: *helps* where the whole
     interval lies below 1, *hurts* above 1, *no difference* otherwise.  With five robots a t-test
-    has four degrees of freedom; the interval is the primary evidence."""
+    has four degrees of freedom; the interval is the primary evidence.
+
+    ``seeds_as_units`` makes each (recording, seed) its own unit: the comparison on one recording
+    (Victoria Park), a bootstrap over its seeds."""
     from fastslam_lite.analysis import inference
 
     rows = []
@@ -308,6 +311,8 @@ def answer_table(metrics: pd.DataFrame, methods, values=("position_rmse", "map_r
             present = [m for m in methods if m in set(part["variant"])]
             if not present or "original" not in set(part["variant"]):
                 continue
+            if seeds_as_units:
+                part = part.assign(environment=part["environment"] + "/seed" + part["seed"].astype(str))
             table = inference.cluster_table(part, methods=present, value=value, cluster=("environment",),
                                             n_resamples=n_resamples, rng=rng, alpha=alpha)
             table.insert(0, "metric", value)
@@ -320,13 +325,59 @@ def answer_table(metrics: pd.DataFrame, methods, values=("position_rmse", "map_r
     return out
 
 
+def study_answer(metrics: pd.DataFrame, methods, n_resamples=9999, rng=0) -> pd.DataFrame:
+    """The study's answer, one block per data set (column ``recordings``): MRCLAM's robots as the
+    units (:func:`answer_table` on the position RMSE against Vicon and the aligned map RMSE), and
+    Victoria Park's seeds as the units (its mean position error against GPS: no landmark truth)."""
+    blocks = []
+    mrclam = metrics[metrics["environment"].str.startswith("mrclam")]
+    if len(mrclam):
+        blocks.append(("MRCLAM-6", answer_table(mrclam, methods, n_resamples=n_resamples, rng=rng)))
+    vp = metrics[metrics["environment"] == "victoria-park"]
+    if len(vp):
+        blocks.append(("Victoria Park", answer_table(vp, methods, values=("position_mean",), n_resamples=n_resamples,
+                                                     rng=rng, seeds_as_units=True)))
+    parts = [table.assign(recordings=name) for name, table in blocks if len(table)]
+    if not parts:
+        return pd.DataFrame()
+    out = pd.concat(parts, ignore_index=True)
+    return out[["recordings"] + [c for c in out.columns if c != "recordings"]]
+
+
+#: The answer's metrics: the wide table's column headings, and the words of :func:`answer_sentences`.
+ANSWER_METRICS = {
+    "position_rmse": ("pose: position RMSE ratio [95 % CI] verdict", "The pose"),
+    "position_mean": ("pose: mean error against GPS, ratio [95 % CI] verdict", "The pose against GPS"),
+    "map_rmse_aligned": ("map: aligned map RMSE ratio [95 % CI] verdict", "The map"),
+}
+
+
+def answer_wide(answer: pd.DataFrame) -> pd.DataFrame:
+    """:func:`study_answer` as the reader's table: per (recordings, association, method) one cell
+    ``ratio [low, high] verdict`` per metric, blank where a data set lacks the metric."""
+    cell = [f"{g:.3f} [{lo:.3f}, {hi:.3f}] {v}" for g, lo, hi, v in
+            zip(answer["gm_ratio"], answer["gm_ci_low"], answer["gm_ci_high"], answer["verdict"])]
+    wide = answer.assign(cell=cell).pivot_table(index=["recordings", "association", "method"], columns="metric",
+                                                values="cell", aggfunc="first", sort=False)
+    present = [m for m in ANSWER_METRICS if m in wide.columns]
+    wide = wide[present].fillna("")
+    wide.columns = [ANSWER_METRICS[m][0] for m in present]
+    return wide.reset_index()
+
+
 def answer_sentences(answer: pd.DataFrame) -> list:
-    """One sentence per association mode of :func:`answer_table`: which methods help and which hurt
-    the pose and the map (their geometric-mean ratios to ``original``)."""
-    def names(mode, metric, verdict):
-        rows = answer[(answer["association"] == mode) & (answer["metric"] == metric) & (answer["verdict"] == verdict)]
+    """One sentence per data set and association mode of :func:`study_answer`: which methods help
+    and which hurt the pose and the map (their geometric-mean ratios to ``original``)."""
+    def names(rows, verdict):
+        rows = rows[rows["verdict"] == verdict]
         return ", ".join(f"`{m}` ({g:.2f})" for m, g in zip(rows["method"], rows["gm_ratio"])) or "none"
 
-    return [f"{mode} association: the pose - helps: {names(mode, 'position_rmse', 'helps')}; hurts: "
-            f"{names(mode, 'position_rmse', 'hurts')}. The map - helps: {names(mode, 'map_rmse_aligned', 'helps')}; "
-            f"hurts: {names(mode, 'map_rmse_aligned', 'hurts')}." for mode in sorted(set(answer["association"]))]
+    out = []
+    for (recordings, mode), part in answer.groupby(["recordings", "association"], sort=False):
+        said = []
+        for metric, (_, words) in ANSWER_METRICS.items():
+            rows = part[part["metric"] == metric]
+            if len(rows):
+                said.append(f"{words} - helps: {names(rows, 'helps')}; hurts: {names(rows, 'hurts')}")
+        out.append(f"{recordings}, {mode} association. " + ". ".join(said) + ".")
+    return out

@@ -327,7 +327,8 @@ def run_recording(config: RealConfig, return_result: bool = False, models: RealM
         fparams = FilterParams(n_particles=config.particles, resampler=config.resampler, resample_from_lap=1,
                                gate_probability=config.gate_probability, gate_drift=config.gate_drift_factor,
                                detection=models.detection,
-                               miss_floor=float(config.miss_floor))
+                               miss_floor=float(config.miss_floor), proposal=config.proposal,
+                               confirm_hits=config.hits_to_confirm, confirm_window=int(config.confirm_window))
         tic = time.perf_counter()
         result = run_batch(inp, [np.random.default_rng(st[0]) for st in streams],
                            [np.random.default_rng(st[1]) for st in streams for _ in range(V)],

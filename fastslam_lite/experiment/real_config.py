@@ -15,6 +15,7 @@ from pathlib import Path
 from fastslam_lite.errors import ConfigError, DatasetError
 from fastslam_lite.experiment import parameters
 from fastslam_lite.experiment.parameters import parameter
+from fastslam_lite.slam.state import PROPOSALS
 
 #: MRCLAM's command lag (s), :data:`fastslam_lite.model.datasets.mrclam.DEFAULT_COMMAND_LAG` (a test
 #: holds them equal; repeated here so that the declaration imports no loader).
@@ -87,6 +88,14 @@ class RealConfig:
     # ----------------------------------------------------------------------- the filter
     particles: int = parameter(100, "N, particles per run", "filter", low=1)
     resampler: str = parameter("stratified", "resampling scheme", "filter", choices=("stratified", "systematic"))
+    proposal: str = parameter("fastslam1", "where each particle's pose is drawn from: fastslam1, the motion model; "
+                              "fastslam2, the motion model refined by the scan's associated landmarks (Montemerlo et "
+                              "al. 2003; the true-map reference stays fastslam1)", "filter", choices=PROPOSALS)
+    confirm_hits: int | None = parameter(None, "tentative landmarks: a new entry joins the map at its confirm_hits-th "
+                                         "detection; 1: at once; None: 1 with fastslam1, 2 with fastslam2", "filter",
+                                         kind=int, optional=True, low=1)
+    confirm_window: int = parameter(3, "tentative landmarks: a tentative entry not confirmed within this many scans "
+                                    "of its start is dropped (at least confirm_hits)", "filter", low=1)
     gate_probability: float = parameter(0.99, "unknown association: chi-square gate probability", "filter",
                                         low=0.0, low_open=True, high=1.0, high_open=True)
     gate_drift: float | None = parameter(
@@ -121,6 +130,9 @@ class RealConfig:
 
     def __post_init__(self):
         parameters.validate(self)
+        if self.hits_to_confirm > self.confirm_window:
+            raise ConfigError(f"confirm_hits: {self.hits_to_confirm} hits cannot come within confirm_window = "
+                              f"{self.confirm_window} scans; allowed: at most confirm_window")
         if self.is_victoria_park:
             if self.association == "known":
                 raise ConfigError("association: Victoria Park's trees carry no identity; use unknown or both")
@@ -160,6 +172,13 @@ class RealConfig:
         if self.is_victoria_park:
             return ("unknown",)
         return ("known", "unknown") if self.association == "both" else (self.association,)
+
+    @property
+    def hits_to_confirm(self) -> int:
+        """``confirm_hits``, or its default for the proposal (2 with fastslam2: tentative landmarks)."""
+        if self.confirm_hits is not None:
+            return int(self.confirm_hits)
+        return 2 if self.proposal == "fastslam2" else 1
 
     @property
     def gate_drift_factor(self) -> float:

@@ -71,7 +71,7 @@ class FilterParams:
         ``Pd = r = 1`` (or a detection at ``Pd = 0``) costs ``log epsilon`` instead of ``-inf``.
     proposal : {'fastslam1', 'fastslam2'}
         Where each particle's pose is drawn from: the motion model (FastSLAM 1.0), or the motion
-        model refined by the scan's associated landmarks (FastSLAM 2.0, Bailey's bicycle only).
+        model refined by the scan's associated landmarks (FastSLAM 2.0; any motion model).
     confirm_hits, confirm_window : int
         Tentative landmarks: a new entry joins the map at its ``confirm_hits``-th detection and is
         dropped when that has not come within ``confirm_window`` observation steps of its start;
@@ -373,9 +373,6 @@ def make_settings(vehicle: VehicleParams, sensor: SensorParams, params: FilterPa
         pd_table=params.detection.arrays()[2], proposal=state.PROPOSALS.index(params.proposal),
         confirm_hits=int(params.confirm_hits), confirm_window=int(params.confirm_window))
     if motion is not None:
-        if params.proposal == "fastslam2":
-            raise ValueError("proposal: fastslam2 predicts with Bailey's bicycle only, not a recording's "
-                             f"{motion.model} model; use fastslam1")
         settings = settings._replace(
             motion=motion.code, sigma_speed=float(motion.sigma[0]), sigma_steer=float(motion.sigma[1]), dt=0.0,
             noise_window=float(motion.noise_window), wheelbase=float(motion.wheelbase),

@@ -501,6 +501,25 @@ def predict_recorded(poses, v, odometry, segment_dt, noise_scale, start, K, nois
 # --------------------------------------------------------------------------- FastSLAM 2.0's proposal
 
 
+@njit(cache=True, inline="always")
+def grow_covariance(p00, p01, p02, p11, p12, p22, al, be, u0, u1, u2, w0, w1, w2, q0, q1):
+    """One control step of a pose covariance (its upper triangle): ``P' = G_x P G_x^T + G_u Q G_u^T``
+    with ``G_x = [[1, 0, al], [0, 1, be], [0, 0, 1]]`` (the heading's column moves x by ``al`` and y
+    by ``be`` per radian), ``G_u``'s columns ``(u0, u1, u2)`` and ``(w0, w1, w2)`` and
+    ``Q = diag(q0, q1)``."""
+    p00, p01, p11, p02, p12 = (p00 + 2.0 * al * p02 + al * al * p22,
+                               p01 + al * p12 + be * p02 + al * be * p22,
+                               p11 + 2.0 * be * p12 + be * be * p22,
+                               p02 + al * p22, p12 + be * p22)
+    p00 += q0 * u0 * u0 + q1 * w0 * w0
+    p01 += q0 * u0 * u1 + q1 * w0 * w1
+    p02 += q0 * u0 * u2 + q1 * w0 * w2
+    p11 += q0 * u1 * u1 + q1 * w1 * w1
+    p12 += q0 * u1 * u2 + q1 * w1 * w2
+    p22 += q0 * u2 * u2 + q1 * w2 * w2
+    return p00, p01, p02, p11, p12, p22
+
+
 @njit(cache=True)
 def predict_proposal_row(poses, v, odometry, start, K, settings, cov):
     """FastSLAM 2.0's prediction of row v through K control steps: each particle's pose moves by
@@ -528,22 +547,84 @@ def predict_proposal_row(poses, v, odometry, start, K, settings, cov):
             a = phi + steer
             ca, sa = math.cos(a), math.sin(a)
             al, be = -s * sa, s * ca
-            # G_x P G_x^T: the heading's column moves x by al and y by be per radian.
-            p00, p01, p11, p02, p12 = (p00 + 2.0 * al * p02 + al * al * p22,
-                                       p01 + al * p12 + be * p02 + al * be * p22,
-                                       p11 + 2.0 * be * p12 + be * be * p22,
-                                       p02 + al * p22, p12 + be * p22)
-            u0, u1, u2 = dt * ca, dt * sa, dt * math.sin(steer) / wheelbase
-            w0, w1, w2 = al, be, s * math.cos(steer) / wheelbase
-            p00 += qv * u0 * u0 + qg * w0 * w0
-            p01 += qv * u0 * u1 + qg * w0 * w1
-            p02 += qv * u0 * u2 + qg * w0 * w2
-            p11 += qv * u1 * u1 + qg * w1 * w1
-            p12 += qv * u1 * u2 + qg * w1 * w2
-            p22 += qv * u2 * u2 + qg * w2 * w2
+            p00, p01, p02, p11, p12, p22 = grow_covariance(
+                p00, p01, p02, p11, p12, p22, al, be, dt * ca, dt * sa, dt * math.sin(steer) / wheelbase,
+                al, be, s * math.cos(steer) / wheelbase, qv, qg)
             x += s * ca
             y += s * sa
             phi += s * math.sin(steer) / wheelbase
+        poses[v, n, 0], poses[v, n, 1], poses[v, n, 2] = x, y, wrap(phi)
+        cov[n, 0], cov[n, 1], cov[n, 2], cov[n, 3], cov[n, 4], cov[n, 5] = p00, p01, p02, p11, p12, p22
+
+
+@njit(cache=True)
+def predict_proposal_recorded(poses, v, odometry, segment_dt, noise_scale, start, K, settings, cov):
+    """FastSLAM 2.0's prediction of row v through K recorded control steps (unicycle or Ackermann,
+    :func:`predict_recorded` without its noise): each particle's pose moves by the noiseless model,
+    and its covariance, zero after the last observation step's sample, grows by the linearised
+    control noise of each step, ``Q_t = diag((sigma_0 s_t)^2, (sigma_1 s_t)^2)`` with
+    ``s_t = noise_scale[t]``::
+
+        P' = G_x P G_x^T + G_u Q_t G_u^T,   G_x = [[1, 0, dx/dphi], [0, 1, dy/dphi], [0, 0, 1]]
+
+    (the Jacobians at the pose before the step).  Unicycle, ``h = w dt / 2``, ``c = v dt sinc h``,
+    ``mid = phi + h``: ``dx/dphi = -c sin mid``, ``dy/dphi = c cos mid``; ``d/dv = dt sinc h (cos
+    mid, sin mid, 0)``; ``d/dw = (c_w cos mid - c sin mid dt / 2, c_w sin mid + c cos mid dt / 2,
+    dt)`` with ``c_w = v dt sinc'(h) dt / 2``.  Ackermann, ``Vc = V / D``, ``D = 1 - tan(G) H / L``,
+    ``r = Vc tan(G) / L``: the derivatives of the published step through ``Vc`` and ``r``,
+    ``dVc/dV = 1 / D``, ``dVc/dG = V H sec^2(G) / (L D^2)``, ``dr/dG = (dVc/dG tan G + Vc sec^2 G) / L``.
+    ``cov[n]`` gets ``P00, P01, P02, P11, P12, P22``; the heading is wrapped once, after the K steps.
+    """
+    N = poses.shape[1]
+    sigma_0, sigma_1 = settings.sigma_speed, settings.sigma_steer
+    unicycle = settings.motion == UNICYCLE
+    L, H = settings.wheelbase, settings.encoder_offset
+    a, b = settings.laser_ahead, settings.laser_side
+    for n in range(N):
+        x, y, phi = poses[v, n, 0], poses[v, n, 1], poses[v, n, 2]
+        p00, p01, p02, p11, p12, p22 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for k in range(K):
+            t = start + k
+            dt = segment_dt[t]
+            u0, u1 = odometry[t, 0], odometry[t, 1]
+            q0 = (sigma_0 * noise_scale[t]) ** 2
+            q1 = (sigma_1 * noise_scale[t]) ** 2
+            if unicycle:
+                half = 0.5 * u1 * dt
+                if half != 0.0:
+                    sinc = math.sin(half) / half
+                    dsinc = (half * math.cos(half) - math.sin(half)) / (half * half)
+                else:
+                    sinc, dsinc = 1.0, 0.0
+                chord = u0 * dt * sinc
+                mid = phi + half
+                cm, sm = math.cos(mid), math.sin(mid)
+                dx, dy, dphi = chord * cm, chord * sm, 2.0 * half
+                al, be = -chord * sm, chord * cm
+                u_x, u_y, u_h = dt * sinc * cm, dt * sinc * sm, 0.0
+                c_w = u0 * dt * dsinc * 0.5 * dt
+                w_x, w_y, w_h = c_w * cm - chord * sm * 0.5 * dt, c_w * sm + chord * cm * 0.5 * dt, dt
+            else:
+                tan_g = math.tan(u1)
+                sec2 = 1.0 + tan_g * tan_g
+                den = 1.0 - tan_g * H / L
+                vc = u0 / den
+                rate = vc * tan_g / L
+                c, s = math.cos(phi), math.sin(phi)
+                ox, oy = a * s + b * c, a * c - b * s  # the laser's lever arm, turned by the heading
+                dx, dy, dphi = dt * (vc * c - rate * ox), dt * (vc * s + rate * oy), dt * rate
+                al = dt * (-vc * s - rate * oy)
+                be = dt * (vc * c - rate * ox)
+                dvc_v, dr_v = 1.0 / den, tan_g / (L * den)
+                dvc_g = u0 * H * sec2 / (L * den * den)
+                dr_g = (dvc_g * tan_g + vc * sec2) / L
+                u_x, u_y, u_h = dt * (dvc_v * c - dr_v * ox), dt * (dvc_v * s + dr_v * oy), dt * dr_v
+                w_x, w_y, w_h = dt * (dvc_g * c - dr_g * ox), dt * (dvc_g * s + dr_g * oy), dt * dr_g
+            p00, p01, p02, p11, p12, p22 = grow_covariance(p00, p01, p02, p11, p12, p22, al, be, u_x, u_y, u_h,
+                                                           w_x, w_y, w_h, q0, q1)
+            x += dx
+            y += dy
+            phi += dphi
         poses[v, n, 0], poses[v, n, 1], poses[v, n, 2] = x, y, wrap(phi)
         cov[n, 0], cov[n, 1], cov[n, 2], cov[n, 3], cov[n, 4], cov[n, 5] = p00, p01, p02, p11, p12, p22
 
@@ -1686,8 +1767,11 @@ def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch
         # FastSLAM 1.0 draws the step's control noise, FastSLAM 2.0 the samples of its proposals.
         draw_noise(motion_rng, scratch.noise, 3 * N if fastslam2 else 2 * N * K)
         for v in range(V):
-            if fastslam2:
+            if fastslam2 and settings.motion == BICYCLE:
                 predict_proposal_row(ps.poses, v, inputs.odometry, done, K, settings, scratch.proposal_cov)
+            elif fastslam2:
+                predict_proposal_recorded(ps.poses, v, inputs.odometry, inputs.segment_dt, inputs.noise_scale, done,
+                                          K, settings, scratch.proposal_cov)
             elif settings.motion == BICYCLE:
                 predict_row(ps.poses, v, inputs.odometry, done, K, scratch.noise, settings, scratch.work)
             else:

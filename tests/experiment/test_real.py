@@ -39,6 +39,8 @@ SLICE = dict(recording="mrclam-5", start=60.0, duration=90.0, seeds=2, associati
     ({"motion_noise": 0.0}, "motion_noise"),
     ({"presence": 1.5}, "presence"),
     ({"duration": -1.0}, "duration"),
+    ({"proposal": "fastslam3"}, "proposal"),
+    ({"proposal": "fastslam2", "confirm_window": 1}, "confirm_hits"),
 ])
 def test_bad_configuration_is_refused_by_name(values, name):
     with pytest.raises(ConfigError, match=name):
@@ -86,3 +88,18 @@ def test_real_configuration_is_deterministic_in_process_and_in_another_process()
     alone = _run({**SLICE, "seeds": 1, "first_seed": 1})
     pick = first[(first["seed"] == 1)].reset_index(drop=True)
     pd.testing.assert_frame_equal(pick, alone.reset_index(drop=True), check_exact=True)
+
+
+def test_fastslam2_on_a_real_drive_is_finite_beats_dead_reckoning_and_repeats():
+    """FastSLAM 2.0 with the recording's own motion model (the unicycle): the slice with known
+    association, every position finite, below dead reckoning in every seed, the same numbers twice,
+    and other numbers than FastSLAM 1.0's (the proposal is used)."""
+    _mrclam_folder()
+    values = {**SLICE, "variants": ("original",), "references": ("dead-reckoning",), "proposal": "fastslam2"}
+    df = _run(values)
+    assert np.isfinite(df[["x_est", "y_est", "heading_est", "position_error"]].to_numpy()).all()
+    rmse = df.groupby(["variant", "seed"])["position_error"].apply(lambda e: float(np.sqrt(np.mean(e ** 2))))
+    assert (rmse["original"] < rmse["dead-reckoning"]).all(), rmse
+    pd.testing.assert_frame_equal(df, _run(values), check_exact=True)
+    fs1 = _run({**values, "proposal": "fastslam1"})
+    assert not np.array_equal(fs1["x_est"].to_numpy(), df["x_est"].to_numpy())

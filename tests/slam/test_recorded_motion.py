@@ -107,3 +107,46 @@ def test_recorded_motion_refuses_bad_input_by_name():
         RecordedMotion("unicycle", np.array([0.1, 0.0]), (0.1, 0.1), 0.5)
     with pytest.raises(ValueError, match="bearing_min"):
         SensorSector(0.5, 0.2)
+
+
+@pytest.mark.parametrize("model", ["unicycle", "ackermann"])
+def test_fastslam2s_recorded_prediction_linearises_the_recorded_sampler(model):
+    """``predict_proposal_recorded`` is the noiseless model with the covariance of
+    ``predict_recorded``'s samples to first order: over 12 control steps of uneven length, its mean
+    is the noiseless pose and its covariance that of 40,000 FastSLAM 1.0 samples, within the sampling
+    distribution of a covariance (the noise is small enough for the linearisation to hold)."""
+    N, K = 40_000, 12
+    rng = np.random.default_rng(21)
+    dt = rng.uniform(0.02, 0.3, K)
+    if model == "unicycle":
+        controls = np.column_stack([np.full(K, 0.3), rng.uniform(-0.8, 0.8, K)])
+        controls[4, 1] = 0.0  # the straight-line limit of sinc
+        sigma = (0.02, 0.05)
+    else:
+        controls = np.column_stack([np.full(K, 3.0), rng.uniform(-0.3, 0.3, K)])
+        sigma = (0.1, 0.01)
+    motion = RecordedMotion(model, dt, sigma, 0.5)  # Ackermann: the Victoria Park car's geometry
+    settings = make_settings(VehicleParams(), SensorParams(), FilterParams(proposal="fastslam2"), n_true=1,
+                             has_truth=False, motion=motion)
+    start = np.array([1.0, -2.0, 0.3])
+    sampled = np.tile(start, (1, N, 1))
+    kernel.predict_recorded(sampled, 0, controls, dt, motion.noise_scale(), 0, K, rng.standard_normal(2 * N * K),
+                            settings)
+    mean, cov = start.reshape(1, 1, 3).copy(), np.zeros((1, 6))
+    kernel.predict_proposal_recorded(mean, 0, controls, dt, motion.noise_scale(), 0, K, settings, cov)
+    noiseless = np.tile(start, (1, 1, 1))
+    kernel.predict_recorded(noiseless, 0, controls, dt, motion.noise_scale(), 0, K, np.zeros(2 * K), settings)
+    np.testing.assert_allclose(mean[0, 0], noiseless[0, 0], rtol=0, atol=1e-12)
+    p = cov[0]
+    P = np.array([[p[0], p[1], p[2]], [p[1], p[3], p[4]], [p[2], p[4], p[5]]])
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+    d = sampled[0] - mean[0, 0]
+    d[:, 2] = (d[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    empirical = np.cov(d.T)
+    sd = np.sqrt((P ** 2 + np.outer(np.diag(P), np.diag(P))) / N)  # sd of a Gaussian sample covariance
+    assert np.all(np.abs(empirical - P) < 5 * sd + 0.02 * np.abs(P).max()), (empirical, P)
+    # And it is no accident of a loose bound: leaving out the steering (turn-rate) noise fails it.
+    cov_v = np.zeros((1, 6))
+    kernel.predict_proposal_recorded(start.reshape(1, 1, 3).copy(), 0, controls, dt, motion.noise_scale(), 0, K,
+                                     settings._replace(sigma_steer=0.0), cov_v)
+    assert abs(cov_v[0, 5] - empirical[2, 2]) > 10 * sd[2, 2]
