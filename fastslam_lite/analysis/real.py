@@ -294,11 +294,12 @@ def answer_table(metrics: pd.DataFrame, methods, values=("position_rmse", "map_r
                  alpha=0.05, rng=0, seeds_as_units=False) -> pd.DataFrame:
     """Which use of negative information helps on real robots: per association mode, metric and
     method, the geometric-mean ratio to ``original`` (same association, same seed: common random
-    numbers) with a two-stage cluster-bootstrap interval, the robots (recordings) being the
-    independent units and their seeds resampled within them
-    (:func:`fastslam_lite.analysis.inference.cluster_table`), and a verdict: *helps* where the whole
-    interval lies below 1, *hurts* above 1, *no difference* otherwise.  With five robots a t-test
-    has four degrees of freedom; the interval is the primary evidence.
+    numbers), the robots (recordings) being the independent units
+    (:func:`fastslam_lite.analysis.inference.cluster_table`), with the studies' one verdict rule
+    (:mod:`fastslam_lite.analysis.verdicts`): the t-interval of the units' mean log ratio at the
+    Holm-matched level (Holm over the methods of an association and metric), read against the ±5 %
+    margin as *helps*, *hurts*, *equivalent* or *inconclusive*.  The two-stage cluster bootstrap
+    (robots, then their seeds) is reported beside it (``gm_ci_low``, ``gm_ci_high``).
 
     ``seeds_as_units`` makes each (recording, seed) its own unit: the comparison on one recording
     (Victoria Park), a bootstrap over its seeds."""
@@ -321,7 +322,6 @@ def answer_table(metrics: pd.DataFrame, methods, values=("position_rmse", "map_r
     if not rows:
         return pd.DataFrame()
     out = pd.concat(rows, ignore_index=True)
-    out["verdict"] = np.where(out["gm_ci_high"] < 1, "helps", np.where(out["gm_ci_low"] > 1, "hurts", "no difference"))
     return out
 
 
@@ -346,17 +346,18 @@ def study_answer(metrics: pd.DataFrame, methods, n_resamples=9999, rng=0) -> pd.
 
 #: The answer's metrics: the wide table's column headings, and the words of :func:`answer_sentences`.
 ANSWER_METRICS = {
-    "position_rmse": ("pose: position RMSE ratio [95 % CI] verdict", "The pose"),
-    "position_mean": ("pose: mean error against GPS, ratio [95 % CI] verdict", "The pose against GPS"),
-    "map_rmse_aligned": ("map: aligned map RMSE ratio [95 % CI] verdict", "The map"),
+    "position_rmse": ("pose: position RMSE ratio [interval] verdict", "The pose"),
+    "position_mean": ("pose: mean error against GPS, ratio [interval] verdict", "The pose against GPS"),
+    "map_rmse_aligned": ("map: aligned map RMSE ratio [interval] verdict", "The map"),
 }
 
 
 def answer_wide(answer: pd.DataFrame) -> pd.DataFrame:
     """:func:`study_answer` as the reader's table: per (recordings, association, method) one cell
-    ``ratio [low, high] verdict`` per metric, blank where a data set lacks the metric."""
+    ``ratio [low, high] verdict`` per metric (the verdict rule's interval), blank where a data set
+    lacks the metric."""
     cell = [f"{g:.3f} [{lo:.3f}, {hi:.3f}] {v}" for g, lo, hi, v in
-            zip(answer["gm_ratio"], answer["gm_ci_low"], answer["gm_ci_high"], answer["verdict"])]
+            zip(answer["ratio"], answer["ratio_low"], answer["ratio_high"], answer["verdict"])]
     wide = answer.assign(cell=cell).pivot_table(index=["recordings", "association", "method"], columns="metric",
                                                 values="cell", aggfunc="first", sort=False)
     present = [m for m in ANSWER_METRICS if m in wide.columns]
@@ -370,7 +371,7 @@ def answer_sentences(answer: pd.DataFrame) -> list:
     and which hurt the pose and the map (their geometric-mean ratios to ``original``)."""
     def names(rows, verdict):
         rows = rows[rows["verdict"] == verdict]
-        return ", ".join(f"`{m}` ({g:.2f})" for m, g in zip(rows["method"], rows["gm_ratio"])) or "none"
+        return ", ".join(f"`{m}` ({g:.2f})" for m, g in zip(rows["method"], rows["ratio"])) or "none"
 
     out = []
     for (recordings, mode), part in answer.groupby(["recordings", "association"], sort=False):

@@ -1,13 +1,13 @@
 """The real-robot study's answer (fastslam_lite.analysis.real.study_answer and its reader's forms) on
 synthetic run metrics whose effects are known: a method at twice original's error must hurt, one at
-half must help, one with symmetric noise only must not be called either; MRCLAM's robots and Victoria
-Park's seeds are the units of their own blocks."""
+half must help, one with symmetric noise only must be called neither; MRCLAM's robots and Victoria
+Park's seeds are the units of their own blocks, and every verdict is the studies' one rule."""
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from fastslam_lite.analysis import real
+from fastslam_lite.analysis import real, verdicts
 
 ROBOTS = [f"mrclam-{r}" for r in range(1, 6)]
 SEEDS = range(10)
@@ -48,12 +48,14 @@ def answer():
 
 def test_known_effects_get_their_verdicts_in_every_block(answer):
     _, a = answer
-    expected = {"counter": "hurts", "weigh": "helps", "existence": "no difference"}
+    expected = {"counter": {"hurts"}, "weigh": {"helps"}, "existence": {"equivalent", "inconclusive"}}
     blocks = {("MRCLAM-6", "known"), ("MRCLAM-6", "unknown"), ("Victoria Park", "unknown")}
     assert set(zip(a["recordings"], a["association"])) == blocks
     for _, row in a.iterrows():
-        assert row["verdict"] == expected[row["method"]], row.to_dict()
-        assert row["gm_ci_low"] <= row["gm_ratio"] <= row["gm_ci_high"]
+        assert row["verdict"] in expected[row["method"]], row.to_dict()
+        assert row["ratio_low"] <= row["ratio"] <= row["ratio_high"]
+        assert row["gm_ci_low"] <= row["gm_ratio"] <= row["gm_ci_high"]  # the bootstrap, beside it
+    assert verdicts.contradictions(a).empty
     assert set(a.loc[a["recordings"] == "MRCLAM-6", "metric"]) == {"position_rmse", "map_rmse_aligned"}
     assert set(a.loc[a["recordings"] == "Victoria Park", "metric"]) == {"position_mean"}
 
@@ -64,7 +66,7 @@ def test_victoria_park_is_a_comparison_over_its_seeds(answer):
     vp = metrics[metrics["environment"] == "victoria-park"].set_index(["seed", "variant"])["position_mean"].unstack()
     for method in EFFECTS:
         row = a[(a["recordings"] == "Victoria Park") & (a["method"] == method)].iloc[0]
-        assert row["gm_ratio"] == pytest.approx(np.exp(np.mean(np.log(vp[method] / vp["original"]))), rel=1e-12)
+        assert row["ratio"] == pytest.approx(np.exp(np.mean(np.log(vp[method] / vp["original"]))), rel=1e-12)
         assert row["n"] == len(SEEDS)
 
 
@@ -76,7 +78,7 @@ def test_mrclam_robots_are_the_units(answer):
     row = a[(a["recordings"] == "MRCLAM-6") & (a["association"] == "known") & (a["method"] == "counter")
             & (a["metric"] == "position_rmse")].iloc[0]
     assert row["n"] == len(ROBOTS)
-    assert row["gm_ratio"] == pytest.approx(np.exp(np.mean(np.log(means["counter"] / means["original"]))), rel=1e-12)
+    assert row["ratio"] == pytest.approx(np.exp(np.mean(np.log(means["counter"] / means["original"]))), rel=1e-12)
 
 
 def test_the_wide_table_and_the_sentences_say_what_the_rows_say(answer):
@@ -87,7 +89,8 @@ def test_the_wide_table_and_the_sentences_say_what_the_rows_say(answer):
     for _, row in a.iterrows():
         cell = wide[(wide["recordings"] == row["recordings"]) & (wide["association"] == row["association"])
                     & (wide["method"] == row["method"])][real.ANSWER_METRICS[row["metric"]][0]].iloc[0]
-        assert float(cell.split()[0]) == pytest.approx(row["gm_ratio"], abs=5e-4)
+        assert float(cell.split()[0]) == pytest.approx(row["ratio"], abs=5e-4)
+        assert float(cell.split()[1].strip("[,")) == pytest.approx(row["ratio_low"], abs=5e-4)
         assert cell.endswith(row["verdict"])
     vp = wide[wide["recordings"] == "Victoria Park"]
     assert (vp[pose] == "").all() and (vp[mapped] == "").all() and (vp[gps] != "").all()
