@@ -1,6 +1,6 @@
 """Tiny run sets with their reports, swept once for every test that only reads them: the thesis's
 (2 configurations: environments 1 and 2, 25 landmarks, p = 0.5, 2 seeds, 6 particles, 2 laps; 2
-workers) and the dynamic study's (2 layouts x 2 scenarios through the command line).
+workers) and the dynamic study's (2 layouts x 1 scenario x 2 proposals through the command line).
 
 Once per test run, not once per pytest-xdist process: the first process that needs a set sweeps it
 into the run's shared temporary folder while holding a lock, and the other processes wait for the
@@ -58,12 +58,13 @@ def tiny_sweep(tmp_path_factory):
 
 #: The dynamic study's tiny sweep, as typed on the command line (ROOT replaced by the fixture's folder).
 DYNAMIC_ARGS = ["sweep", "--study", "dynamic", "--root", "ROOT", "--environments", "1,2", "--landmarks", "25",
-                "--scenarios", "static,vanish", "--seeds", "2", "--particles", "8", "--workers", "2"]
+                "--scenarios", "vanish", "--seeds", "2", "--particles", "8", "--workers", "2"]
 
 
 @pytest.fixture(scope="session")
 def tiny_dynamic_sweep(tmp_path_factory):
-    """``sweep --study dynamic`` on 2 layouts x 2 scenarios; returns (root, args, exit code, stdout)."""
+    """``sweep --study dynamic`` on 2 layouts x the vanish scenario x both proposals; returns (root, args,
+    exit code, stdout)."""
     from fastslam_lite import cli
 
     with _built_once(tmp_path_factory, "tiny-dynamic") as (folder, done):

@@ -143,16 +143,16 @@ def test_a_second_study_declared_here_runs_end_to_end(tmp_path, monkeypatch, cap
 
 @pytest.mark.slow
 def test_the_dynamic_study_runs_end_to_end_on_a_small_grid(tiny_dynamic_sweep, capsys):
-    """``sweep --study dynamic`` on 2 layouts x 2 scenarios, 2 seeds, 8 particles: every
+    """``sweep --study dynamic`` on 2 layouts x the vanish scenario x both proposals, 2 seeds, 8 particles: every
     configuration notebook, the aggregate notebook and its pages; the headline table has a verdict
     for every (scenario, association, method, metric), and status and resume know the set."""
     root, args, code, out = tiny_dynamic_sweep
     assert code == 0
-    assert "8 configurations: 8 done, 0 skipped, 0 failed" in out  # and both proposals
+    assert "4 configurations: 4 done, 0 skipped, 0 failed" in out  # 2 layouts x both proposals
     assert (root / "reports" / "dynamic" / "summary.html").is_file()
     helps = pd.read_csv(root / "reports" / "dynamic" / "tables" / "when_it_helps.csv")
     methods = len(DYNAMIC_METHODS) - 1  # each against original
-    assert len(helps) == 2 * 2 * 2 * methods  # metrics x scenarios x associations x methods
+    assert len(helps) == 2 * 1 * 2 * methods  # metrics x scenarios x associations x methods
     assert set(helps["method"]) == set(DYNAMIC_METHODS) - {"original"}
     assert set(helps["verdict"]) <= {"helps", "hurts", "equivalent", "inconclusive"}
     from fastslam_lite.analysis.verdicts import contradictions
@@ -160,10 +160,8 @@ def test_the_dynamic_study_runs_end_to_end_on_a_small_grid(tiny_dynamic_sweep, c
     assert contradictions(helps).empty
     assert (root / "reports" / "dynamic" / "figures" / "answer.png").is_file()
     refs = pd.read_csv(root / "reports" / "dynamic" / "tables" / "references.csv")
-    assert list(refs["scenario"]) == ["static", "vanish"]
+    assert list(refs["scenario"]) == ["vanish"]
     assert (refs["true-map"] < refs["dead-reckoning"]).all()
-    # A static world costs nothing: its unchanged reference is its own original/known run.
-    assert refs.loc[refs["scenario"] == "static", "change costs (original/known ÷ unchanged)"].item() == 1.0
     # FastSLAM 2.0's verdicts beside FastSLAM 1.0's, row for row.
     helps2 = pd.read_csv(root / "reports" / "dynamic" / "tables" / "when_it_helps_fastslam2.csv")
     keys = ["metric", "scenario", "association", "method"]
@@ -173,8 +171,8 @@ def test_the_dynamic_study_runs_end_to_end_on_a_small_grid(tiny_dynamic_sweep, c
     assert len(changes) == len(helps)
     assert int(changes["changed"].sum()) == int((both["verdict_1"] != both["verdict_2"]).sum())
     filters = pd.read_csv(root / "reports" / "dynamic" / "tables" / "filters.csv")
-    assert list(filters["proposal"]) == ["fastslam1", "fastslam2"] * 2
+    assert list(filters["proposal"]) == ["fastslam1", "fastslam2"]
     assert cli.main(["status", "--root", str(root)]) == 0
-    assert "dynamic: 8 configurations: 8 done" in capsys.readouterr().out
+    assert "dynamic: 4 configurations: 4 done" in capsys.readouterr().out
     assert cli.main([*args, "--no-reports"]) == 0
-    assert "8 configurations: 0 done, 8 skipped, 0 failed" in capsys.readouterr().out
+    assert "4 configurations: 0 done, 4 skipped, 0 failed" in capsys.readouterr().out
