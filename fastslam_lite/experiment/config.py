@@ -49,6 +49,22 @@ MISS_MODELS = ("per-pass", "per-observation")
 MEMORY_SHARE = 0.8
 
 
+def confirm_hits_in_effect(proposal: str, confirm_hits: int | None) -> int:
+    """``confirm_hits`` as given, else 1 for FastSLAM 1.0 (the thesis) and 2 for FastSLAM 2.0 (run
+    with tentative landmarks, as against clutter it is); the simulated and the real runs' rule."""
+    if confirm_hits is not None:
+        return int(confirm_hits)
+    return 2 if proposal == "fastslam2" else 1
+
+
+def check_confirm_window(hits: int, window: int) -> None:
+    """Refuse a tentative-landmark rule that can never confirm: ``hits`` detections within ``window``
+    observation steps."""
+    if hits > window:
+        raise ConfigError(f"confirm_hits: {hits} detections cannot come within confirm_window {window} "
+                          "observation steps; need confirm_hits <= confirm_window")
+
+
 @dataclass(frozen=True)
 class ExperimentConfig:
     """One configuration: a world, its misses, the filter and policy parameters, the seeds and the
@@ -182,9 +198,7 @@ class ExperimentConfig:
             raise ConfigError("detection_table: give a table file exactly when detection_model is 'table' "
                               f"(detection_model {self.detection_model!r}, detection_table {self.detection_table!r})")
         self.detection()
-        if self.hits_to_confirm > self.confirm_window:
-            raise ConfigError(f"confirm_hits: {self.hits_to_confirm} detections cannot come within confirm_window "
-                              f"{self.confirm_window} observation steps; need confirm_hits <= confirm_window")
+        check_confirm_window(self.hits_to_confirm, self.confirm_window)
 
     @classmethod
     def from_parameters(cls, values: dict) -> "ExperimentConfig":
@@ -238,11 +252,8 @@ class ExperimentConfig:
 
     @property
     def hits_to_confirm(self) -> int:
-        """``confirm_hits`` in effect: as given, else 1 for FastSLAM 1.0 (the thesis) and 2 for
-        FastSLAM 2.0 (run with tentative landmarks, as against clutter it is)."""
-        if self.confirm_hits is not None:
-            return int(self.confirm_hits)
-        return 2 if self.proposal == "fastslam2" else 1
+        """``confirm_hits`` in effect (:func:`confirm_hits_in_effect`)."""
+        return confirm_hits_in_effect(self.proposal, self.confirm_hits)
 
     @property
     def sensor_clutter_rate(self) -> float:

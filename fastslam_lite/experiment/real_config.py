@@ -14,6 +14,7 @@ from pathlib import Path
 
 from fastslam_lite.errors import ConfigError, DatasetError
 from fastslam_lite.experiment import parameters
+from fastslam_lite.experiment.config import check_confirm_window, confirm_hits_in_effect
 from fastslam_lite.experiment.parameters import parameter
 from fastslam_lite.slam.state import PROPOSALS
 
@@ -130,9 +131,7 @@ class RealConfig:
 
     def __post_init__(self):
         parameters.validate(self)
-        if self.hits_to_confirm > self.confirm_window:
-            raise ConfigError(f"confirm_hits: {self.hits_to_confirm} hits cannot come within confirm_window = "
-                              f"{self.confirm_window} scans; allowed: at most confirm_window")
+        check_confirm_window(self.hits_to_confirm, self.confirm_window)
         if self.is_victoria_park:
             if self.association == "known":
                 raise ConfigError("association: Victoria Park's trees carry no identity; use unknown or both")
@@ -175,10 +174,8 @@ class RealConfig:
 
     @property
     def hits_to_confirm(self) -> int:
-        """``confirm_hits``, or its default for the proposal (2 with fastslam2: tentative landmarks)."""
-        if self.confirm_hits is not None:
-            return int(self.confirm_hits)
-        return 2 if self.proposal == "fastslam2" else 1
+        """``confirm_hits`` in effect (:func:`~fastslam_lite.experiment.config.confirm_hits_in_effect`)."""
+        return confirm_hits_in_effect(self.proposal, self.confirm_hits)
 
     @property
     def gate_drift_factor(self) -> float:
