@@ -54,8 +54,10 @@ class FilterParams:
     neff_fraction : float
         Resample when ``Neff < neff_fraction * N``.
     resampler : {'stratified', 'systematic'}
-    resample_from_lap : int
-        First lap in which resampling may happen; 2 means never in lap 1 (thesis, 2.2.3).
+    resample_from_lap : int or None
+        First lap in which resampling may happen; 2 means never in lap 1 (thesis, 2.2.3).  None
+        (the default): 2 with FastSLAM 1.0, the thesis's filter, and 1 with FastSLAM 2.0, which
+        resamples from the first scan as Montemerlo et al. (2003) do (:attr:`first_resampling_lap`).
     gate_probability : float
         Unknown association: a detection may go to a landmark when its squared Mahalanobis
         distance is within the chi^2 (2 dof) quantile of this probability (0.99: d^2 <= 9.21).
@@ -82,7 +84,7 @@ class FilterParams:
     n_particles: int = 100
     neff_fraction: float = 0.75
     resampler: str = "stratified"
-    resample_from_lap: int = 2
+    resample_from_lap: int | None = None
     gate_probability: float = 0.99
     gate_drift: float = 1.0
     detection: DetectionModel = DetectionModel()
@@ -98,8 +100,9 @@ class FilterParams:
             raise ValueError(f"neff_fraction: must be in [0, 1], got {self.neff_fraction!r}")
         if self.resampler not in RESAMPLERS:
             raise ValueError(f"resampler: unknown {self.resampler!r}; allowed: {', '.join(RESAMPLERS)}")
-        if not (isinstance(self.resample_from_lap, int) and self.resample_from_lap >= 1):
-            raise ValueError(f"resample_from_lap: must be an integer >= 1, got {self.resample_from_lap!r}")
+        lap = self.resample_from_lap
+        if lap is not None and (isinstance(lap, bool) or not isinstance(lap, int) or lap < 1):
+            raise ValueError(f"resample_from_lap: must be an integer >= 1 or None, got {lap!r}")
         g = self.gate_probability
         if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0.0 < g < 1.0:
             raise ValueError(f"gate_probability: must be in (0, 1), got {g!r}")
@@ -120,6 +123,22 @@ class FilterParams:
         if self.confirm_hits > self.confirm_window:
             raise ValueError(f"confirm_hits: {self.confirm_hits} detections cannot come within confirm_window "
                              f"{self.confirm_window} observation steps; need confirm_hits <= confirm_window")
+
+    @property
+    def first_resampling_lap(self) -> int:
+        """``resample_from_lap`` in effect: as given, else 2 with FastSLAM 1.0 and 1 with FastSLAM 2.0.
+
+        The thesis never resamples in lap 1, so that its FastSLAM 1.0 particles keep their
+        dead-reckoned diversity for the first loop closure.  A FastSLAM 2.0 particle has no such
+        diversity to keep (its proposal is refined by every scan), and without resampling its
+        cloud of independent lap-1 trajectories is mostly spent weight when the loop closes:
+        resampling from lap 1 cut its median last-lap error at N = 10 from 0.96 to 0.86 m and at
+        N = 100 from 0.54 to 0.37 m (static world, known association, six environments x 5 seeds),
+        and raised its association accuracy at 75 landmarks from 0.956 to 0.971 in the worst
+        environment (docs/protocol.md, "FastSLAM 2.0 and tentative landmarks")."""
+        if self.resample_from_lap is not None:
+            return int(self.resample_from_lap)
+        return 1 if self.proposal == "fastslam2" else 2
 
     @property
     def gate(self) -> float:
@@ -365,7 +384,7 @@ def make_settings(vehicle: VehicleParams, sensor: SensorParams, params: FilterPa
         cos_fov=math.cos(sensor.fov_half_angle), half_disc=sensor.fov_half_angle == math.pi / 2,
         R=np.ascontiguousarray(sensor.R), gate=float(params.gate),
         drift=drift_rates(vehicle) * params.gate_drift, neff_fraction=float(params.neff_fraction),
-        resample_from_lap=int(params.resample_from_lap), stratified=params.resampler == "stratified",
+        resample_from_lap=params.first_resampling_lap, stratified=params.resampler == "stratified",
         n_true=int(n_true), has_truth=bool(has_truth), log_n=math.log(params.n_particles),
         pd_kind=params.detection.code, pd0=float(params.detection.pd), pd_edge=float(params.detection.edge),
         sin_fov=math.sin(sensor.fov_half_angle), miss_floor=float(params.miss_floor),

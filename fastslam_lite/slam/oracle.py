@@ -497,7 +497,7 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
                                     inp.truth_poses[j])
         else:
             extra["nees"][j] = np.nan
-        if inp.obs_lap[j] >= params.resample_from_lap:
+        if inp.obs_lap[j] >= params.first_resampling_lap:
             rec["resampled"][j] = resample_due(ps, n_eff, params, resample_rngs)
         rec["map_size"][j] = ps.map_size.mean(axis=1)
     return BatchResult(records={**rec, **extra}, pruned_ids=pruned_ids, final=ps, best=np.argmax(ps.logw, axis=1))

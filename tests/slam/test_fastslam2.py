@@ -9,6 +9,7 @@ detection, a tentative entry moves no weight, and the neutral setting changes no
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -216,6 +217,30 @@ def test_a_loop_closure_fastslam1_gets_wrong_and_fastslam2_gets_right():
     assert two.loc[last, "position_error"].mean() < one.loc[last, "position_error"].mean()
 
 
+def test_fastslam2_resamples_from_the_first_lap_and_fastslam1_never_in_it():
+    """The default first resampling lap is the proposal's: FastSLAM 1.0 never resamples in lap 1 (the
+    thesis), FastSLAM 2.0 from its first scan.  Given explicitly, it holds for either, and a run that
+    may resample in lap 1 equals one that may not, bit for bit, up to its first resampling."""
+    config = dict(environment="5", landmarks=25, seeds=1, variants=("original",), miss_rate=0.0)
+    assert FilterParams().first_resampling_lap == 2
+    assert FilterParams(proposal="fastslam2").first_resampling_lap == 1
+    assert FilterParams(proposal="fastslam2", resample_from_lap=3).first_resampling_lap == 3
+    one = run_configuration(ExperimentConfig(**config))
+    two = run_configuration(ExperimentConfig(**config, proposal="fastslam2"))
+    first = one["lap"] == 1
+    assert not one.loc[first, "resampled"].any() and one.loc[~first, "resampled"].any()
+    assert two.loc[first, "resampled"].any()
+
+    inp = _tentative_batch(None, J=30)
+    inp = dataclasses.replace(inp, obs_lap=np.ones(30, int))
+    early, late = (_run(inp, proposal="fastslam2", resample_from_lap=lap) for lap in (1, 2))
+    assert not late.records["resampled"].any()
+    j = int(np.argmax(early.records["resampled"][:, 0]))
+    assert early.records["resampled"][j, 0]
+    for name in ("x_est", "y_est", "neff", "map_size"):
+        np.testing.assert_array_equal(early.records[name][:j + 1], late.records[name][:j + 1], err_msg=name)
+
+
 # --------------------------------------------------------------------------- tentative landmarks
 
 
@@ -282,6 +307,8 @@ def test_joining_at_once_is_the_neutral_setting():
 @pytest.mark.parametrize("params, message", [
     ({"proposal": "fastslam3"}, "proposal: unknown 'fastslam3'"),
     ({"confirm_hits": 0}, "confirm_hits: must be an integer >= 1"),
+    ({"resample_from_lap": 0}, "resample_from_lap: must be an integer >= 1 or None"),
+    ({"resample_from_lap": 1.5}, "resample_from_lap: must be an integer >= 1 or None"),
     ({"confirm_hits": 3, "confirm_window": 2}, "confirm_hits: 3 detections cannot come within confirm_window 2"),
 ])
 def test_the_filter_refuses_bad_settings_by_name(params, message):
