@@ -25,7 +25,7 @@ from fastslam_lite.model.scenarios import DEFAULT_SEVERITY, SCENARIOS, WORLD_CHA
 from fastslam_lite.model.sensor import SensorParams
 from fastslam_lite.model.world import World
 from fastslam_lite.slam.policies import Counter, Ellipse, Existence, Original, false_alarm_probability
-from fastslam_lite.slam.state import PROPOSALS, RESAMPLERS
+from fastslam_lite.slam.state import PROPOSALS, RESAMPLERS, check_confirm_window
 
 VARIANTS = ("original-nomiss", "original", "counter", "ellipse")
 #: Ablations of method 2: its two effects separately.
@@ -55,14 +55,6 @@ def confirm_hits_in_effect(proposal: str, confirm_hits: int | None) -> int:
     if confirm_hits is not None:
         return int(confirm_hits)
     return 2 if proposal == "fastslam2" else 1
-
-
-def check_confirm_window(hits: int, window: int) -> None:
-    """Refuse a tentative-landmark rule that can never confirm: ``hits`` detections within ``window``
-    observation steps."""
-    if hits > window:
-        raise ConfigError(f"confirm_hits: {hits} detections cannot come within confirm_window {window} "
-                          "observation steps; need confirm_hits <= confirm_window")
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,9 @@ from pathlib import Path
 
 from fastslam_lite.errors import ConfigError, DatasetError
 from fastslam_lite.experiment import parameters
-from fastslam_lite.experiment.config import check_confirm_window, confirm_hits_in_effect
+from fastslam_lite.experiment.config import confirm_hits_in_effect
 from fastslam_lite.experiment.parameters import parameter
-from fastslam_lite.slam.state import PROPOSALS
+from fastslam_lite.slam.state import PROPOSALS, check_confirm_window
 
 #: MRCLAM's command lag (s), :data:`fastslam_lite.model.datasets.mrclam.DEFAULT_COMMAND_LAG` (a test
 #: holds them equal; repeated here so that the declaration imports no loader).

@@ -120,9 +120,7 @@ class FilterParams:
             k = getattr(self, name)
             if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
                 raise ValueError(f"{name}: must be an integer >= 1, got {k!r}")
-        if self.confirm_hits > self.confirm_window:
-            raise ValueError(f"confirm_hits: {self.confirm_hits} detections cannot come within confirm_window "
-                             f"{self.confirm_window} observation steps; need confirm_hits <= confirm_window")
+        state.check_confirm_window(self.confirm_hits, self.confirm_window)
 
     @property
     def first_resampling_lap(self) -> int:

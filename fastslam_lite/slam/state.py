@@ -23,6 +23,8 @@ from collections import namedtuple
 
 import numpy as np
 
+from fastslam_lite.errors import ConfigError
+
 _PARTICLE_FIELDS = ("poses", "logw", "means", "covs", "exists", "seen", "missed", "streak", "logodds", "origin",
                     "last_seen", "sighting", "anchor", "spread", "born")
 
@@ -233,6 +235,15 @@ observation steps of its start (1, 1: every new entry joins the map at once)."""
 #: model; FastSLAM 2.0 from the motion model refined by the scan's associated landmarks.
 PROPOSALS = ("fastslam1", "fastslam2")
 FASTSLAM1, FASTSLAM2 = 0, 1
+
+
+def check_confirm_window(hits: int, window: int) -> None:
+    """Refuse a tentative-landmark rule that can never confirm: ``hits`` detections within ``window``
+    observation steps (``Settings.confirm_hits``, ``Settings.confirm_window``); the filter's and every
+    configuration's check."""
+    if hits > window:
+        raise ConfigError(f"confirm_hits: {hits} detections cannot come within confirm_window {window} "
+                          "observation steps; need confirm_hits <= confirm_window")
 
 #: Motion models of the kernel (``Settings.motion``): Bailey's bicycle at a fixed step, and the
 #: recorded data's unicycle and Ackermann car at per-step durations (``Inputs.segment_dt``).
