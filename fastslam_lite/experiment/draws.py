@@ -98,6 +98,8 @@ class Clutter:
 
 def _clutter_counts(u, rate: float):
     """Poisson(rate) counts by the inverse CDF of the uniforms ``u``; refuses a count above the pool."""
+    if rate == 0:  # F(0; 0) = 1 >= u for every u: no clutter, and no second of importing scipy.stats
+        return np.zeros(np.shape(u), dtype=np.int64)
     from scipy.stats import poisson  # scipy.stats takes most of a second to import: only when drawing
 
     # ppf(0) is -1 (one below the support); the smallest k with F(k) >= 0 is 0.

@@ -33,7 +33,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import typed
 
 from fastslam_lite.model.detection import DetectionModel
 from fastslam_lite.model.sensor import SensorParams, chi2_gate
@@ -307,6 +306,9 @@ class BatchInput:
 
 #: The records of every run (the filter's and the evaluation's), each (J, B).
 RECORD_FIELDS = state.RECORD_FIELDS
+#: Resamplings per block of each row's uniforms (:class:`~fastslam_lite.slam.state.ResampleDraws`):
+#: a run resamples a few hundred times, so a few returns from the kernel per run.
+RESAMPLE_BLOCK = 32
 ASSOCIATION_FIELDS = EVALUATION_FIELDS
 
 
@@ -410,7 +412,7 @@ def make_scratch(N, M, n_ids, K, D):
     return state.Scratch(
         noise=np.zeros(max(2 * N * K, 3 * N, 1)), work=np.zeros(max(4 * K, N, n_ids, M)), trig=np.zeros((N, 2)),
         expect=np.zeros((N, M), dtype=bool), cand=np.zeros(M, dtype=bool), shifted=np.zeros(N), w=np.zeros(N),
-        w2=np.zeros(N), cdf=np.zeros(N), ancestors=np.zeros(N, dtype=np.int64), uniforms=np.zeros(N),
+        w2=np.zeros(N), cdf=np.zeros(N), ancestors=np.zeros(N, dtype=np.int64),
         pose_cov=np.zeros((3, 3)), obs=np.zeros(max(n_ids, 1), dtype=np.int64), slots=np.zeros(W, dtype=np.int64),
         pair_ok=np.zeros((D, W), dtype=bool), pair_ll=np.zeros((D, W)), pair_d2=np.zeros((D, W)),
         taken_obs=np.zeros(D, dtype=np.int64), taken_k=np.zeros(D, dtype=np.int64), slot_used=np.zeros(W, dtype=bool),
@@ -454,7 +456,9 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         identically seeded stream per row would give); with FastSLAM 2.0 one ``(N, 3)`` block per
         observation step instead, the samples of the particles' proposals.
     resample_rngs : sequence of B numpy.random.Generator
-        Resampling draws of each row: N uniforms (stratified) or 1 (systematic) per resampling.
+        Resampling draws of each row: N uniforms (stratified) or 1 (systematic) per resampling, drawn
+        ahead in blocks of :data:`RESAMPLE_BLOCK` resamplings, so a Generator ends up to a block
+        further on than the resamplings used.
     truth_landmarks : (n_true, 2) or (J, n_true, 2) ndarray, optional
         Only to score the best particle's map (``map_rmse``, spurious and missing entries, GOSPA);
         it never enters the estimate.  Per observation step when the world changes.
@@ -560,18 +564,24 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
         group_policies = state.Policies(*(np.ascontiguousarray(a[rows]) for a in policies))
         scratch = make_scratch(N, M, I, int(intervals.max(initial=1)), int(scan_size.max(initial=0)))
         rec = make_records(J, len(rows), M, n_snapshots, I)
-        rngs = typed.List([resample_rngs[b] for b in rows])
+        rngs = [resample_rngs[b] for b in rows]
+        draws = state.ResampleDraws(uniforms=np.zeros((len(rows), RESAMPLE_BLOCK, N if settings.stratified else 1)),
+                                    used=np.full(len(rows), RESAMPLE_BLOCK, dtype=np.int64))
         j, done = 0, 0
         while True:
-            j, done = kernel.run_group(ps, group_policies, inputs, settings, motion_rngs[g], rngs, scratch, rec,
+            for v in np.flatnonzero(draws.used == RESAMPLE_BLOCK):
+                draws.uniforms[v] = rngs[v].random(draws.uniforms.shape[1:])
+                draws.used[v] = 0
+            j, done = kernel.run_group(ps, group_policies, inputs, settings, motion_rngs[g], draws, scratch, rec,
                                        snapshot_of, j, done, max_slots)
             if j == J:
                 break
             need = kernel.slots_in_use(ps.exists) + int(scan_size[j])
-            M = min(max_slots, max(need, M + M // 4))
-            ps = ps.grown(M)
-            scratch = make_scratch(N, M, I, int(intervals.max(initial=1)), int(scan_size.max(initial=0)))
-            rec = _with_slots(rec, M)
+            if M < max_slots and need > M:
+                M = min(max_slots, max(need, M + M // 4))
+                ps = ps.grown(M)
+                scratch = make_scratch(N, M, I, int(intervals.max(initial=1)), int(scan_size.max(initial=0)))
+                rec = _with_slots(rec, M)
         for name in state.RECORD_FIELDS:
             records[name][:, rows] = getattr(rec, name)
         maps_of = evaluate_maps(rec.snapshot_means, rec.snapshot_exists, rec.snapshot_origin,

@@ -19,11 +19,13 @@ order of the protocol (``docs/protocol.md``)::
     estimate           best particle, weighted mean pose and circular mean heading, the cloud's
                        covariance, the best map's RMSE and a snapshot of it (for the evaluation)
     resample           stratified or systematic when Neff < neff_fraction * N (from the given lap),
-                       the uniforms drawn here from the row's Generator; map sizes
+                       the uniforms taken in turn from the row's block of its Generator's draws;
+                       map sizes
 
 A row is finished with one step before the next row starts it, so that its arrays stay in the
 cache.  The kernel returns early, at the step it has not done, when a map could outgrow its slots
-(unknown association); the caller grows the arrays and calls it again from there.
+(unknown association) or a row has used up its block of resampling uniforms; the caller grows the
+arrays or draws the row's next block and calls it again from there.
 
 Bit for bit: every expression is evaluated in the order of the vectorised-numpy oracle
 (:mod:`fastslam_lite.slam.oracle`) - no ``fastmath``, sums of K control steps and of the weights in
@@ -1699,17 +1701,13 @@ def resample_row(ps, b, a):
 
 
 @njit(cache=True)
-def resample(ps, v, rng, settings, scratch):
-    """Resample row v from its weights ``w``: the uniforms from the row's Generator (N for
-    stratified, one for systematic, as ``rng.random(N)`` / ``rng.random()``), ancestors by the
-    inverse CDF, the particles copied in place (:func:`resample_row`), weights reset to 1/N."""
+def resample(ps, v, draws, settings, scratch):
+    """Resample row v from its weights ``w``: the row's next uniforms (N for stratified, one for
+    systematic: :class:`~fastslam_lite.slam.state.ResampleDraws`), ancestors by the inverse CDF, the
+    particles copied in place (:func:`resample_row`), weights reset to 1/N."""
     N = ps.logw.shape[1]
-    u = scratch.uniforms
-    if settings.stratified:
-        for i in range(N):
-            u[i] = rng.random()
-    else:
-        u[0] = rng.random()
+    u = draws.uniforms[v, draws.used[v]]
+    draws.used[v] += 1
     ancestors_from_weights(scratch.w, u, settings.stratified, scratch.cdf, scratch.ancestors)
     resample_row(ps, v, scratch.ancestors)
     for n in range(N):
@@ -1729,7 +1727,7 @@ def slots_in_use(exists):
 
 
 @njit(cache=True)
-def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch, rec, snapshot_of, first, start,
+def run_group(ps, policies, inputs, settings, motion_rng, draws, scratch, rec, snapshot_of, first, start,
               max_slots):
     """Advance the rows of one odometry group from observation step ``first`` to the last.
 
@@ -1740,8 +1738,8 @@ def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch
     policies, inputs, settings : Policies, Inputs, Settings
     motion_rng : numpy.random.Generator
         The group's prediction noise: one ``(2, N, K)`` standard-normal block per step, shared by its rows.
-    resample_rngs : numba.typed.List of V numpy.random.Generator
-        Each row's resampling draws.
+    draws : ResampleDraws
+        Each row's block of resampling uniforms; a step is not begun while a row has none left.
     scratch, rec : Scratch, Records
     snapshot_of : (J,) int64
         The snapshot each step's best map goes to, -1 for none (steps not evaluated).
@@ -1762,6 +1760,9 @@ def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch
     for j in range(first, J):
         if M < max_slots and slots_in_use(ps.exists) + inputs.scan_size[j] > M:
             return j, done
+        for v in range(V):
+            if draws.used[v] == draws.uniforms.shape[1]:
+                return j, done
         K = inputs.intervals[j]
         fastslam2 = settings.proposal == FASTSLAM2
         # FastSLAM 1.0 draws the step's control noise, FastSLAM 2.0 the samples of its proposals.
@@ -1797,7 +1798,7 @@ def run_group(ps, policies, inputs, settings, motion_rng, resample_rngs, scratch
             due = inputs.obs_lap[j] >= settings.resample_from_lap and neff < settings.neff_fraction * N
             rec.resampled[j, v] = due
             if due:
-                resample(ps, v, resample_rngs[v], settings, scratch)
+                resample(ps, v, draws, settings, scratch)
             total = 0
             for n in range(N):
                 for m in range(M):

@@ -263,7 +263,7 @@ of its map: ``snapshot_means`` (J, V, M, 2), ``snapshot_exists`` (J, V, M), ``sn
 (J, V, M) (ids; -1 for false detections).  ``pruned_ids`` (V, I) counts the prunes of each id."""
 
 Scratch = namedtuple("Scratch", ("noise", "work", "trig", "expect", "cand", "shifted", "w", "w2", "cdf",
-                                 "ancestors", "uniforms", "pose_cov", "obs", "slots", "pair_ok", "pair_ll", "pair_d2",
+                                 "ancestors", "pose_cov", "obs", "slots", "pair_ok", "pair_ll", "pair_d2",
                                  "taken_obs", "taken_k", "slot_used", "near", "geo", "opened", "cos_zb", "sin_zb",
                                  "at_x", "at_y", "proposal_cov"))
 Scratch.__doc__ = """Working memory of one group's run, allocated once (and again when the maps grow):
@@ -272,3 +272,13 @@ candidates (V, M), the weights, the resampling CDF and ancestors, and the associ
 (:func:`fastslam_lite.slam.kernel.associate_row`; ``geo`` holds one row of named columns per
 entry near a detection, ``GEO_*`` in the kernel), and FastSLAM 2.0's pose covariance of each
 particle, ``proposal_cov`` (N, 6): ``P00, P01, P02, P11, P12, P22`` of the pose (x, y, phi)."""
+
+ResampleDraws = namedtuple("ResampleDraws", ("uniforms", "used"))
+ResampleDraws.__doc__ = """Each row's resampling uniforms, drawn ahead from its numpy Generator in blocks:
+``uniforms`` (V, C, U) holds the row's next C resamplings' U uniforms (U = N stratified, 1 systematic)
+in the order ``rng.random((C, U))`` gives them, which is the order of C x U calls of ``rng.random()``;
+``used`` (V,) int64 counts the resamplings taken from the block.  The kernel takes them in turn and
+stops before a step when a row's block is used up; the caller then draws the row's next block from
+its Generator (:func:`fastslam_lite.slam.filter.run_batch`).  Blocks rather than a Generator per
+row: a list of Generators must be a ``numba.typed.List``, which numba compiles afresh, for about a
+second, in every process."""

@@ -25,6 +25,7 @@ from fastslam_lite.experiment.config import (
 from fastslam_lite.experiment.draws import (
     CLUTTER_POOL,
     count_false_detections,
+    _clutter_counts,
     draw_clutter,
     draw_detections,
     seed_streams,
@@ -85,6 +86,19 @@ def test_clutter_counts_have_poisson_mean_and_variance(rate):
     assert p > 1e-4
     assert len(c.scan) == counts.sum() and np.all(np.diff(c.scan) >= 0)
     np.testing.assert_array_equal(np.bincount(c.scan, minlength=SCANS), counts)
+
+
+def test_no_clutter_is_scipys_inverse_cdf_at_rate_zero_and_consumes_the_same_stream():
+    # Rate 0 takes a short cut (no import of scipy.stats): the counts must be scipy's inverse CDF
+    # all the same, uniforms at 0 and a hair below 1 included, and the pool is still drawn.
+    u = np.r_[0.0, np.nextafter(1.0, 0.0), np.random.default_rng(2).random(1000)]
+    np.testing.assert_array_equal(_clutter_counts(u, 0.0), np.maximum(stats.poisson.ppf(u, 0.0), 0))
+    none, some = draw_clutter(np.random.default_rng(9), 0.0, 50, EXACT), draw_clutter(np.random.default_rng(9),
+                                                                                     0.5, 50, EXACT)
+    assert not none.counts.any() and len(none.scan) == len(none.z) == 0 and some.counts.any()
+    after = [np.random.default_rng(9) for _ in range(2)]
+    draw_clutter(after[0], 0.0, 50, EXACT), draw_clutter(after[1], 0.5, 50, EXACT)
+    assert after[0].random() == after[1].random()
 
 
 @pytest.mark.parametrize("sensor", [EXACT, SensorParams(max_range=8.0, fov_half_angle=math.radians(60),
