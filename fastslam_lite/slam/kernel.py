@@ -1135,9 +1135,10 @@ def sighting_distance(poses, sighting, v, n, m, zr, zb, R, pose_cov, q_xy, q_h, 
 
 
 @njit(cache=True)
-def pose_covariance(poses, v, out):
+def pose_covariance(poses, v, trig, out):
     """Covariance (3, 3) of row v's particle poses, every particle counted alike, about their mean
-    with the heading's deviations wrapped around the circular mean.
+    with the heading's deviations wrapped around the circular mean (from the headings' cosines and
+    sines ``trig`` (N, 2)).
 
     Unweighted, because in lap 1 the weights are never reset and the weighted cloud collapses onto
     one particle, while the spread of the poses is what the gate must allow for.
@@ -1148,8 +1149,8 @@ def pose_covariance(poses, v, out):
     for n in range(N):
         mx += w * poses[v, n, 0]
         my += w * poses[v, n, 1]
-        sn += w * math.sin(poses[v, n, 2])
-        cs += w * math.cos(poses[v, n, 2])
+        sn += w * trig[n, 1]
+        cs += w * trig[n, 0]
     mh = math.atan2(sn, cs)
     out[:, :] = 0.0
     for n in range(N):
@@ -1387,7 +1388,7 @@ def associate_row(ps, policies, v, inputs, j, settings, scratch, rec):
     """Unknown data association for row v at step j: the cloud's pose covariance (the gate allows
     for it, :func:`pose_covariance`; with FastSLAM 2.0 plus the particles' mean proposal covariance,
     the spread the noiseless prediction has not drawn yet), then :func:`associate_scan`."""
-    pose_covariance(ps.poses, v, scratch.pose_cov)
+    pose_covariance(ps.poses, v, scratch.trig, scratch.pose_cov)
     if settings.proposal == FASTSLAM2:
         add_mean_proposal(scratch.proposal_cov, scratch.pose_cov)
     associate_scan(ps, policies, v, inputs, j, settings, scratch, rec)
@@ -1541,8 +1542,11 @@ def estimate(ps, v, j, settings, inputs, scratch, rec, snapshot):
                    true landmarks (NaN for an empty map or no truth)
 
     The means sum in ``einsum``'s order (one term after the other), the trigonometric sums in
-    numpy's pairwise order.  With ``snapshot`` >= 0 the best particle's map is copied into that
-    snapshot for the evaluation after the run.  Tentative entries are not in the map.
+    numpy's pairwise order, from ``scratch.trig``: the cosines and sines of the headings that
+    :func:`expect_row` took after the prediction, and that FastSLAM 2.0's update took again for the
+    poses it drew (FastSLAM 1.0's update never moves a pose).  With ``snapshot`` >= 0 the best
+    particle's map is copied into that snapshot for the evaluation after the run.  Tentative entries
+    are not in the map.
     """
     poses, logw, means, exists = ps.poses, ps.logw, ps.means, ps.exists
     N, M = exists.shape[1], exists.shape[2]
@@ -1553,11 +1557,12 @@ def estimate(ps, v, j, settings, inputs, scratch, rec, snapshot):
             k = n
     rec.best[j, v] = k
     rec.x_est[j, v], rec.y_est[j, v], rec.heading_est[j, v] = poses[v, k, 0], poses[v, k, 1], poses[v, k, 2]
+    trig = scratch.trig  # the headings' cosines and sines, set for the poses of this step
     for n in range(N):
-        work[n] = w[n] * math.sin(poses[v, n, 2])
+        work[n] = w[n] * trig[n, 1]
     sin_sum = pairwise_sum(work, 0, N)
     for n in range(N):
-        work[n] = w[n] * math.cos(poses[v, n, 2])
+        work[n] = w[n] * trig[n, 0]
     cos_sum = pairwise_sum(work, 0, N)
     mx, my = 0.0, 0.0
     for n in range(N):

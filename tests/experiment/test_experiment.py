@@ -14,7 +14,7 @@ from fastslam_lite.experiment import records
 from fastslam_lite.experiment.config import ExperimentConfig, load_world
 from fastslam_lite.experiment.draws import draw_misses, seed_streams
 from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.slam.filter import run_batch
+from fastslam_lite.slam.filter import RESAMPLE_BLOCK, run_batch
 from fastslam_lite.model.environments import make_world
 from fastslam_lite.model.sensor import SensorParams
 from fastslam_lite.model.vehicle import VehicleParams, motion_model, simulate_truth
@@ -164,7 +164,9 @@ def test_no_random_draw_depends_on_the_map():
     # The kernel draws from the seed's Generators itself; what it consumed shows in their states
     # after the run.  Two policies with very different maps must consume the same prediction noise
     # (2 N normals per control step) and, from each row's resampling stream, N uniforms per
-    # resampling: a fresh stream advanced by exactly that many draws is in the same state.
+    # resampling, drawn ahead in blocks of RESAMPLE_BLOCK resamplings (a block at the start, the next
+    # before the first step after a block is used up): a fresh stream advanced by exactly that many
+    # draws is in the same state.
     load_world(ExperimentConfig())  # the layout's own draws (cached) are not the run's
 
     def draws(variant, threshold):
@@ -188,7 +190,13 @@ def test_no_random_draw_depends_on_the_map():
     for used, df in ((used_orig, orig), (used_cnt, cnt)):
         assert used["motion"][0].bit_generator.state == motion.bit_generator.state
         resample = np.random.default_rng(streams["resample"])
-        resample.random(30 * int(df["resampled"].sum()))
+        blocks, taken = 0, RESAMPLE_BLOCK
+        for resampled in df["resampled"]:
+            if taken == RESAMPLE_BLOCK:
+                blocks, taken = blocks + 1, 0
+            taken += bool(resampled)
+        assert blocks >= 2  # the run must use up a block
+        resample.random(30 * RESAMPLE_BLOCK * blocks)
         assert used["resample"][0].bit_generator.state == resample.bit_generator.state
 
 

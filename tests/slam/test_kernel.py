@@ -225,3 +225,45 @@ def test_the_kernel_loads_from_the_on_disk_cache_in_a_fresh_process():
     assert out.returncode == 0, out.stderr
     there, hits, misses = out.stdout.split()
     assert there == here and int(hits) >= 1 and int(misses) == 0
+
+
+@pytest.mark.parametrize("resampler", ["stratified", "systematic"])
+def test_resampling_uniforms_drawn_ahead_in_blocks_are_the_generators_stream(resampler, monkeypatch):
+    # The kernel takes each row's resampling uniforms from a block drawn ahead from its Generator and
+    # returns for the next block when one is used up: with blocks of one resampling (a return before
+    # every step after a resampling) the numbers must be those of the default blocks, and the run
+    # must resample more often than one block holds, or the refill is not exercised.
+    from fastslam_lite.slam import filter as compiled_filter
+
+    config = ExperimentConfig(environment="5", landmarks=25, seeds=2, laps=2, resampler=resampler,
+                              variants=("original", "counter"))
+    _, blocks = run_configuration(config, return_result=True)
+    monkeypatch.setattr(compiled_filter, "RESAMPLE_BLOCK", 1)
+    _, single = run_configuration(config, return_result=True)
+    assert blocks.records["resampled"].sum(axis=0).min() > 32  # the default block: refilled at least once
+    for name in blocks.records:
+        assert np.array_equal(blocks.records[name], single.records[name], equal_nan=True), name
+    assert np.array_equal(blocks.final.poses, single.final.poses)
+
+
+@pytest.mark.parametrize("association", ["known", "unknown"])
+@pytest.mark.parametrize("proposal", ["fastslam1", "fastslam2"])
+def test_the_estimate_is_the_weighted_mean_of_the_particles_it_was_taken_from(proposal, association):
+    # The estimate takes the headings' cosines and sines from the kernel's scratch, where the
+    # prediction (and FastSLAM 2.0's update, which moves the poses) left them: at a last step without
+    # resampling, the records must be the weighted mean of the final particles, computed here.
+    config = ExperimentConfig(environment="3", landmarks=25, seeds=3, laps=2, miss_rate=0.0, proposal=proposal,
+                              association=association, variants=("original",))
+    _, result = run_configuration(config, return_result=True)
+    rec, final = result.records, result.final
+    checked = 0
+    for b in np.flatnonzero(~rec["resampled"][-1]):
+        w = np.exp(final.logw[b])
+        phi = final.poses[b, :, 2]
+        heading = math.atan2(float(np.sum(w * np.sin(phi))), float(np.sum(w * np.cos(phi))))
+        assert abs(wrap_angle(rec["heading_mean"][-1, b] - heading)) < 1e-12
+        assert np.allclose([rec["x_mean"][-1, b], rec["y_mean"][-1, b]], w @ final.poses[b, :, :2], rtol=0,
+                           atol=1e-9)
+        assert rec["heading_est"][-1, b] == phi[np.argmax(final.logw[b])]
+        checked += 1
+    assert checked >= 1
