@@ -355,39 +355,50 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
 
     Each panel shows the true path (grey), the estimated path of the run (the variant's colour),
     the true landmarks (black +), the best particle's kept landmark means (dots, false detections'
-    landmarks included) and the true positions of landmarks pruned at least once in the run (red
-    rings, larger for more prunes).  ``runs``: ``(variant, association)`` pairs, default every
-    filter run of the configuration (``config.runs``).
+    landmarks included) and the true positions of landmarks pruned at least once in the run (rings,
+    larger for more prunes); its title counts the kept and pruned landmarks.  ``runs``:
+    ``(variant, association)`` pairs, default every filter run of the configuration
+    (``config.runs``).  One legend for the figure: a legend per panel placed at its emptiest
+    corner cost a dynamic configuration's 12 panels 1.5 s of drawing.
     """
+    from matplotlib.lines import Line2D
+
     seed = config.first_seed if seed is None else seed
     runs = list(config.runs) if runs is None else list(runs)
     ncols = min(len(runs), 2)
     nrows = math.ceil(len(runs) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size * ncols, panel_size * nrows), squeeze=False,
                              layout="constrained")
+    any_pruned = False
     for ax, (variant, association) in zip(axes.flat, runs):
         run = df[(df["seed"] == seed) & (df["variant"] == variant) & (df["association"] == association)]
         fm = final_map(result, config, seed, variant, association)
-        ax.plot(run["x_true"], run["y_true"], "-", color="0.6", lw=0.8, label="true path")
-        ax.plot(run["x_est"], run["y_est"], color=_colour(variant), ls=ASSOCIATION_LINES.get(association, "-"), lw=0.8,
-                label="estimated path")
-        ax.plot(world.landmarks[:, 0], world.landmarks[:, 1], "k+", ms=6, label="true landmarks")
-        ax.plot(fm["x_est"], fm["y_est"], _marker(variant), color=_colour(variant), ms=3.5, ls="none",
-                label=f"kept by best particle ({int(fm['kept'].sum())})")
+        ax.plot(run["x_true"], run["y_true"], "-", color="0.6", lw=0.8)
+        ax.plot(run["x_est"], run["y_est"], color=_colour(variant), ls=ASSOCIATION_LINES.get(association, "-"), lw=0.8)
+        ax.plot(world.landmarks[:, 0], world.landmarks[:, 1], "k+", ms=6)
+        ax.plot(fm["x_est"], fm["y_est"], _marker(variant), color=_colour(variant), ms=3.5, ls="none")
         # Rings at the true positions, so only true landmarks (ids above are false detections).
         pr = fm[(fm["pruned"] > 0) & (fm["landmark"] < world.n_landmarks)]
         if len(pr):
+            any_pruned = True
             size = 20 + 80 * pr["pruned"] / pr["pruned"].max()
             ax.scatter(world.landmarks[pr["landmark"], 0], world.landmarks[pr["landmark"], 1], s=size,
-                       facecolors="none", edgecolors=OKABE_ITO["sky blue"], lw=1.2,
-                       label=f"pruned at least once ({len(pr)})")
+                       facecolors="none", edgecolors=OKABE_ITO["sky blue"], lw=1.2)
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_title(f"{run_label(variant, association, runs)}, seed {seed}")
+        counts = f"kept {int(fm['kept'].sum())}" + (f", pruned {len(pr)}" if len(pr) else "")
+        ax.set_title(f"{run_label(variant, association, runs)}, seed {seed}: {counts}", fontsize=10)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        ax.legend(loc="best", fontsize=8, frameon=False)
     for ax in list(axes.flat)[len(runs):]:
         ax.set_visible(False)
+    handles = [Line2D([], [], color="0.6", lw=0.8, label="true path"),
+               Line2D([], [], color="0.2", lw=0.8, label="estimated path (the run's colour)"),
+               Line2D([], [], color="k", marker="+", ms=6, ls="none", label="true landmarks"),
+               Line2D([], [], color="0.2", marker="o", ms=3.5, ls="none", label="kept by the best particle")]
+    if any_pruned:
+        handles.append(Line2D([], [], marker="o", ms=8, mfc="none", mec=OKABE_ITO["sky blue"], mew=1.2, ls="none",
+                              label="pruned at least once (larger: more prunes)"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 3), frameon=False, fontsize=9)
     _title(fig, f"Final maps of the best particle, environment {config.label}, {world.n_landmarks} landmarks, seed {seed}")
     return fig
 

@@ -190,3 +190,24 @@ def test_ratio_ticks_keep_one_and_never_crowd(low, high):
     # in a panel 4 inches wide cannot touch.
     gaps = np.diff(np.log(ticks))
     assert np.all(gaps >= math.log(high / low) / 9 - 1e-12), ticks
+
+
+def test_the_map_figure_has_a_panel_per_run_whose_title_counts_its_final_map():
+    # One panel per run with its kept and pruned counts in the title (taken from the final map
+    # computed here), one legend for the whole figure and none per panel.
+    from fastslam_lite.experiment.config import ExperimentConfig, load_world
+    from fastslam_lite.experiment.run import run_configuration
+
+    config = ExperimentConfig(environment="5", landmarks=25, seeds=1, laps=2, miss_rate=0.5,
+                              variants=("original", "counter", "ellipse"))
+    df, result = run_configuration(config, return_result=True)
+    fig = plots.map_figure(load_world(config), df, result, config)
+    panels = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(panels) == len(config.runs) and len(fig.legends) == 1
+    for ax, (variant, association) in zip(panels, config.runs):
+        fm = plots.final_map(result, config, config.first_seed, variant, association)
+        pruned = int(((fm["pruned"] > 0) & (fm["landmark"] < 25)).sum())
+        assert ax.get_title().startswith(f"{variant}, seed 0: kept {int(fm['kept'].sum())}")
+        assert ax.get_title().endswith(f", pruned {pruned}") == (pruned > 0) and ax.get_legend() is None
+    assert any(", pruned" in ax.get_title() for ax in panels)
+    plots.plt.close(fig)
