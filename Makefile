@@ -9,7 +9,7 @@ WORKERS ?= 2
 # pytest's processes (pytest-xdist); each test file runs in one of them, so its fixtures are built once.
 TEST_WORKERS ?= 2
 
-.PHONY: test reproduce reproduce-dynamic reproduce-real reproduce-real-vp reproduce-all lab lock bench bench-study bench-fastslam2 parameters answers clean-venv
+.PHONY: test reproduce reproduce-dynamic reproduce-real reproduce-real-vp reproduce-all lab lock bench bench-profile bench-study bench-fastslam2 parameters answers clean-venv
 
 # The venv is rebuilt whenever environment.lock or pyproject.toml is newer than it.
 $(STAMP): environment.lock pyproject.toml
@@ -75,6 +75,11 @@ answers: $(STAMP)
 # bench-study, what make reproduce and make reproduce-dynamic run, in a temporary folder (many minutes).
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench.py
+
+# bench-profile: the kernel's cycles phase by phase (noise, predict, ..., resample), from an
+# instrumented copy of the package in a temporary folder (about 3 minutes).
+bench-profile: $(STAMP)
+	$(BIN)/python benchmarks/bench_profile.py
 
 bench-study: $(STAMP)
 	$(BIN)/python benchmarks/bench_study.py

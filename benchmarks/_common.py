@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results.md"
 #: The sections of results.md, in this order; a section of any other name (of a script that no
 #: longer exists) is dropped when one is written.
-SECTION_ORDER = ("bench", "bench_study", "bench_study_dynamic", "bench_fastslam2")
+SECTION_ORDER = ("bench", "bench_profile", "bench_study", "bench_study_dynamic", "bench_fastslam2")
 
 PREAMBLE = """# Benchmark results
 

@@ -46,3 +46,22 @@ def test_quick_bench_gives_every_row(tmp_path):
     for i in range(1, len(ROWS) + 1):
         assert f"\n| {i}. " in proc.stdout
     assert (RESULTS.read_bytes() if RESULTS.exists() else None) == before
+
+
+def test_the_profiles_instrumented_copy_still_fits_the_kernel(tmp_path):
+    # bench_profile.py patches run_group's phases by text: every pattern must still match the kernel
+    # once, and the copy must count each of the eight phases; the package itself stays untouched.
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import bench_profile
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    kernel = (ROOT / "fastslam_lite" / "slam" / "kernel.py").read_text()
+    bench_profile.instrumented_copy(tmp_path)
+    copy = (tmp_path / "fastslam_lite" / "slam" / "kernel.py").read_text()
+    assert "_cycles" not in kernel and "prof" not in kernel.split("def run_group(")[1].split("return J, done")[0]
+    loop = copy.split("def run_group(")[1].split("return J, done")[0]
+    assert all(f"prof[{i}] +=" in loop for i in range(len(bench_profile.PHASES)))
+    compile(copy, "kernel.py", "exec")
+    assert '"prof"))' in (tmp_path / "fastslam_lite" / "slam" / "state.py").read_text()
+    assert "prof=PHASE_CYCLES" in (tmp_path / "fastslam_lite" / "slam" / "filter.py").read_text()
