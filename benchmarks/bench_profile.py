@@ -164,11 +164,13 @@ for label, kw in json.loads(sys.argv[1]):
         kw["variants"] = list(DYNAMIC_METHODS)
     config = ExperimentConfig(**kw)
     run_configuration(config)
-    F.PHASE_CYCLES[:] = 0
+    counting = hasattr(F, "PHASE_CYCLES")  # the instrumented copy only
+    if counting:
+        F.PHASE_CYCLES[:] = 0
     df = run_configuration(config)
     runs = df.groupby(["seed", "variant", "association"]).ngroups
     steps = config.particles * runs * int(df["step"].max())
-    out.append({"label": label, "cycles": F.PHASE_CYCLES.tolist(), "seconds": df.attrs["seconds"],
+    out.append({"label": label, "cycles": F.PHASE_CYCLES.tolist() if counting else [], "seconds": df.attrs["seconds"],
                 "particle_steps": steps, "x_est": df["x_est"].to_numpy().tobytes().hex()})
 print(json.dumps(out))
 '''
