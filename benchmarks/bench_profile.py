@@ -151,8 +151,7 @@ def instrumented_copy(root: Path) -> Path:
 
 
 CHILD = r'''
-import json, sys, time
-import numpy as np
+import json, sys
 from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
 from fastslam_lite.slam import filter as F

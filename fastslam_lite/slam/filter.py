@@ -576,8 +576,8 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
                                        snapshot_of, j, done, max_slots)
             if j == J:
                 break
-            need = kernel.slots_in_use(ps.exists) + int(scan_size[j])
-            if M < max_slots and need > M:
+            if kernel.needs_room(ps.exists, scan_size, j, max_slots):  # else it stopped for resampling draws
+                need = kernel.slots_in_use(ps.exists) + int(scan_size[j])
                 M = min(max_slots, max(need, M + M // 4))
                 ps = ps.grown(M)
                 scratch = make_scratch(N, M, I, int(intervals.max(initial=1)), int(scan_size.max(initial=0)))

@@ -1732,6 +1732,15 @@ def slots_in_use(exists):
 
 
 @njit(cache=True)
+def needs_room(exists, scan_size, j, max_slots):
+    """Whether the maps must grow before step j: they have fewer than ``max_slots`` slots, and the
+    slots in use plus the step's largest scan ``scan_size[j]`` could overfill them.  The kernel
+    returns before such a step; the caller grows the arrays when this holds."""
+    M = exists.shape[2]
+    return M < max_slots and slots_in_use(exists) + scan_size[j] > M
+
+
+@njit(cache=True)
 def run_group(ps, policies, inputs, settings, motion_rng, draws, scratch, rec, snapshot_of, first, start,
               max_slots):
     """Advance the rows of one odometry group from observation step ``first`` to the last.
@@ -1763,7 +1772,7 @@ def run_group(ps, policies, inputs, settings, motion_rng, draws, scratch, rec, s
     V, N, M = ps.exists.shape
     done = start
     for j in range(first, J):
-        if M < max_slots and slots_in_use(ps.exists) + inputs.scan_size[j] > M:
+        if needs_room(ps.exists, inputs.scan_size, j, max_slots):
             return j, done
         for v in range(V):
             if draws.used[v] == draws.uniforms.shape[1]:
