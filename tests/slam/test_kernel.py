@@ -237,10 +237,11 @@ def test_resampling_uniforms_drawn_ahead_in_blocks_are_the_generators_stream(res
 
     config = ExperimentConfig(environment="5", landmarks=25, seeds=2, laps=2, resampler=resampler,
                               variants=("original", "counter"))
+    block = compiled_filter.RESAMPLE_BLOCK
     _, blocks = run_configuration(config, return_result=True)
     monkeypatch.setattr(compiled_filter, "RESAMPLE_BLOCK", 1)
     _, single = run_configuration(config, return_result=True)
-    assert blocks.records["resampled"].sum(axis=0).min() > 32  # the default block: refilled at least once
+    assert blocks.records["resampled"].sum(axis=0).min() > block  # the default block: refilled at least once
     for name in blocks.records:
         assert np.array_equal(blocks.records[name], single.records[name], equal_nan=True), name
     assert np.array_equal(blocks.final.poses, single.final.poses)
