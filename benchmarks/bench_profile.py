@@ -175,8 +175,13 @@ print(json.dumps(out))
 '''
 
 
-def run_child(package_root: Path, workloads, cache: Path) -> list[dict]:
-    env = dict(os.environ, PYTHONPATH=str(package_root), NUMBA_CACHE_DIR=str(cache))
+def run_child(package_root: Path, workloads, cache: Path | None = None) -> list[dict]:
+    """Run the workloads in a child importing the package under ``package_root``; its kernels
+    compile into ``cache`` (default: numba's cache as this process has it, which holds the
+    package's own compiled kernels)."""
+    env = dict(os.environ, PYTHONPATH=str(package_root))
+    if cache is not None:
+        env["NUMBA_CACHE_DIR"] = str(cache)
     out = subprocess.run([sys.executable, "-c", CHILD, json.dumps(workloads)], capture_output=True, text=True,
                          env=env, cwd=package_root, check=False)
     if out.returncode:
@@ -196,7 +201,7 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         copy = instrumented_copy(tmp / "copy")
         counted = run_child(copy, workloads, tmp / "numba-copy")
-        plain = run_child(HERE.parent, workloads, Path(os.environ.get("NUMBA_CACHE_DIR", tmp / "numba-plain")))
+        plain = run_child(HERE.parent, workloads)
         C.sample_load()
     same = all(a["x_est"] == b["x_est"] for a, b in zip(counted, plain))
     rows = []
