@@ -511,8 +511,21 @@ def _cluster_cube(runs, cluster):
     frame = runs.reset_index()
     wides = []
     for _, part in frame.groupby(list(cluster), sort=True):
-        wides.append(tuple(part.pivot_table(index=inner, columns="seed", values=col, aggfunc="first", dropna=False)
-                           .to_numpy(dtype=float) for col in ("reference", "method")))
+        # The table ``pivot_table(index=inner, columns="seed", aggfunc="first", dropna=False)``
+        # would make, filled directly: rows every combination of the inner keys' sorted values in
+        # the cluster, columns its sorted seeds, one run per cell (the runs are unique).
+        levels = [np.unique(part[k].to_numpy()) for k in inner]
+        codes = [np.searchsorted(level, part[k].to_numpy()) for level, k in zip(levels, inner)]
+        row = np.ravel_multi_index(codes, [len(level) for level in levels]) if inner else np.zeros(len(part), int)
+        seeds = np.unique(part["seed"].to_numpy())
+        col = np.searchsorted(seeds, part["seed"].to_numpy())
+        shape = (int(np.prod([len(level) for level in levels])), len(seeds))
+        wide = []
+        for name in ("reference", "method"):
+            table = np.full(shape, np.nan)
+            table[row, col] = part[name].to_numpy(dtype=float)
+            wide.append(table)
+        wides.append(tuple(wide))
     m = max(w[0].shape[0] for w in wides)
     s = max(w[0].shape[1] for w in wides)
     ref, met = np.full((len(wides), m, s), np.nan), np.full((len(wides), m, s), np.nan)

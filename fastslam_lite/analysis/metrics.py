@@ -32,17 +32,23 @@ def headline(df: pd.DataFrame) -> pd.DataFrame:
     # every intermediate frame; the metrics need none of it.
     df = df.copy(deep=False)
     df.attrs = {}
-    last = df["lap"] == df.groupby(RUN_KEYS, sort=False)["lap"].transform("max")
-    g_all = df.groupby(RUN_KEYS, sort=False)
-    g_last = df[last].groupby(RUN_KEYS, sort=False)
-    runs_all = _run_rows(df)
-    runs_last = _run_rows(df[last])
+    # The run keys are factorised once: every aggregate below groups by the run's integer id, which
+    # costs a fraction of grouping by six columns (two of them strings) each time.  The groups, the
+    # order of their rows and pandas' reductions are the same, so are the numbers.
+    ids, index = _run_ids(df)
+    last = (df["lap"] == df["lap"].groupby(ids).transform("max")).to_numpy()
+    last_df = df.loc[last, [c for c in ("position_error", "position_error_mean", "heading_error", "gospa", "nees")
+                            if c in df.columns]]
+    g_all = df.groupby(ids, sort=True)
+    g_last = last_df.groupby(ids[last], sort=True)
+    runs_all = g_all.indices
+    runs_last = g_last.indices
     out = pd.DataFrame({
         "last_lap_error": g_last["position_error"].mean(),
-        "last_lap_rmse": np.sqrt(_per_run(df[last], runs_last, "position_error", lambda e: np.mean(e ** 2))),
+        "last_lap_rmse": np.sqrt(_per_run(last_df, runs_last, "position_error", lambda e: np.mean(e ** 2))),
         "last_lap_error_mean": g_last["position_error_mean"].mean(),
-        "last_lap_heading_mae": _per_run(df[last], runs_last, "heading_error", lambda e: np.mean(np.abs(e))),
-        "last_lap_heading_rmse": _per_run(df[last], runs_last, "heading_error", lambda e: np.sqrt(np.mean(e ** 2))),
+        "last_lap_heading_mae": _per_run(last_df, runs_last, "heading_error", lambda e: np.mean(np.abs(e))),
+        "last_lap_heading_rmse": _per_run(last_df, runs_last, "heading_error", lambda e: np.sqrt(np.mean(e ** 2))),
         "run_error": g_all["position_error"].mean(),
         "run_rmse": _per_run(df, runs_all, "position_error", lambda e: np.sqrt(np.mean(e ** 2))),
         "run_heading_mae": _per_run(df, runs_all, "heading_error", lambda e: np.mean(np.abs(e))),
@@ -51,7 +57,7 @@ def headline(df: pd.DataFrame) -> pd.DataFrame:
         "map_rmse": g_all["map_rmse"].last(),
         "pruned": g_all["pruned"].sum(),
         "misses_at_prune": g_all["pruned_streak"].sum() / g_all["pruned"].sum().replace(0, np.nan),
-        "steps_in_view_per_pass": _in_view_lap1(df) / g_all["landmarks"].first(),
+        "steps_in_view_per_pass": _in_view_lap1(df, ids) / g_all["landmarks"].first(),
         "updates": g_all["updates"].sum(),
         "checks": g_all["checks"].sum(),
     })
@@ -61,20 +67,30 @@ def headline(df: pd.DataFrame) -> pd.DataFrame:
         out["spurious"] = g_all["spurious"].last()
         out["missing"] = g_all["missing"].last()
         out["last_lap_nees"] = g_last["nees"].median()
-    per_lap = df.pivot_table(index=RUN_KEYS, columns="lap", values="pruned", aggfunc="sum", observed=True)
+    per_lap = df["pruned"].groupby([ids, df["lap"].to_numpy()], sort=True).sum().unstack()
     per_lap.columns = [f"pruned_lap{int(c)}" for c in per_lap.columns]
-    out = out.join(per_lap).join(prune_onset(df))
+    out = out.join(per_lap)
+    out.index = index
+    out = out.join(prune_onset(df, runs={key: runs_all[i] for i, key in enumerate(index)}))
     return out.reset_index()
 
 
-def _in_view_lap1(df: pd.DataFrame) -> pd.Series:
-    """Landmark-steps in view in lap 1 per run: observed true landmarks plus the sensor's dropouts
-    (lap 1 has no injected misses)."""
-    lap1 = df[df["lap"] == 1]
+def _run_ids(df: pd.DataFrame):
+    """Each row's run, ``(ids, index)``: ``ids`` (rows,) numbers the runs 0, 1, ... in the order in
+    which they first appear, and ``index`` is the MultiIndex of their ``RUN_KEYS``, in that order."""
+    ids = df.groupby(RUN_KEYS, sort=False).ngroup().to_numpy()
+    _, first = np.unique(ids, return_index=True)
+    return ids, pd.MultiIndex.from_frame(df[RUN_KEYS].iloc[first])
+
+
+def _in_view_lap1(df: pd.DataFrame, ids) -> pd.Series:
+    """Landmark-steps in view in lap 1 per run id (``ids`` from :func:`_run_ids`): observed true
+    landmarks plus the sensor's dropouts (lap 1 has no injected misses)."""
+    lap1 = (df["lap"] == 1).to_numpy()
     if "clutter" not in df.columns:  # run files from before the sensor model
-        return lap1.groupby(RUN_KEYS, sort=False)["observed"].sum()
-    in_view = lap1["observed"] - lap1["clutter"] + lap1["dropped"]
-    return in_view.groupby([lap1[k] for k in RUN_KEYS], sort=False).sum()
+        return df["observed"][lap1].groupby(ids[lap1], sort=True).sum()
+    in_view = df["observed"][lap1] - df["clutter"][lap1] + df["dropped"][lap1]
+    return in_view.groupby(ids[lap1], sort=True).sum()
 
 
 def _run_rows(df: pd.DataFrame) -> dict:
@@ -83,17 +99,17 @@ def _run_rows(df: pd.DataFrame) -> dict:
 
 
 def _per_run(df: pd.DataFrame, runs: dict, column: str, func) -> pd.Series:
-    """``func`` of each run's values of ``column`` (a numpy array in row order), as a Series by run.
+    """``func`` of each run's values of ``column`` (a numpy array in row order), as a Series by run
+    (``runs``: ``{run: row positions}``).
 
     numpy on each run's slice gives the same doubles as the pandas ``Series`` reductions it
     replaces (both sum pairwise, then divide), without pandas' per-group overhead.
     """
     values = df[column].to_numpy()
-    index = pd.MultiIndex.from_tuples(list(runs), names=RUN_KEYS)
-    return pd.Series([func(values[rows]) for rows in runs.values()], index=index, dtype=float)
+    return pd.Series([func(values[rows]) for rows in runs.values()], index=list(runs), dtype=float)
 
 
-def prune_onset(df: pd.DataFrame, reference: str = "original") -> pd.DataFrame:
+def prune_onset(df: pd.DataFrame, reference: str = "original", runs: dict | None = None) -> pd.DataFrame:
     """When each run first prunes, and whether it matched ``reference`` exactly until then.
 
     Returns
@@ -102,10 +118,11 @@ def prune_onset(df: pd.DataFrame, reference: str = "original") -> pd.DataFrame:
     ``identical_before_prune``: whether the run's estimated poses equal the reference run's
     (same configuration and seed) bit for bit at every observation step before its first prune, or
     over the whole run if it never prunes.  NaN for the reference itself or without a reference run.
+    ``runs``: each run's row positions by its ``RUN_KEYS`` tuple, if the caller has them.
     """
     pose = df[["x_est", "y_est", "heading_est"]].to_numpy()
     pruned_col, time_col = df["pruned"].to_numpy() > 0, df["time"].to_numpy()
-    runs = _run_rows(df)
+    runs = _run_rows(df) if runs is None else runs
     v = RUN_KEYS.index("variant")
 
     def paired(key):  # the run of the same configuration, seed and association

@@ -708,3 +708,32 @@ def test_format_table_markdown_and_save(tmp_path):
     assert paths[1].read_text() == markdown(shown)
     with pytest.raises(ValueError, match="columns"):
         format_table(table, ["nope"])
+
+
+def test_cluster_cube_is_the_pivot_table_of_each_cluster():
+    """The cube is, cluster by cluster, ``pivot_table(index=inner keys, columns=seed, aggfunc='first',
+    dropna=False)`` padded with NaN: checked against pandas on an unbalanced design with shuffled
+    rows, with one inner key (the layout clusters) and with two (clusters by environment, whose
+    landmarks x miss rates then include a combination no run has)."""
+    from fastslam_lite.analysis.inference import _cluster_cube, _paired_wide
+
+    rng = np.random.default_rng(11)
+    df = _layout_frame(rng, np.exp(rng.normal(0.05, 0.05, size=6)), seeds=3, seed_sd=0.05)
+    df = df.drop(df.index[(df.environment == "e0") & (df.landmarks == 25) & (df.miss_rate == 0.5)])
+    df = df.drop(df.index[(df.environment == "e1") & (df.landmarks == 50) & (df.seed == 2)])
+    df = df.sample(frac=1.0, random_state=3).reset_index(drop=True)
+    runs = _paired_wide(df, "counter", "original", "last_lap_error", "seed")
+    for cluster in (["environment", "landmarks"], ["environment"]):
+        inner = [k for k in ("environment", "landmarks", "miss_rate") if k not in cluster]
+        ref, met, n_seeds = _cluster_cube(runs, cluster)
+        parts = list(runs.reset_index().groupby(cluster, sort=True))
+        assert ref.shape[0] == len(parts) and list(n_seeds) == [part["seed"].nunique() for _, part in parts]
+        for g, (_, part) in enumerate(parts):
+            for cube, column in ((ref, "reference"), (met, "method")):
+                wide = part.pivot_table(index=inner, columns="seed", values=column, aggfunc="first",
+                                        dropna=False).to_numpy(dtype=float)
+                assert np.array_equal(cube[g, :wide.shape[0], :wide.shape[1]], wide, equal_nan=True)
+                assert np.isnan(cube[g, wide.shape[0]:]).all() and np.isnan(cube[g, :, wide.shape[1]:]).all()
+    # Two inner keys: environment e0 lacks (25, 0.5), which stays a NaN row of its cube.
+    ref, _, _ = _cluster_cube(runs, ["environment"])
+    assert np.isnan(ref[0]).all(axis=1).sum() == 1
