@@ -358,8 +358,9 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
     landmarks included) and the true positions of landmarks pruned at least once in the run (rings,
     larger for more prunes); its title counts the kept and pruned landmarks.  ``runs``:
     ``(variant, association)`` pairs, default every filter run of the configuration
-    (``config.runs``).  One legend for the figure: a legend per panel placed at its emptiest
-    corner cost a dynamic configuration's 12 panels 1.5 s of drawing.
+    (``config.runs``).  One legend for the figure, and a fixed layout in inches (:func:`_grid`):
+    a legend per panel placed at its emptiest corner, and then the constrained layout, cost a
+    dynamic configuration's 12 panels 1.5 s and 0.5 s of drawing.
     """
     from matplotlib.lines import Line2D
 
@@ -367,8 +368,10 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
     runs = list(config.runs) if runs is None else list(runs)
     ncols = min(len(runs), 2)
     nrows = math.ceil(len(runs) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size * ncols, panel_size * nrows), squeeze=False,
-                             layout="constrained")
+    # Panels shaped like the world (its landmarks and path, 3 m around), so that equal axes fill them.
+    points = np.vstack([world.landmarks, world.waypoints])
+    span = points.max(axis=0) - points.min(axis=0) + 6.0
+    fig, axes = _grid(nrows, ncols, panel_size, panel_size * float(np.clip(span[1] / span[0], 0.4, 1.6)))
     any_pruned = False
     for ax, (variant, association) in zip(axes.flat, runs):
         run = df[(df["seed"] == seed) & (df["variant"] == variant) & (df["association"] == association)]
@@ -398,9 +401,31 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
     if any_pruned:
         handles.append(Line2D([], [], marker="o", ms=8, mfc="none", mec=OKABE_ITO["sky blue"], mew=1.2, ls="none",
                               label="pruned at least once (larger: more prunes)"))
-    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 3), frameon=False, fontsize=9)
-    _title(fig, f"Final maps of the best particle, environment {config.label}, {world.n_landmarks} landmarks, seed {seed}")
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncols=min(len(handles), 3),
+               frameon=False, fontsize=9)
+    fig.suptitle(f"Final maps of the best particle, environment {config.label}, {world.n_landmarks} landmarks, "
+                 f"seed {seed}", fontsize=TITLE_SIZE, y=1.0 - 0.12 / fig.get_figheight(), va="top")
     return fig
+
+
+#: Margins of :func:`_grid`, in inches: left (y label and ticks), right, top (the figure's title),
+#: bottom (x label, ticks and a two-line legend), and the gaps between panels (ticks and labels
+#: across, the next panel's title down).
+GRID_MARGINS = {"left": 0.8, "right": 0.2, "top": 0.6, "bottom": 1.15, "across": 0.75, "down": 0.85}
+
+
+def _grid(nrows, ncols, panel_width, panel_height):
+    """A figure of ``nrows x ncols`` panels of ``panel_width x panel_height`` inches, laid out once
+    with the fixed :data:`GRID_MARGINS` (no layout engine to run at every draw); ``(fig, axes)``,
+    axes ``(nrows, ncols)``."""
+    m = GRID_MARGINS
+    width = ncols * panel_width + m["left"] + m["right"] + (ncols - 1) * m["across"]
+    height = nrows * panel_height + m["top"] + m["bottom"] + (nrows - 1) * m["down"]
+    fig, axes = plt.subplots(nrows, ncols, figsize=(width, height), squeeze=False)
+    fig.subplots_adjust(left=m["left"] / width, right=1.0 - m["right"] / width, bottom=m["bottom"] / height,
+                        top=1.0 - m["top"] / height, wspace=m["across"] / panel_width,
+                        hspace=m["down"] / panel_height)
+    return fig, axes
 
 
 #: Candidate tick values of the ratio axes (log scale); those inside the limits are used.

@@ -34,7 +34,7 @@ from fastslam_lite.study.spec import OUT_PARAMETER
 SCHEDULER_ENV = "FASTSLAM_LITE_SCHEDULER"
 
 
-def _worker_init():
+def die_with_parent():
     """Worker process set-up: die with the sweep process (Linux), so that a killed sweep leaves no
     worker running; the workers' kernels exit by themselves when their parent goes away."""
     if sys.platform.startswith("linux"):
@@ -57,7 +57,7 @@ def open_executor(workers: int = 2, scheduler: str | None = None, retries: int =
     """
     if scheduler is None:
         ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as ex:
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent) as ex:
             yield ex, retries
         return
     from distributed import Client, LocalCluster

@@ -30,7 +30,9 @@ Reliability rules:
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import json
+import multiprocessing
 import sys
 import time
 from dataclasses import dataclass, field
@@ -41,7 +43,7 @@ from fastslam_lite.experiment import records
 from fastslam_lite.files import atomic_write_text, remove_leftovers
 from fastslam_lite.slam.filter import warm_up
 from fastslam_lite.study import notebooks, pages
-from fastslam_lite.study.executors import execute_configuration, make_task, open_executor
+from fastslam_lite.study.executors import die_with_parent, execute_configuration, make_task, open_executor
 from fastslam_lite.study.runsets import SweepPlan, configuration_state, lock, store_result
 from fastslam_lite.study.spec import ReportContext
 
@@ -206,28 +208,87 @@ def _run_configurations(plan, todo, executor, client_retries, summary, progress,
 
 def _reports(plan, summary, context, asked, log):
     """The study's report steps in order on this machine, then the pages of every executed
-    notebook and the set's index."""
-    executed = [plan.executed(c) for c in plan.configurations if plan.executed(c).is_file()]
-    failed = summary.failed.keys() & {c.config_id for c in plan.configurations}
-    for step in plan.study.reports:
-        if step.optional and step.name not in asked:
-            continue
-        if step.needs_every_configuration and failed:
-            log(f"sweep {plan.name}: {step.name} skipped, since {len(failed)} configuration(s) failed; "
-                "fix them and rerun the same command to resume")
-            continue
-        t0 = time.perf_counter()
-        page = plan.reports_dir / f"{step.page}.ipynb"
-        error = notebooks.execute_to(step.notebook, page, step.parameters(context), plan.root)
-        if error:
-            summary.failed[step.name] = error
-            log(f"sweep {plan.name}: the {step.name} notebook failed: {error} (see {page})")
-        else:
-            summary.pages[step.name] = pages.reader_page(page)
-        executed.append(page)
-        summary.seconds[step.name] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    notebook and the set's index.
+
+    The report notebooks run one after another on one core, so the configurations' pages, which
+    need nothing from them, are rendered meanwhile in a process of their own; the ``html`` phase is
+    what remains after the last report step: the report pages, the wait for that process, the index.
+    """
+    configurations = [plan.executed(c) for c in plan.configurations if plan.executed(c).is_file()]
     index = plan.reports_dir / "index.html"
-    pages.render_html([p for p in executed if p.is_file()], index=index)
+    failed = summary.failed.keys() & {c.config_id for c in plan.configurations}
+    with _background_pages(configurations, index) as configuration_pages:
+        reports = []
+        for step in plan.study.reports:
+            if step.optional and step.name not in asked:
+                continue
+            if step.needs_every_configuration and failed:
+                log(f"sweep {plan.name}: {step.name} skipped, since {len(failed)} configuration(s) failed; "
+                    "fix them and rerun the same command to resume")
+                continue
+            t0 = time.perf_counter()
+            page = plan.reports_dir / f"{step.page}.ipynb"
+            error = notebooks.execute_to(step.notebook, page, step.parameters(context), plan.root)
+            if error:
+                summary.failed[step.name] = error
+                log(f"sweep {plan.name}: the {step.name} notebook failed: {error} (see {page})")
+            else:
+                summary.pages[step.name] = pages.reader_page(page)
+            reports.append(page)
+            summary.seconds[step.name] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        pages.render_html([p for p in reports if p.is_file()], index=index)
+        configuration_pages()
     summary.index = pages.write_index(plan)
     summary.seconds["html"] = time.perf_counter() - t0
+
+
+@contextlib.contextmanager
+def _background_pages(notebooks_, index):
+    """Render ``notebooks_``' pages (:func:`~fastslam_lite.study.pages.render_html`) in a process of
+    their own; yields a function that waits for them and raises what the rendering raised.  Leaving
+    early (an exception, Ctrl-C) stops that process; the pages are written atomically, so none is
+    left half-written."""
+    if not notebooks_:
+        yield lambda: None
+        return
+    ctx = multiprocessing.get_context("spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    process = ctx.Process(target=_render_pages, args=(send, [str(p) for p in notebooks_], str(index)), daemon=True)
+    process.start()
+    send.close()
+
+    def wait():
+        try:
+            error = receive.recv()
+        except EOFError:
+            error = f"the process rendering the pages exited with code {process.exitcode}"
+        process.join()
+        if error:
+            raise RuntimeError(f"rendering the configurations' pages failed: {error}")
+
+    try:
+        yield wait
+    finally:
+        if process.is_alive():
+            process.terminate()
+        process.join()
+        receive.close()
+
+
+def _render_pages(send, notebooks_, index):
+    """Child of :func:`_background_pages`: render the pages, send ``None`` or the error's text.  A
+    SIGTERM (the sweep stopping it, or dying) exits through the writers' clean-up, so that no
+    temporary file is left beside a page."""
+    import signal
+
+    die_with_parent()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))
+    try:
+        pages.render_html(notebooks_, index=index)
+    except Exception as e:  # noqa: BLE001 - every failure goes back to the sweep
+        send.send(f"{type(e).__name__}: {e}")
+    else:
+        send.send(None)
+    finally:
+        send.close()

@@ -210,4 +210,12 @@ def test_the_map_figure_has_a_panel_per_run_whose_title_counts_its_final_map():
         assert ax.get_title().startswith(f"{variant}, seed 0: kept {int(fm['kept'].sum())}")
         assert ax.get_title().endswith(f", pruned {pruned}") == (pruned > 0) and ax.get_legend() is None
     assert any(", pruned" in ax.get_title() for ax in panels)
+    # The fixed layout: every panel with its title, ticks and labels, the legend and the figure's
+    # title lie inside the figure, and none of them overlaps another.
+    renderer = fig.canvas.get_renderer()
+    boxes = [ax.get_tightbbox(renderer) for ax in panels] + [fig.legends[0].get_window_extent(renderer),
+                                                             fig._suptitle.get_window_extent(renderer)]
+    assert all(fig.bbox.containsx(b.x0) and fig.bbox.containsx(b.x1) and fig.bbox.containsy(b.y0)
+               and fig.bbox.containsy(b.y1) for b in boxes)
+    assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])
     plots.plt.close(fig)

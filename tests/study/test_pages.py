@@ -223,3 +223,30 @@ def test_the_index_links_every_page_figure_and_table(swept):
     assert "<th>environment</th><th>landmarks</th><th>miss rate 0.5</th>" in text
     assert "{" not in text.split("<h2>Settings and grid</h2>")[1]  # settings in words, not Python values
     assert json.loads((plan.data_dir / "sweep.json").read_text())["name"] == NAME
+
+
+def test_pages_rendered_in_the_background_are_the_same_and_failures_surface(tmp_path):
+    """The sweep renders the configurations' pages in a process of its own while its report
+    notebooks run: the same pages as in this process; a notebook that cannot be read fails the
+    wait with its name; leaving the block early stops the process."""
+    from fastslam_lite.study.sweep import _background_pages
+
+    here, there = tmp_path / "1" / "set", tmp_path / "2" / "set"  # the title names the set's folder
+    here.mkdir(parents=True), there.mkdir(parents=True)
+    pages.render_html([_notebook(here)], index=here / "index.html")
+    nb = there / "page.ipynb"
+    for name in ("page.ipynb", "dot.png"):
+        (there / name).write_bytes((here / name).read_bytes())
+    with _background_pages([nb], there / "index.html") as wait:
+        wait()
+    for name in ("page.html", "page-code.html"):
+        assert (there / name).read_text() == (here / name).read_text()
+    broken = tmp_path / "broken.ipynb"
+    broken.write_text("{ not json")
+    with pytest.raises(RuntimeError, match="broken.ipynb|JSON|Notebook"):
+        with _background_pages([broken], tmp_path / "index.html") as wait:
+            wait()
+    with pytest.raises(KeyboardInterrupt):
+        with _background_pages([nb], there / "index.html"):
+            raise KeyboardInterrupt
+    assert not list(tmp_path.rglob(".*tmp*"))
