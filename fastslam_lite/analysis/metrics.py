@@ -11,6 +11,12 @@ import pandas as pd
 #: Columns that identify one run: a configuration, a seed, a variant and its data association.
 RUN_KEYS = ["environment", "landmarks", "miss_rate", "seed", "variant", "association"]
 
+#: Every column :func:`headline` reads (those a run file has): a reader of many files need load no others.
+HEADLINE_COLUMNS = (*RUN_KEYS, "lap", "time", "position_error", "position_error_mean", "heading_error", "x_est",
+                    "y_est", "heading_est", "map_size", "map_rmse", "pruned", "pruned_streak", "updates", "checks",
+                    "observed", "clutter", "dropped", "associations", "associations_correct", "gospa", "spurious",
+                    "missing", "nees")
+
 
 def headline(df: pd.DataFrame) -> pd.DataFrame:
     """One row per run with the headline metric and its companions.

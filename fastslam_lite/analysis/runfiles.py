@@ -47,18 +47,24 @@ def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
 
     Refused (:class:`RunSetError`, naming the files): a file that cannot be read (corrupt,
     truncated, not a run file), two files holding the same run, and files made with different
-    settings or code versions, unless ``allow_mixed``.
+    settings or code versions, unless ``allow_mixed``.  Only the columns of
+    :data:`~fastslam_lite.analysis.metrics.HEADLINE_COLUMNS` are read, so damage confined to another
+    column's data goes unnoticed here (the analysis does not read it).
     """
     directory = Path(directory)
     paths = sorted(directory.glob("*.parquet"))
     if not paths:
         raise RunSetError(f"{directory}: no run files (*.parquet); run `fastslam-lite sweep --name "
                           f"{directory.name}` first")
+    import pyarrow.parquet as pq
+
     metas, frames, bad = {}, {}, []
     for p in paths:
         try:
             metas[p] = records.read_metadata(p)
-            frames[p] = pd.read_parquet(p)
+            # Only the columns the headline reads: a third of the time of reading every column.
+            names = set(pq.read_schema(p).names)
+            frames[p] = pd.read_parquet(p, columns=[c for c in metrics.HEADLINE_COLUMNS if c in names])
         except Exception as e:  # noqa: BLE001 - every unreadable file is named, none dropped
             bad.append(f"{p.name} ({type(e).__name__}: {e})")
     if bad:

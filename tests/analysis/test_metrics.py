@@ -64,3 +64,11 @@ def test_headline_matches_a_plain_computation_per_run(runs):
             assert row.first_prune_time == run["time"].to_numpy()[np.argmax(pruned)]
         else:
             assert np.isnan(row.first_prune_time)
+
+
+def test_headline_reads_only_the_columns_it_declares(runs):
+    """A run set is read with HEADLINE_COLUMNS only: the headline of those columns is the whole one."""
+    from fastslam_lite.analysis.metrics import HEADLINE_COLUMNS
+
+    assert set(HEADLINE_COLUMNS) <= set(runs.columns) and len(HEADLINE_COLUMNS) < len(runs.columns)
+    pd.testing.assert_frame_equal(headline(runs[list(HEADLINE_COLUMNS)]), headline(runs), check_exact=True)
