@@ -539,8 +539,14 @@ def _cube_statistics(ref, met):
 
     gm: exp(mean_{g,m} log(mean_s x / mean_s r)), the geometric-mean ratio of the seed-averaged
     configurations; median: median_{g,m} of mean_s x / mean_s r. NaN entries (padding) are left
-    out of every mean and of the median.
+    out of every mean and of the median.  A cube without NaN (a balanced design) takes numpy's
+    plain ``mean`` and ``median``, which give the same doubles as the NaN-aware ones on it (the same
+    sums; the middle values' mean) in a fraction of their time.
     """
+    if not (np.isnan(ref).any() or np.isnan(met).any()):
+        ratio = np.mean(met, axis=-1) / np.mean(ref, axis=-1)
+        flat = ratio.reshape(ratio.shape[:-2] + (-1,))
+        return np.exp(np.mean(np.log(flat), axis=-1)), np.median(flat, axis=-1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN padding slices
         ratio = np.nanmean(met, axis=-1) / np.nanmean(ref, axis=-1)

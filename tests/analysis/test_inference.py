@@ -737,3 +737,26 @@ def test_cluster_cube_is_the_pivot_table_of_each_cluster():
     # Two inner keys: environment e0 lacks (25, 0.5), which stays a NaN row of its cube.
     ref, _, _ = _cluster_cube(runs, ["environment"])
     assert np.isnan(ref[0]).all(axis=1).sum() == 1
+
+
+def test_cube_statistics_of_a_balanced_cube_equal_the_nan_aware_ones():
+    """Without padding the statistics take numpy's plain mean and median: the same doubles as
+    nanmean and nanmedian, for odd and even numbers of configurations, ties included."""
+    import warnings
+
+    from fastslam_lite.analysis.inference import _cube_statistics
+
+    rng = np.random.default_rng(12)
+    for shape in [(50, 6, 1, 10), (50, 12, 3, 10), (40, 6, 2, 3), (40, 7, 1, 5), (30, 3, 3, 1), (6, 4, 5)]:
+        ref = rng.lognormal(size=shape)
+        met = ref * np.round(rng.lognormal(0.0, 0.1, size=shape), 1)  # rounded: ties among the ratios
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ratio = np.nanmean(met, axis=-1) / np.nanmean(ref, axis=-1)
+            flat = ratio.reshape(ratio.shape[:-2] + (-1,))
+            gm, med = np.exp(np.nanmean(np.log(flat), axis=-1)), np.nanmedian(flat, axis=-1)
+        got = _cube_statistics(ref, met)
+        assert np.array_equal(got[0], gm) and np.array_equal(got[1], med), shape
+        padded = ref.copy()
+        padded[..., 0, -1] = np.nan  # one padded slot: the NaN-aware path, which leaves it out
+        assert np.all(np.isfinite(_cube_statistics(padded, met)[1]))
