@@ -103,6 +103,11 @@ def _title(fig, text):
     fig.suptitle(text, fontsize=TITLE_SIZE)
 
 
+def _grid_title(fig, text):
+    """:func:`_title` for a figure laid out by :func:`_grid`: in its top margin."""
+    fig.suptitle(text, fontsize=TITLE_SIZE, y=1.0 - 0.12 / fig.get_figheight(), va="top")
+
+
 def start_pose(world):
     """The vehicle's start pose: on the first waypoint, heading to the second, (3,) [x, y, phi]."""
     (x0, y0), (x1, y1) = world.waypoints[0], world.waypoints[1]
@@ -245,10 +250,12 @@ def error_over_time(df, seed=None, runs=None, value="position_error", reference=
     context = [(v, a) for v, a in runs if v in REFERENCE_STYLES]
     modes = list(dict.fromkeys(a for v, a in runs if v not in REFERENCE_STYLES)) or ["known"]
     has_reference = any(v == reference for v, _ in runs)
-    nrows = 2 if has_reference else 1
-    fig, axes = plt.subplots(nrows, len(modes), figsize=(10 if len(modes) > 1 else 9, 6.2 if has_reference else 4),
-                             sharex=True, sharey="row", squeeze=False, layout="constrained",
-                             height_ratios=(3, 2) if has_reference else None)
+    handles = _error_legend(runs, modes, context)
+    rows = math.ceil(len(handles) / 6)
+    margins = {**GRID_MARGINS, "left": 0.8, "bottom": 0.55 + 0.22 * rows, "across": 0.3, "down": 0.2}
+    width = (9.0 if len(modes) == 1 else 10.0) - margins["left"] - margins["right"]
+    fig, axes = _grid(2 if has_reference else 1, len(modes), (width - (len(modes) - 1) * margins["across"]) / len(modes),
+                      (3.2, 2.1) if has_reference else (3.2,), margins, sharex=True, sharey="row")
     label = {"position_error": "position error (m)"}.get(value, value)
 
     def series(variant, association):
@@ -287,7 +294,18 @@ def error_over_time(df, seed=None, runs=None, value="position_error", reference=
         starts = np.concatenate([[run["time"].min()], lap_boundaries(run)])
         for lap, t in enumerate(starts, start=1):
             ax.text(t, top, f" lap {lap}", va="top", ha="left", fontsize=9, color="0.3")
-    # One legend for the figure: a method's colour and marker, the association's line style, the references.
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncols=min(len(handles), 6),
+               frameon=False, fontsize=9)
+    env, lm, p = run["environment"].iloc[0], int(run["landmarks"].iloc[0]), float(run["miss_rate"].iloc[0])
+    scenario = run["scenario"].iloc[0] if "scenario" in run.columns else None
+    where = f"environment {env}, {lm} landmarks" + (f", {scenario}" if scenario and scenario != "static" else "")
+    where += f", miss rate {p:g}" if p > 0 else ""
+    _grid_title(fig, f"Position error over time, {where}, seed {seed}")
+    return fig
+
+
+def _error_legend(runs, modes, context):
+    """The error figure's one legend: a method's colour and marker, the association's line style, the references."""
     from matplotlib.lines import Line2D
 
     handles = [Line2D([], [], color=_colour(v), marker=_marker(v), lw=1.5, label=v)
@@ -295,14 +313,8 @@ def error_over_time(df, seed=None, runs=None, value="position_error", reference=
     if len(modes) > 1:
         handles += [Line2D([], [], color="0.3", ls=ASSOCIATION_LINES.get(m, "-"), label=f"{m} association")
                     for m in modes]
-    handles += [Line2D([], [], color=REFERENCE_STYLES[v][0], ls=REFERENCE_STYLES[v][1], label=v) for v, _ in context]
-    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6), frameon=False, fontsize=9)
-    env, lm, p = run["environment"].iloc[0], int(run["landmarks"].iloc[0]), float(run["miss_rate"].iloc[0])
-    scenario = run["scenario"].iloc[0] if "scenario" in run.columns else None
-    where = f"environment {env}, {lm} landmarks" + (f", {scenario}" if scenario and scenario != "static" else "")
-    where += f", miss rate {p:g}" if p > 0 else ""
-    _title(fig, f"Position error over time, {where}, seed {seed}")
-    return fig
+    return handles + [Line2D([], [], color=REFERENCE_STYLES[v][0], ls=REFERENCE_STYLES[v][1], label=v)
+                      for v, _ in context]
 
 
 def final_map(result, config, seed, variant, association=None):
@@ -403,8 +415,8 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
                               label="pruned at least once (larger: more prunes)"))
     fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncols=min(len(handles), 3),
                frameon=False, fontsize=9)
-    fig.suptitle(f"Final maps of the best particle, environment {config.label}, {world.n_landmarks} landmarks, "
-                 f"seed {seed}", fontsize=TITLE_SIZE, y=1.0 - 0.12 / fig.get_figheight(), va="top")
+    _grid_title(fig, f"Final maps of the best particle, environment {config.label}, {world.n_landmarks} landmarks, "
+                f"seed {seed}")
     return fig
 
 
@@ -414,17 +426,20 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
 GRID_MARGINS = {"left": 0.8, "right": 0.2, "top": 0.6, "bottom": 1.15, "across": 0.75, "down": 0.85}
 
 
-def _grid(nrows, ncols, panel_width, panel_height):
-    """A figure of ``nrows x ncols`` panels of ``panel_width x panel_height`` inches, laid out once
-    with the fixed :data:`GRID_MARGINS` (no layout engine to run at every draw); ``(fig, axes)``,
-    axes ``(nrows, ncols)``."""
-    m = GRID_MARGINS
+def _grid(nrows, ncols, panel_width, panel_heights, margins=GRID_MARGINS, **subplots):
+    """A figure of ``nrows x ncols`` panels ``panel_width`` inches wide and ``panel_heights`` high
+    (one height, or one per row), laid out once with fixed ``margins`` in inches (keys of
+    :data:`GRID_MARGINS`; no layout engine to run at every draw); ``(fig, axes)``, axes
+    ``(nrows, ncols)``.  ``subplots``: passed to :func:`matplotlib.pyplot.subplots` (``sharex``, ...)."""
+    m = margins
+    heights = np.broadcast_to(np.asarray(panel_heights, dtype=float), (nrows,))
     width = ncols * panel_width + m["left"] + m["right"] + (ncols - 1) * m["across"]
-    height = nrows * panel_height + m["top"] + m["bottom"] + (nrows - 1) * m["down"]
-    fig, axes = plt.subplots(nrows, ncols, figsize=(width, height), squeeze=False)
+    height = heights.sum() + m["top"] + m["bottom"] + (nrows - 1) * m["down"]
+    fig, axes = plt.subplots(nrows, ncols, figsize=(width, height), squeeze=False, height_ratios=heights, **subplots)
+    # Matplotlib's gaps are fractions of the mean panel size.
     fig.subplots_adjust(left=m["left"] / width, right=1.0 - m["right"] / width, bottom=m["bottom"] / height,
                         top=1.0 - m["top"] / height, wspace=m["across"] / panel_width,
-                        hspace=m["down"] / panel_height)
+                        hspace=m["down"] / heights.mean())
     return fig, axes
 
 

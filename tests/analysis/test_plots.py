@@ -210,12 +210,43 @@ def test_the_map_figure_has_a_panel_per_run_whose_title_counts_its_final_map():
         assert ax.get_title().startswith(f"{variant}, seed 0: kept {int(fm['kept'].sum())}")
         assert ax.get_title().endswith(f", pruned {pruned}") == (pruned > 0) and ax.get_legend() is None
     assert any(", pruned" in ax.get_title() for ax in panels)
-    # The fixed layout: every panel with its title, ticks and labels, the legend and the figure's
-    # title lie inside the figure, and none of them overlaps another.
+    _assert_laid_out(fig, panels)
+    plots.plt.close(fig)
+
+
+def _assert_laid_out(fig, panels):
+    """A fixed layout: every panel with its title, ticks and labels, the legend and the figure's
+    title lie inside the figure, and none of them overlaps another."""
     renderer = fig.canvas.get_renderer()
     boxes = [ax.get_tightbbox(renderer) for ax in panels] + [fig.legends[0].get_window_extent(renderer),
                                                              fig._suptitle.get_window_extent(renderer)]
     assert all(fig.bbox.containsx(b.x0) and fig.bbox.containsx(b.x1) and fig.bbox.containsy(b.y0)
                and fig.bbox.containsy(b.y1) for b in boxes)
     assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])
+
+
+@pytest.mark.parametrize("association", ["known", "both"])
+def test_the_error_figure_has_a_column_per_association_and_one_legend(association):
+    """Top row the error of every run, bottom row each method minus original's (its curves the
+    differences of the top row's), one legend naming every method and reference; laid out once."""
+    from fastslam_lite.experiment.config import ExperimentConfig
+    from fastslam_lite.experiment.run import run_configuration
+
+    config = ExperimentConfig(environment="5", landmarks=25, seeds=1, laps=2, miss_rate=0.5, particles=20,
+                              association=association, variants=("original", "counter", "ellipse"),
+                              references=("dead-reckoning",))
+    df = run_configuration(config)
+    fig = plots.error_over_time(df)
+    modes = ["known"] if association == "known" else ["known", "unknown"]
+    axes = np.array(fig.axes).reshape(2, len(modes))
+    assert [t.get_text() for t in fig.legends[0].get_texts()][:3] == ["original", "counter", "ellipse"]
+    assert "dead-reckoning" in [t.get_text() for t in fig.legends[0].get_texts()]
+    for k, mode in enumerate(modes):
+        top, bottom = axes[0, k].get_lines(), axes[1, k].get_lines()
+        run = df[(df["association"] == mode)]
+        base = run.loc[run["variant"] == "original", "position_error"].to_numpy()
+        assert np.array_equal(top[0].get_ydata(), base)
+        counter = run.loc[run["variant"] == "counter", "position_error"].to_numpy()
+        assert np.array_equal(bottom[0].get_ydata(), counter - base)
+    _assert_laid_out(fig, list(axes.flat))
     plots.plt.close(fig)
