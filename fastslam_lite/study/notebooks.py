@@ -32,6 +32,10 @@ KERNEL_START_TIMEOUT = 120
 #: in a kernel it makes glibc hand every large temporary array back to the system at once, which
 #: slowed the filter by 60 % (4.6 s -> 7.3 s for one configuration of 10 seeds).
 KERNEL_ENV_DROP = ("MALLOC_TRIM_THRESHOLD_",)
+#: Whether papermill writes the output notebook at every cell's start and end.  It need not: it
+#: writes it once at the end, and on a cell's error before raising.  A configuration notebook was
+#: written 39 times, half a second of a thesis notebook's 4.5 s.
+SAVE_EVERY_CELL = False
 
 
 # --------------------------------------------------------------------------- the parameters cell
@@ -151,7 +155,8 @@ def execute_notebook(input_path, output_path, parameters: dict, cwd) -> None:
     with tempfile.TemporaryDirectory(prefix="fastslam-lite-kernel-") as sockets:
         pm.execute_notebook(str(input_path), str(output_path), parameters=parameters, kernel_name=KERNEL_NAME,
                             progress_bar=False, log_output=False, cwd=str(cwd), start_timeout=KERNEL_START_TIMEOUT,
-                            kernel_manager_class=_kernel_manager_class(sockets))
+                            kernel_manager_class=_kernel_manager_class(sockets),
+                            request_save_on_cell_execute=SAVE_EVERY_CELL)
 
 
 class KernelSession:
@@ -213,7 +218,7 @@ class KernelSession:
             kc.stop_channels()
         pm.execute_notebook(str(input_path), str(output_path), parameters=parameters, kernel_name=KERNEL_NAME,
                             progress_bar=False, log_output=False, start_timeout=KERNEL_START_TIMEOUT,
-                            engine_name=_reused_kernel_engine(), km=km)
+                            engine_name=_reused_kernel_engine(), km=km, request_save_on_cell_execute=SAVE_EVERY_CELL)
 
     def shutdown(self):
         """Stop the kernel (if any) and remove its socket folder."""
