@@ -206,12 +206,14 @@ class KernelSession:
         import papermill as pm
 
         km = self._kernel(cwd)
+        # The reset goes over the shell channel alone and waits for its reply: the shell queues a
+        # request until the kernel is up, so no wait_for_ready (which flushes IOPub for 0.2 s) and
+        # no IOPub subscription, which could miss the reply's idle status if it joined late.
         kc = km.client()
-        kc.start_channels()
+        kc.start_channels(iopub=False, stdin=False, hb=False)
         try:
-            kc.wait_for_ready(timeout=KERNEL_START_TIMEOUT)
-            reply = kc.execute_interactive(self.RESET.format(cwd=str(cwd)), store_history=False, timeout=60,
-                                           output_hook=lambda msg: None)
+            reply = _shell_reply(kc, kc.execute(self.RESET.format(cwd=str(cwd)), silent=True, store_history=False,
+                                                allow_stdin=False), KERNEL_START_TIMEOUT)
             if reply["content"]["status"] != "ok":
                 raise RuntimeError(f"resetting the worker's kernel failed: {reply['content'].get('evalue')}")
         finally:
@@ -229,6 +231,22 @@ class KernelSession:
         if self._sockets is not None:
             self._sockets.cleanup()
             self._sockets = None
+
+
+def _shell_reply(kc, msg_id: str, timeout: float) -> dict:
+    """The shell channel's reply to request ``msg_id`` (other replies skipped); ``RuntimeError``
+    when none comes within ``timeout`` seconds."""
+    import queue
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            msg = kc.get_shell_msg(timeout=max(deadline - time.monotonic(), 0.0))
+        except queue.Empty:
+            raise RuntimeError(f"the worker's kernel did not answer within {timeout:g} s") from None
+        if msg["parent_header"].get("msg_id") == msg_id:
+            return msg
 
 
 def _reused_kernel_engine() -> str:

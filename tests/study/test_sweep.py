@@ -200,3 +200,23 @@ def test_a_reused_kernel_gives_a_fresh_kernels_notebook(tmp_path):
         session.shutdown()
 
 
+
+
+def test_the_reset_waits_for_its_own_shell_reply_and_gives_up_in_time():
+    """The worker's reset reads only the shell channel: replies to other requests are skipped, and a
+    kernel that does not answer fails the reset after the timeout rather than hanging."""
+    import queue
+
+    class Client:
+        def __init__(self, messages):
+            self.messages = list(messages)
+
+        def get_shell_msg(self, timeout):
+            if not self.messages:
+                raise queue.Empty
+            return self.messages.pop(0)
+
+    other, mine = {"parent_header": {"msg_id": "b"}}, {"parent_header": {"msg_id": "a"}, "content": {}}
+    assert notebooks._shell_reply(Client([other, mine]), "a", 1.0) is mine
+    with pytest.raises(RuntimeError, match="did not answer within 0.5 s"):
+        notebooks._shell_reply(Client([other]), "a", 0.5)
