@@ -34,7 +34,7 @@ KERNEL_START_TIMEOUT = 120
 KERNEL_ENV_DROP = ("MALLOC_TRIM_THRESHOLD_",)
 #: Whether papermill writes the output notebook at every cell's start and end.  It need not: it
 #: writes it once at the end, and on a cell's error before raising.  A configuration notebook was
-#: written 39 times, half a second of a thesis notebook's 4.5 s.
+#: written 39 times, about 0.2 s of a thesis notebook's 3.5 s (measured interleaved, one kernel).
 SAVE_EVERY_CELL = False
 
 
