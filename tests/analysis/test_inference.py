@@ -722,7 +722,7 @@ def test_cluster_cube_is_the_pivot_table_of_each_cluster():
     df = df.drop(df.index[(df.environment == "e0") & (df.landmarks == 25) & (df.miss_rate == 0.5)])
     df = df.drop(df.index[(df.environment == "e1") & (df.landmarks == 50) & (df.seed == 2)])
     df = df.sample(frac=1.0, random_state=3).reset_index(drop=True)
-    runs = _paired_wide(df, "counter", "original", "last_lap_error", "seed")
+    runs = _paired_wide(df, "counter", "original", "last_lap_error", "seed").sample(frac=1.0, random_state=4)
     for cluster in (["environment", "landmarks"], ["environment"]):
         inner = [k for k in ("environment", "landmarks", "miss_rate") if k not in cluster]
         ref, met, n_seeds = _cluster_cube(runs, cluster)
