@@ -61,10 +61,10 @@ def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
     metas, frames, bad = {}, {}, []
     for p in paths:
         try:
-            metas[p] = records.read_metadata(p)
-            # Only the columns the headline reads: a third of the time of reading every column.
-            names = set(pq.read_schema(p).names)
-            frames[p] = pd.read_parquet(p, columns=[c for c in metrics.HEADLINE_COLUMNS if c in names])
+            schema = pq.read_schema(p)
+            metas[p] = records.read_metadata(p, schema)
+            # Only the columns the headline reads: about half the time of reading every column.
+            frames[p] = pd.read_parquet(p, columns=[c for c in metrics.HEADLINE_COLUMNS if c in schema.names])
         except Exception as e:  # noqa: BLE001 - every unreadable file is named, none dropped
             bad.append(f"{p.name} ({type(e).__name__}: {e})")
     if bad:

@@ -141,11 +141,12 @@ def write_parquet(df, path, extra: dict | None = None) -> Path:
     return path
 
 
-def read_metadata(path) -> dict:
-    """The ``fastslam_lite`` metadata of a run file (raises on a corrupt or foreign file)."""
+def read_metadata(path, schema=None) -> dict:
+    """The ``fastslam_lite`` metadata of a run file (raises on a corrupt or foreign file);
+    ``schema``: the file's ``pyarrow`` schema, if the caller has read it already."""
     import pyarrow.parquet as pq
 
-    meta = pq.read_schema(path).metadata or {}
+    meta = (pq.read_schema(path) if schema is None else schema).metadata or {}
     if METADATA_KEY not in meta:
         raise ValueError(f"{path}: not a fastslam_lite run file (no metadata)")
     return json.loads(meta[METADATA_KEY])
