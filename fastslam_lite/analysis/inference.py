@@ -515,11 +515,12 @@ def _cluster_cube(runs, cluster):
         # would make, filled directly: rows every combination of the inner keys' sorted values in
         # the cluster, columns its sorted seeds, one run per cell (the runs are unique).
         levels = [np.unique(part[k].to_numpy()) for k in inner]
+        dims = [len(level) for level in levels]
         codes = [np.searchsorted(level, part[k].to_numpy()) for level, k in zip(levels, inner)]
-        row = np.ravel_multi_index(codes, [len(level) for level in levels]) if inner else np.zeros(len(part), int)
+        row = np.ravel_multi_index(codes, dims) if inner else np.zeros(len(part), int)
         seeds = np.unique(part["seed"].to_numpy())
         col = np.searchsorted(seeds, part["seed"].to_numpy())
-        shape = (int(np.prod([len(level) for level in levels])), len(seeds))
+        shape = (int(np.prod(dims)), len(seeds))
         wide = []
         for name in ("reference", "method"):
             table = np.full(shape, np.nan)

@@ -108,6 +108,13 @@ def _grid_title(fig, text):
     fig.suptitle(text, fontsize=TITLE_SIZE, y=1.0 - 0.12 / fig.get_figheight(), va="top")
 
 
+def _grid_legend(fig, handles, ncols):
+    """The one legend of a figure laid out by :func:`_grid`, in up to ``ncols`` columns at the
+    bottom of its bottom margin."""
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncols=min(len(handles), ncols),
+               frameon=False, fontsize=9)
+
+
 def start_pose(world):
     """The vehicle's start pose: on the first waypoint, heading to the second, (3,) [x, y, phi]."""
     (x0, y0), (x1, y1) = world.waypoints[0], world.waypoints[1]
@@ -294,8 +301,7 @@ def error_over_time(df, seed=None, runs=None, value="position_error", reference=
         starts = np.concatenate([[run["time"].min()], lap_boundaries(run)])
         for lap, t in enumerate(starts, start=1):
             ax.text(t, top, f" lap {lap}", va="top", ha="left", fontsize=9, color="0.3")
-    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncols=min(len(handles), 6),
-               frameon=False, fontsize=9)
+    _grid_legend(fig, handles, 6)
     env, lm, p = run["environment"].iloc[0], int(run["landmarks"].iloc[0]), float(run["miss_rate"].iloc[0])
     scenario = run["scenario"].iloc[0] if "scenario" in run.columns else None
     where = f"environment {env}, {lm} landmarks" + (f", {scenario}" if scenario and scenario != "static" else "")
@@ -413,8 +419,7 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
     if any_pruned:
         handles.append(Line2D([], [], marker="o", ms=8, mfc="none", mec=OKABE_ITO["sky blue"], mew=1.2, ls="none",
                               label="pruned at least once (larger: more prunes)"))
-    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncols=min(len(handles), 3),
-               frameon=False, fontsize=9)
+    _grid_legend(fig, handles, 3)
     _grid_title(fig, f"Final maps of the best particle, environment {config.label}, {world.n_landmarks} landmarks, "
                 f"seed {seed}")
     return fig
