@@ -333,19 +333,23 @@ def estimate_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int 
                     n_false: int = 0) -> int:
     """Bytes the batch's particle arrays need, with room for resampling's copies.
 
-    Per (row, particle, map slot): mean 16 B, covariance 32 B, existence 1 B, three counters 12 B,
-    and with unknown association the entry's origin 4 B, last consistent sighting 8 B and last
-    sighting 24 B.  The slots are the ``n_landmarks`` true landmarks and ``n_false`` false
-    detections (known association gives each false detection an id of its own,
-    :func:`count_false_detections`), and with unknown association three per true landmark, the
-    most its maps can grow to (:func:`fastslam_lite.slam.filter.run_batch` allocates them as they
-    fill).  The rows are ``n_variants`` (default: the variants) per seed: each association mode
-    is a batch of its own.
+    Per (row, particle, map slot): mean 16 B, covariance 32 B, existence 1 B, three counters 12 B;
+    with unknown association the entry's origin 4 B, last consistent sighting 8 B and last sighting
+    24 B; with an existence variant (method 3) the log odds 8 B; with tentative landmarks
+    (``confirm_hits`` > 1 in effect) the step an entry was started 4 B.  The slots are the
+    ``n_landmarks`` true landmarks and ``n_false`` false detections (known association gives each
+    false detection an id of its own, :func:`count_false_detections`), and with unknown
+    association three per true landmark, the most its maps can grow to
+    (:func:`fastslam_lite.slam.filter.run_batch` allocates them as they fill).  The rows are
+    ``n_variants`` (default: the variants) per seed: each association mode is a batch of its own.
     """
     rows = config.seeds * (n_variants or len(config.variants))
     unknown = config.association in ("unknown", "both")
+    existence = any(isinstance(policy_for(v, config)[0], Existence) for v in config.variants)
+    tentative = config.hits_to_confirm > 1
     slots = (3 if unknown else 1) * n_landmarks + n_false
-    return int(3 * rows * config.particles * max(slots, 1) * (61 + 36 * unknown))
+    per_slot = 61 + 36 * unknown + 8 * existence + 4 * tentative
+    return int(3 * rows * config.particles * max(slots, 1) * per_slot)
 
 
 def check_memory(config: ExperimentConfig, n_landmarks: int, n_variants: int | None = None,

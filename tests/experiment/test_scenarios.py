@@ -2,6 +2,7 @@
 references, and that association 'both' and the references leave every run as it is alone."""
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -227,12 +228,15 @@ def test_the_memory_check_counts_the_clutter_scenarios_ids_and_unknown_associati
     world = load_world(ExperimentConfig(**base))
     scenario = draws.count_false_detections(ExperimentConfig(**base, scenario="clutter"), world)
     assert scenario == draws.count_false_detections(ExperimentConfig(**base, clutter_rate=0.5), world) > 0
-    known = estimate_memory(ExperimentConfig(**base), 25, n_false=10)
-    unknown = estimate_memory(ExperimentConfig(**base, association="unknown"), 25, n_false=10)
-    # Three times (room for resampling's copies) the bytes of the arrays ParticleSet really holds.
-    for estimate, n_slots, origin in ((known, 25 + 10, False), (unknown, 3 * 25 + 10, True)):
-        ps = ParticleSet.start(np.zeros(3), 1, 1, n_slots, origin=origin)
-        per_slot = sum(a.nbytes for a in (ps.means, ps.covs, ps.exists, ps.seen, ps.missed, ps.streak, ps.origin,
-                                          ps.last_seen, ps.sighting) if a.shape[:3] == (1, 1, n_slots)) / n_slots
-        config = ExperimentConfig(**base)
-        assert estimate == 3 * config.seeds * len(config.variants) * config.particles * n_slots * per_slot
+    # Three times (room for resampling's copies) the bytes of every (row, particle, slot) array that
+    # ParticleSet really holds, for each combination of the arrays a batch may need.
+    for association, variants, proposal in itertools.product(
+            ("known", "unknown"), (("original", "counter"), ("original", "existence+weigh")),
+            ("fastslam1", "fastslam2")):
+        config = ExperimentConfig(**base, association=association, variants=variants, proposal=proposal)
+        n_slots = (3 * 25 if association == "unknown" else 25) + 10
+        ps = ParticleSet.start(np.zeros(3), 1, 1, n_slots, origin=association == "unknown",
+                               existence="existence+weigh" in variants, tentative=proposal == "fastslam2")
+        per_slot = sum(a.nbytes for a in ps if a.shape[:3] == (1, 1, n_slots)) / n_slots
+        assert estimate_memory(config, 25, n_false=10) == \
+            3 * config.seeds * len(variants) * config.particles * n_slots * per_slot, (association, variants, proposal)
