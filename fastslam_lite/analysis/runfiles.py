@@ -33,6 +33,9 @@ class RunSet:
 #: The configuration parameters that a study's grid varies (the simulated studies' axes).
 GRID_KEYS = ("environment", "landmarks", "miss_rate", "scenario", "proposal")
 
+#: The grid axes a run set may vary beyond the thesis's, each with the value the thesis holds.
+SET_AXES = {"scenario": "static", "proposal": "fastslam1"}
+
 
 def _signature(meta: dict) -> dict:
     """What must agree between the files of one analysis: the settings (the configuration without
@@ -88,17 +91,15 @@ def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
                           "(--allow-mixed) to analyse them together")
     heads = {p: metrics.headline(frames[p]) for p in paths}
     keys = list(metrics.RUN_KEYS)
-    # A set of changing worlds (the dynamic study) repeats the thesis's keys once per scenario: the
-    # scenario becomes one of the keys (a thesis set, all static, keeps its columns as they were).
-    scenarios = {p: (metas[p]["config"] or {}).get("scenario", "static") for p in paths}
-    if set(scenarios.values()) != {"static"}:
-        heads = {p: h.assign(scenario=scenarios[p]) for p, h in heads.items()}
-        keys.append("scenario")
-    # Likewise the proposal, for a set that runs FastSLAM 2.0 beside 1.0 (the dynamic study).
-    proposals = {p: (metas[p]["config"] or {}).get("proposal", "fastslam1") for p in paths}
-    if set(proposals.values()) != {"fastslam1"}:
-        heads = {p: h.assign(proposal=proposals[p]) for p, h in heads.items()}
-        keys.append("proposal")
+    # A set that varies a grid axis the thesis holds fixed (the dynamic study's scenarios, its
+    # proposals) gets that axis as one more key; a set that does not keeps its columns as they were.
+    axis_values = {}
+    for axis, fixed in SET_AXES.items():
+        values = {p: (metas[p]["config"] or {}).get(axis, fixed) for p in paths}
+        if set(values.values()) != {fixed}:
+            heads = {p: h.assign(**{axis: values[p]}) for p, h in heads.items()}
+            keys.append(axis)
+            axis_values[axis] = values
     headline = pd.concat(heads.values(), ignore_index=True)
     owner = pd.concat([pd.Series(p.name, index=pd.MultiIndex.from_frame(h[keys])) for p, h in heads.items()])
     dup = owner.index.duplicated(keep=False)
@@ -111,8 +112,7 @@ def load_run_set(directory, allow_mixed: bool = False) -> RunSet:
         "environment": metas[p]["config"].get("environment"),
         "landmarks": metas[p]["config"].get("landmarks"),
         "miss_rate": metas[p]["config"].get("miss_rate"),
-        **({"scenario": scenarios[p]} if "scenario" in keys else {}),
-        **({"proposal": proposals[p]} if "proposal" in keys else {}),
+        **{axis: values[p] for axis, values in axis_values.items()},
         "seeds": metas[p]["config"].get("seeds"),
         "particles": metas[p]["config"].get("particles"),
         "rows": len(frames[p]),
