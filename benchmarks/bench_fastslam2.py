@@ -4,15 +4,17 @@ Not timed tests but the issue's table of numbers, each from the configurations' 
 reproducible with ``fastslam-lite run`` and the options named in the section):
 
 A. **association accuracy**, unknown association, lambda = 0, Pd = 1, p = 0, three laps, the six
-   environments x 10 seeds, 50 and 75 landmarks, ``original``: correct associations of true
-   landmarks' detections over all of them, pooled and per environment (the worst one shown).
+   environments x 30 seeds, 50 and 75 landmarks, ``original``: correct associations of true
+   landmarks' detections over all of them, pooled and per environment (the worst one shown), for
+   the issue's 10 seeds and for all 30.
 B. **clutter**, lambda = 0.5 false detections per scan (the dynamic study's ``clutter`` scenario),
-   unknown association, 10 seeds: ``original``'s last-lap error per environment against dead
-   reckoning on the same odometry, with each proposal, with and without tentative landmarks
-   (confirm_hits 2 of confirm_window 3).
+   unknown association, 30 seeds (and the issue's first 10): ``original``'s last-lap error per
+   environment against dead reckoning on the same odometry, with each proposal, with and without
+   tentative landmarks (confirm_hits 2 of confirm_window 3).
 C. **particles**: the last-lap error against N = 1 ... 1,000, static world, known association,
-   p = 0, ``original``, the six environments x 5 seeds, both proposals (figure
-   ``benchmarks/fastslam2_particles.png``), and the NEES of the particle cloud per lap at N = 100.
+   p = 0, ``original``, the six environments x 20 seeds, both proposals (figure
+   ``benchmarks/fastslam2_particles.png``), the verdict rule on FastSLAM 2.0 at N = 10 against
+   FastSLAM 1.0 at N = 100, and the NEES of the particle cloud per lap at N = 100.
 D. **cost**: the filter's seconds per particle-step of each proposal, environment 5, 50 landmarks,
    p = 0.25, the four thesis variants x 10 seeds in one batch, N = 100; the two alternate over the
    repeats and the minimum counts (as in ``bench.py``).
@@ -63,27 +65,53 @@ def _runs(jobs: list[dict], workers: int) -> list[pd.DataFrame]:
     return out
 
 
+#: The issue's targets count the first 10 seeds; the benchmark runs more, to show how much of a
+#: miss is one seed's loop closure (a per-environment figure of 10 seeds hangs on its worst seed).
+TARGET_SEEDS = 10
+
+
+def _accuracy_summary(per_seed):
+    out = []
+    for (d, p), g in per_seed.groupby(["landmarks", "proposal"]):
+        env = g.groupby("environment")[["correct", "all"]].sum()
+        env_acc = env["correct"] / env["all"]
+        seed_acc = g["correct"] / g["all"]
+        out.append({"landmarks": d, "proposal": p, "seeds": g["seed"].nunique(),
+                    "pooled": g["correct"].sum() / g["all"].sum(),
+                    "worst_environment": f"{env_acc.min():.4f} (environment {env_acc.idxmin()})",
+                    "worst_seed": seed_acc.min(), "seeds_below": int((seed_acc < 0.95).sum())})
+    return out
+
+
 def accuracy(envs, seeds, workers, densities=(50, 75)):
     jobs = [dict(environment=e, landmarks=d, seeds=seeds, variants=("original",), miss_rate=0.0,
                  association="unknown", proposal=p) for d in densities for p in PROPOSALS for e in envs]
     rows = []
     for job, df in zip(jobs, _runs(jobs, workers)):
-        rows.append({"landmarks": job["landmarks"], "proposal": job["proposal"], "environment": job["environment"],
-                     "correct": df["associations_correct"].sum(), "all": df["associations"].sum(),
-                     "worst_seed": (df.groupby("seed")["associations_correct"].sum()
-                                    / df.groupby("seed")["associations"].sum()).min()})
-    per_env = pd.DataFrame(rows)
-    per_env["accuracy"] = per_env["correct"] / per_env["all"]
-    out = []
-    for (d, p), g in per_env.groupby(["landmarks", "proposal"]):
-        worst = g.loc[g["accuracy"].idxmin()]
-        out.append({"landmarks": d, "proposal": p, "pooled": g["correct"].sum() / g["all"].sum(),
-                    "worst_environment": f"{worst['accuracy']:.4f} (environment {worst['environment']})",
-                    "worst_seed": g["worst_seed"].min()})
-    return pd.DataFrame(out), per_env
+        for seed, g in df.groupby("seed"):
+            rows.append({"landmarks": job["landmarks"], "proposal": job["proposal"], "environment": job["environment"],
+                         "seed": seed, "correct": g["associations_correct"].sum(), "all": g["associations"].sum()})
+    per_seed = pd.DataFrame(rows)
+    table = _accuracy_summary(per_seed[per_seed["seed"] < TARGET_SEEDS])
+    if seeds > TARGET_SEEDS:
+        table += _accuracy_summary(per_seed)
+    return pd.DataFrame(table), per_seed
 
 
 CLUTTER_FILTERS = (("fastslam1", 1), ("fastslam1", 2), ("fastslam2", 1), ("fastslam2", 2))
+
+
+def _clutter_summary(per_seed):
+    out = []
+    for (p, h), g in per_seed.groupby(["proposal", "confirm_hits"]):
+        env = g.groupby("environment").agg(original=("original", "mean"), dead_reckoning=("dead_reckoning", "mean"),
+                                             correct=("correct", "sum"), all=("all", "sum"))
+        out.append({"proposal": p, "confirm_hits": h, "seeds": g["seed"].nunique(),
+                    "pooled_error": g["original"].mean(), "dead_reckoning": g["dead_reckoning"].mean(),
+                    "layouts_below_dead_reckoning":
+                        f"{int((env['original'] < env['dead_reckoning']).sum())} of {len(env)}",
+                    "worst_layout": env["original"].max(), "accuracy": (env["correct"] / env["all"]).mean()})
+    return out
 
 
 def clutter(envs, seeds, workers):
@@ -93,19 +121,18 @@ def clutter(envs, seeds, workers):
     rows = []
     for job, df in zip(jobs, _runs(jobs, workers)):
         last = df[df["lap"] == df["lap"].max()]
-        err = last.groupby("variant")["position_error"].mean()
-        rows.append({"proposal": job["proposal"], "confirm_hits": job["confirm_hits"],
-                     "environment": job["environment"], "original": err["original"],
-                     "dead_reckoning": err["dead-reckoning"],
-                     "accuracy": df["associations_correct"].sum() / df["associations"].sum()})
-    per_env = pd.DataFrame(rows)
-    out = []
-    for (p, h), g in per_env.groupby(["proposal", "confirm_hits"]):
-        out.append({"proposal": p, "confirm_hits": h, "pooled_error": g["original"].mean(),
-                    "dead_reckoning": g["dead_reckoning"].mean(),
-                    "layouts_below_dead_reckoning": f"{int((g['original'] < g['dead_reckoning']).sum())} of {len(g)}",
-                    "worst_layout": g["original"].max(), "accuracy": g["accuracy"].mean()})
-    return pd.DataFrame(out), per_env
+        err = last.groupby(["seed", "variant"])["position_error"].mean().unstack("variant")
+        runs = df[df["variant"] == "original"].groupby("seed")[["associations_correct", "associations"]].sum()
+        for seed in err.index:
+            rows.append({"proposal": job["proposal"], "confirm_hits": job["confirm_hits"],
+                         "environment": job["environment"], "seed": seed, "original": err.at[seed, "original"],
+                         "dead_reckoning": err.at[seed, "dead-reckoning"],
+                         "correct": runs.at[seed, "associations_correct"], "all": runs.at[seed, "associations"]})
+    per_seed = pd.DataFrame(rows)
+    table = _clutter_summary(per_seed[per_seed["seed"] < TARGET_SEEDS])
+    if seeds > TARGET_SEEDS:
+        table += _clutter_summary(per_seed)
+    return pd.DataFrame(table), per_seed
 
 
 def particles(envs, seeds, workers, counts):
@@ -123,6 +150,21 @@ def particles(envs, seeds, workers, counts):
     table = curve.groupby(["proposal", "particles"])["error"].agg(["mean", "median"]).reset_index()
     by_lap = pd.concat(nees).groupby(["proposal", "lap"])["nees"].median().unstack("lap")
     return table, curve, by_lap
+
+
+def few_against_many(curve, few=("fastslam2", 10), many=("fastslam1", 100)):
+    """The project's one verdict rule (``analysis.verdicts``, the environments as units) on the ratio
+    of the last-lap error of ``few`` to ``many``: each environment's mean over its seeds, the log of
+    their ratio, a t interval at the ±5 % margin.  "No worse" is *helps* or *equivalent*."""
+    from fastslam_lite.analysis import verdicts
+
+    def env_means(proposal, n):
+        g = curve[(curve["proposal"] == proposal) & (curve["particles"] == n)]
+        return g.groupby("environment")["error"].mean()
+
+    a, b = env_means(*few), env_means(*many)
+    row = verdicts.decide(pd.DataFrame([verdicts.log_ratio_summary(np.log(a / b).dropna().to_numpy())]))
+    return row.iloc[0]
 
 
 def cost(repeats):
@@ -171,12 +213,13 @@ def main(argv=None):
     args = parser.parse_args(argv)
     info = machine_info()
     warm_up()
-    envs, seeds = (("5",), 1) if args.quick else (ENVIRONMENTS, 10)
+    envs, seeds, curve_seeds = (("5",), 1, 2) if args.quick else (ENVIRONMENTS, 30, 20)
     counts = (1, 10, 100) if args.quick else (1, 3, 10, 30, 100, 300, 1000)
     tic = time.perf_counter()
     acc, acc_env = accuracy(envs, seeds, args.workers)
     clut, clut_env = clutter(envs, seeds, args.workers)
-    curve_table, curve, nees = particles(envs, 2 if args.quick else 5, args.workers, counts)
+    curve_table, curve, nees = particles(envs, curve_seeds, args.workers, counts)
+    few = few_against_many(curve)
     per, ratio = cost(1 if args.quick else 3)
     took = time.perf_counter() - tic
 
@@ -185,25 +228,32 @@ def main(argv=None):
         return float(row["median"].iloc[0]) if len(row) else float("nan")
 
     body = [machine_header(info), f"Took {took:.0f} s (`{' '.join(['benchmarks/bench_fastslam2.py', *(argv or [])])}`).",
-            "", "### A. Association accuracy (unknown association, lambda = 0, Pd = 1, 10 seeds per environment)", "",
-            md_table(acc.to_dict("records"), [("landmarks", "landmarks"), ("proposal", "proposal"),
+            "", f"### A. Association accuracy (unknown association, lambda = 0, Pd = 1, {seeds} seeds per environment)",
+            "", f"Rows of {TARGET_SEEDS} seeds are the issue's measure (seeds 0-{TARGET_SEEDS - 1}); rows of {seeds} "
+            "add seeds from the same streams (each seed's run does not depend on the others).  *Seeds below* "
+            "counts the runs under 0.95, the loop closures that went onto a neighbour.", "",
+            md_table(acc.to_dict("records"), [("landmarks", "landmarks"), ("proposal", "proposal"), ("seeds", "seeds"),
                                                ("pooled", "pooled"), ("worst_environment", "worst environment"),
-                                               ("worst_seed", "worst seed")]),
-            "", "Targets: fastslam2 at 50 landmarks >= 0.995 pooled and >= 0.99 in every environment; at 75 "
-            ">= 0.98 in every environment.", "",
-            "### B. Clutter, lambda = 0.5, unknown association (`original`, last lap, 10 seeds)", "",
+                                               ("worst_seed", "worst seed"), ("seeds_below", "seeds below 0.95")]),
+            "", "Targets (10 seeds): fastslam2 at 50 landmarks >= 0.995 pooled and >= 0.99 in every environment; "
+            "at 75 >= 0.98 in every environment.", "",
+            f"### B. Clutter, lambda = 0.5, unknown association (`original`, last lap, {seeds} seeds)", "",
             md_table(clut.to_dict("records"), [("proposal", "proposal"), ("confirm_hits", "confirm_hits (of 3)"),
-                                                ("pooled_error", "pooled error (m)"),
+                                                ("seeds", "seeds"), ("pooled_error", "pooled error (m)"),
                                                 ("dead_reckoning", "dead reckoning (m)"),
                                                 ("layouts_below_dead_reckoning", "layouts below dead reckoning"),
                                                 ("worst_layout", "worst layout (m)"), ("accuracy", "accuracy")]),
-            "", "Targets: below dead reckoning on every layout; <= 1.0 m pooled with fastslam2 and tentative "
-            "landmarks.", "",
-            "### C. Last-lap error against N (static world, known association, p = 0, 5 seeds per environment)", "",
+            "", "Targets (10 seeds): below dead reckoning on every layout; <= 1.0 m pooled with fastslam2 and "
+            "tentative landmarks.", "",
+            "### C. Last-lap error against N (static world, known association, p = 0, "
+            f"{curve_seeds} seeds per environment)", "",
             md_table([{"particles": int(n), **{p: n_le(p, n) for p in PROPOSALS}} for n in counts],
                      [("particles", "N"), ("fastslam1", "fastslam1 median (m)"), ("fastslam2", "fastslam2 median (m)")]),
             "", f"FastSLAM 2.0 with N = 10: {fmt(n_le('fastslam2', 10))} m; FastSLAM 1.0 with N = 100: "
-            f"{fmt(n_le('fastslam1', 100))} m (target: no worse).  Figure: `benchmarks/fastslam2_particles.png`.", "",
+            f"{fmt(n_le('fastslam1', 100))} m (medians; target: no worse).  The verdict rule on their ratio, the "
+            f"{few['n']} environments as units: ratio {few['ratio']:.3f} [{few['ratio_low']:.3f}, "
+            f"{few['ratio_high']:.3f}], **{few['verdict']}** (no worse would be *helps* or *equivalent*).  "
+            "Figure: `benchmarks/fastslam2_particles.png`.", "",
             "NEES of the weighted particle cloud (median over the steps and runs of each lap, N = 100; 3 is "
             "consistent):", "",
             md_table([{"proposal": p, **{f"lap {int(k)}": float(v) for k, v in row.items()}}

@@ -103,3 +103,37 @@ def verdict_changes(first, second, names=("fastslam1", "fastslam2")):
     out = a.merge(b, on=keys, how="outer", suffixes=tuple(f"_{n}" for n in names), sort=False)
     out["changed"] = out[f"verdict_{names[0]}"] != out[f"verdict_{names[1]}"]
     return out
+
+
+def run_labels(head):
+    """Each headline row's run as the tables name it: a reference by its name, a method by
+    ``method/association`` (``original/known``)."""
+    return head["variant"].where(head["variant"].isin(REFERENCES), head["variant"] + "/" + head["association"])
+
+
+def references_table(head, scenarios):
+    """The original filter with each association beside the references (which have one mode
+    each): mean last-lap error per scenario, and what the change costs the original filter,
+    ``original/known`` over ``unchanged``."""
+    label = run_labels(head)
+    order = ["true-map", "unchanged", "original/known", "original/unknown", "dead-reckoning"]
+    refs = head.assign(run=label)[label.isin(order)].pivot_table(
+        index="scenario", columns="run", values="last_lap_error", aggfunc="mean")[order].loc[scenarios]
+    refs.columns.name = None
+    refs["change costs (original/known ÷ unchanged)"] = refs["original/known"] / refs["unchanged"]
+    return refs.reset_index()
+
+
+def filters_table(by_proposal, scenarios):
+    """The original filter of each proposal (``{proposal: headline}``, :func:`split_proposals`)
+    with each association beside dead reckoning, mean last-lap error per (scenario, proposal), and
+    its mean association accuracy with unknown association."""
+    frames = [h.assign(run=run_labels(h), proposal=p) for p, h in by_proposal.items()]
+    runs = pd.concat(frames)
+    out = runs[runs["run"].isin(["original/known", "original/unknown", "dead-reckoning"])].pivot_table(
+        index=["scenario", "proposal"], columns="run", values="last_lap_error", aggfunc="mean").reindex(
+        scenarios, level=0)
+    unknown = runs[runs["run"] == "original/unknown"]
+    out["accuracy original/unknown"] = unknown.groupby(["scenario", "proposal"])["association_accuracy"].mean()
+    out.columns.name = None
+    return out.reset_index()
