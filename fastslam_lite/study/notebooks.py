@@ -27,6 +27,9 @@ from fastslam_lite.files import atomic_target
 KERNEL_NAME = "python3"
 #: Seconds papermill waits for a kernel to start.
 KERNEL_START_TIMEOUT = 120
+#: Seconds a worker's kernel is given to exit when it is stopped: SIGTERM after half, SIGKILL
+#: after all of them.
+KERNEL_EXIT_WAIT = 0.2
 #: Environment variables that a kernel must not inherit from its worker process.  Dask's nanny
 #: sets ``MALLOC_TRIM_THRESHOLD_=65536`` for its workers (``distributed.nanny.pre-spawn-environ``);
 #: in a kernel it makes glibc hand every large temporary array back to the system at once, which
@@ -223,10 +226,20 @@ class KernelSession:
                             engine_name=_reused_kernel_engine(), km=km, request_save_on_cell_execute=SAVE_EVERY_CELL)
 
     def shutdown(self):
-        """Stop the kernel (if any) and remove its socket folder."""
+        """Stop the kernel (if any) and remove its socket folder.
+
+        ``finish_shutdown`` with no request: SIGTERM after half of :data:`KERNEL_EXIT_WAIT`
+        seconds, SIGKILL after the other half (a shutdown request would let it exit cleanly, in
+        0.5 s, but the kernel has nothing to save).  Not ``shutdown_kernel``: that interrupts the
+        kernel first (SIGINT), and an idle ipykernel that handles the signal before it is killed
+        logs ``ERROR | KeyboardInterrupt caught in kernel`` into the sweep's output."""
         if self._km is not None:
             with contextlib.suppress(Exception):
-                self._km.shutdown_kernel(now=True)
+                self._km.finish_shutdown(waittime=KERNEL_EXIT_WAIT)
+            with contextlib.suppress(Exception):
+                if self._km.is_alive():
+                    self._km.shutdown_kernel(now=True)
+                self._km.cleanup_resources()
             self._km = None
         if self._sockets is not None:
             self._sockets.cleanup()

@@ -220,3 +220,34 @@ def test_the_reset_waits_for_its_own_shell_reply_and_gives_up_in_time():
     assert notebooks._shell_reply(Client([other, mine]), "a", 1.0) is mine
     with pytest.raises(RuntimeError, match="did not answer within 0.5 s"):
         notebooks._shell_reply(Client([other]), "a", 0.5)
+
+
+def test_a_worker_kernel_is_shut_down_without_an_interrupt(tmp_path, monkeypatch):
+    """shutdown asks the kernel to exit instead of interrupting it first (jupyter_client's
+    shutdown_kernel sends SIGINT, which an idle ipykernel logs as an ERROR), and the kernel's process
+    is gone afterwards."""
+    from jupyter_client.manager import KernelManager
+
+    nb = nbformat.v4.new_notebook(metadata={"kernelspec": {"name": "python3", "language": "python",
+                                                           "display_name": "Python 3"}})
+    nb.cells = [nbformat.v4.new_code_cell("x = 1", metadata={"tags": ["parameters"]})]
+    src = tmp_path / "probe.ipynb"
+    nbformat.write(nb, src)
+    session = notebooks.KernelSession()
+    try:
+        session.execute(src, tmp_path / "out.ipynb", {"x": 2}, tmp_path)
+        pid = session._km.provisioner.pid
+        interrupts = []
+
+        async def interrupt(self):
+            interrupts.append(self)
+
+        # shutdown_kernel interrupts through the async method, which interrupt_kernel wraps.
+        monkeypatch.setattr(KernelManager, "_async_interrupt_kernel", interrupt)
+        session.shutdown()
+        assert interrupts == []
+        assert session._km is None
+        with pytest.raises(ProcessLookupError):  # reaped: no such process
+            os.kill(pid, 0)
+    finally:
+        session.shutdown()
