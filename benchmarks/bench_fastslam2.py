@@ -19,7 +19,7 @@ D. **cost**: the filter's seconds per particle-step of each proposal, environmen
    p = 0.25, the four thesis variants x 10 seeds in one batch, N = 100; the two alternate over the
    repeats and the minimum counts (as in ``bench.py``).
 
-    .venv/bin/python benchmarks/bench_fastslam2.py            # about 10 minutes; writes its section
+    .venv/bin/python benchmarks/bench_fastslam2.py            # about 7 minutes; writes its section
     .venv/bin/python benchmarks/bench_fastslam2.py --quick    # smoke run, printed, nothing written
 """
 
