@@ -7,10 +7,10 @@ A. **association accuracy**, unknown association, lambda = 0, Pd = 1, p = 0, thr
    environments x 30 seeds, 50 and 75 landmarks, ``original``: correct associations of true
    landmarks' detections over all of them, pooled and per environment (the worst one shown), for
    the issue's 10 seeds and for all 30.
-B. **clutter**, lambda = 0.5 false detections per scan (the dynamic study's ``clutter`` scenario),
-   unknown association, 30 seeds (and the issue's first 10): ``original``'s last-lap error per
-   environment against dead reckoning on the same odometry, with each proposal, with and without
-   tentative landmarks (confirm_hits 2 of confirm_window 3).
+B. **clutter**, lambda = 0.5 false detections per scan (the dynamic study's ``clutter`` scenario,
+   with no injected misses, p = 0, as there), unknown association, 30 seeds (and the issue's first
+   10): ``original``'s last-lap error per environment against dead reckoning on the same odometry,
+   with each proposal, with and without tentative landmarks (confirm_hits 2 of confirm_window 3).
 C. **particles**: the last-lap error against N = 1 ... 1,000, static world, known association,
    p = 0, ``original``, the six environments x 20 seeds, both proposals (figure
    ``benchmarks/fastslam2_particles.png``), the verdict rule on FastSLAM 2.0 at N = 10 against
@@ -115,8 +115,8 @@ def _clutter_summary(per_seed):
 
 
 def clutter(envs, seeds, workers):
-    jobs = [dict(environment=e, landmarks=50, seeds=seeds, variants=("original",), scenario="clutter",
-                 association="unknown", proposal=p, confirm_hits=h, confirm_window=3,
+    jobs = [dict(environment=e, landmarks=50, seeds=seeds, variants=("original",), miss_rate=0.0,
+                 scenario="clutter", association="unknown", proposal=p, confirm_hits=h, confirm_window=3,
                  references=("dead-reckoning",)) for p, h in CLUTTER_FILTERS for e in envs]
     rows = []
     for job, df in zip(jobs, _runs(jobs, workers)):
@@ -237,7 +237,7 @@ def main(argv=None):
                                                ("worst_seed", "worst seed"), ("seeds_below", "seeds below 0.95")]),
             "", "Targets (10 seeds): fastslam2 at 50 landmarks >= 0.995 pooled and >= 0.99 in every environment; "
             "at 75 >= 0.98 in every environment.", "",
-            f"### B. Clutter, lambda = 0.5, unknown association (`original`, last lap, {seeds} seeds)", "",
+            f"### B. Clutter, lambda = 0.5, p = 0, unknown association (`original`, last lap, {seeds} seeds)", "",
             md_table(clut.to_dict("records"), [("proposal", "proposal"), ("confirm_hits", "confirm_hits (of 3)"),
                                                 ("seeds", "seeds"), ("pooled_error", "pooled error (m)"),
                                                 ("dead_reckoning", "dead reckoning (m)"),
