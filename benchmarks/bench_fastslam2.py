@@ -40,6 +40,7 @@ sys.path.insert(0, str(HERE.parent))
 
 from _common import fmt, machine_header, machine_info, md_table, sample_load, write_section  # noqa: E402
 
+from fastslam_lite.analysis import verdicts  # noqa: E402
 from fastslam_lite.experiment.config import ExperimentConfig  # noqa: E402
 from fastslam_lite.experiment.run import run_configuration  # noqa: E402
 from fastslam_lite.model.environments import ENVIRONMENTS  # noqa: E402
@@ -70,6 +71,13 @@ def _runs(jobs: list[dict], workers: int) -> list[pd.DataFrame]:
 TARGET_SEEDS = 10
 
 
+def _target_and_all(summarise, per_seed, seeds):
+    """``summarise``'s rows for the issue's first :data:`TARGET_SEEDS` seeds, then, when more
+    seeds ran, for all of them, as one table."""
+    rows = summarise(per_seed[per_seed["seed"] < TARGET_SEEDS])
+    return pd.DataFrame(rows + (summarise(per_seed) if seeds > TARGET_SEEDS else []))
+
+
 def _accuracy_summary(per_seed):
     out = []
     for (d, p), g in per_seed.groupby(["landmarks", "proposal"]):
@@ -92,10 +100,7 @@ def accuracy(envs, seeds, workers, densities=(50, 75)):
             rows.append({"landmarks": job["landmarks"], "proposal": job["proposal"], "environment": job["environment"],
                          "seed": seed, "correct": g["associations_correct"].sum(), "all": g["associations"].sum()})
     per_seed = pd.DataFrame(rows)
-    table = _accuracy_summary(per_seed[per_seed["seed"] < TARGET_SEEDS])
-    if seeds > TARGET_SEEDS:
-        table += _accuracy_summary(per_seed)
-    return pd.DataFrame(table), per_seed
+    return _target_and_all(_accuracy_summary, per_seed, seeds), per_seed
 
 
 CLUTTER_FILTERS = (("fastslam1", 1), ("fastslam1", 2), ("fastslam2", 1), ("fastslam2", 2))
@@ -129,10 +134,7 @@ def clutter(envs, seeds, workers):
                          "dead_reckoning": err.at[seed, "dead-reckoning"],
                          "correct": runs.at[seed, "associations_correct"], "all": runs.at[seed, "associations"]})
     per_seed = pd.DataFrame(rows)
-    table = _clutter_summary(per_seed[per_seed["seed"] < TARGET_SEEDS])
-    if seeds > TARGET_SEEDS:
-        table += _clutter_summary(per_seed)
-    return pd.DataFrame(table), per_seed
+    return _target_and_all(_clutter_summary, per_seed, seeds), per_seed
 
 
 def particles(envs, seeds, workers, counts):
@@ -156,8 +158,6 @@ def few_against_many(curve, few=("fastslam2", 10), many=("fastslam1", 100)):
     """The project's one verdict rule (``analysis.verdicts``, the environments as units) on the ratio
     of the last-lap error of ``few`` to ``many``: each environment's mean over its seeds, the log of
     their ratio, a t interval at the ±5 % margin.  "No worse" is *helps* or *equivalent*."""
-    from fastslam_lite.analysis import verdicts
-
     def env_means(proposal, n):
         g = curve[(curve["proposal"] == proposal) & (curve["particles"] == n)]
         return g.groupby("environment")["error"].mean()
