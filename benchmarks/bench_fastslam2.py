@@ -78,6 +78,68 @@ def _target_and_all(summarise, per_seed, seeds):
     return pd.DataFrame(rows + (summarise(per_seed) if seeds > TARGET_SEEDS else []))
 
 
+def subset_pass_rate(values, passes, k=TARGET_SEEDS, draws=10_000, seed=0):
+    """Share of ``draws`` random ``k``-seed subsets on which a target holds: how often the issue's
+    measure would pass had its ``k`` seeds been another ``k`` of those that ran.
+
+    Each draw takes ``k`` of the S seeds without replacement, the same seeds in every environment
+    (as the issue's seeds 0-9 are), from a ``numpy.random.Generator`` seeded with ``seed``.  The
+    subsets overlap, so this is the spread of a ``k``-seed figure, not an independent probability.
+
+    Parameters
+    ----------
+    values : dict of str -> (E, S) ndarray
+        Per environment and seed quantities that add up over seeds (counts, errors).
+    passes : callable
+        Takes the dict of their sums over each draw's seeds, (D, E) arrays, and returns the (D,) bool
+        outcomes of the target.
+    """
+    rng = np.random.default_rng(seed)
+    n_seeds = next(iter(values.values())).shape[1]
+    chosen = rng.random((draws, n_seeds)).argsort(axis=1)[:, :k]
+    mask = np.zeros((draws, n_seeds))
+    np.put_along_axis(mask, chosen, 1.0, axis=1)
+    return float(np.mean(passes({name: mask @ a.T for name, a in values.items()})))
+
+
+TARGET_NOTE = (f"*Target*: on a row of the issue's {TARGET_SEEDS} seeds, whether they meet it; on a row of "
+               f"more seeds, the share of 10,000 random draws of {TARGET_SEEDS} of them (the same seeds in every "
+               "environment) that would, which says how much the verdict of 10 seeds hangs on which 10.")
+
+#: The issue's accuracy targets: landmarks -> (pooled at least, every environment at least).
+ACCURACY_TARGETS = {50: (0.995, 0.99), 75: (0.0, 0.98)}
+#: The issue's clutter target: pooled last-lap error at most (m), below dead reckoning on every layout.
+CLUTTER_TARGET = 1.0
+
+
+def accuracy_passes(landmarks):
+    """The accuracy target at ``landmarks`` on per-environment sums of correct and all associations."""
+    pooled_min, every_min = ACCURACY_TARGETS[landmarks]
+
+    def passes(sums):
+        pooled = sums["correct"].sum(axis=1) / sums["all"].sum(axis=1)
+        return (pooled >= pooled_min) & ((sums["correct"] / sums["all"]).min(axis=1) >= every_min)
+    return passes
+
+
+def clutter_passes(sums):
+    """The clutter target on per-environment sums of the last-lap errors (equal seeds per layout)."""
+    below = (sums["original"] < sums["dead_reckoning"]).all(axis=1)
+    return below & (sums["original"].sum(axis=1) / (sums["n"].sum(axis=1)) <= CLUTTER_TARGET)
+
+
+def _by_environment(g, columns):
+    """(E, S) arrays of ``columns`` (environments x seeds) of one filter's per-seed rows."""
+    return {c: g.pivot(index="environment", columns="seed", values=c).to_numpy(float) for c in columns}
+
+
+def _target_column(values, passes, n_seeds):
+    """Whether these seeds meet the target (the issue's 10), or how many 10-seed draws of them do."""
+    if n_seeds <= TARGET_SEEDS:
+        return "met" if passes({k: v.sum(axis=1)[None, :] for k, v in values.items()})[0] else "not met"
+    return f"{100 * subset_pass_rate(values, passes):.0f} % of draws"
+
+
 def _accuracy_summary(per_seed):
     out = []
     for (d, p), g in per_seed.groupby(["landmarks", "proposal"]):
@@ -87,7 +149,9 @@ def _accuracy_summary(per_seed):
         out.append({"landmarks": d, "proposal": p, "seeds": g["seed"].nunique(),
                     "pooled": g["correct"].sum() / g["all"].sum(),
                     "worst_environment": f"{env_acc.min():.4f} (environment {env_acc.idxmin()})",
-                    "worst_seed": seed_acc.min(), "seeds_below": int((seed_acc < 0.95).sum())})
+                    "worst_seed": seed_acc.min(), "seeds_below": int((seed_acc < 0.95).sum()),
+                    "target": _target_column(_by_environment(g, ("correct", "all")), accuracy_passes(d),
+                                             g["seed"].nunique())})
     return out
 
 
@@ -115,7 +179,9 @@ def _clutter_summary(per_seed):
                     "pooled_error": g["original"].mean(), "dead_reckoning": g["dead_reckoning"].mean(),
                     "layouts_below_dead_reckoning":
                         f"{int((env['original'] < env['dead_reckoning']).sum())} of {len(env)}",
-                    "worst_layout": env["original"].max(), "accuracy": (env["correct"] / env["all"]).mean()})
+                    "worst_layout": env["original"].max(), "accuracy": (env["correct"] / env["all"]).mean(),
+                    "target": _target_column(_by_environment(g.assign(n=1.0), ("original", "dead_reckoning", "n")),
+                                             clutter_passes, g["seed"].nunique())})
     return out
 
 
@@ -234,17 +300,19 @@ def main(argv=None):
             "counts the runs under 0.95, the loop closures that went onto a neighbour.", "",
             md_table(acc.to_dict("records"), [("landmarks", "landmarks"), ("proposal", "proposal"), ("seeds", "seeds"),
                                                ("pooled", "pooled"), ("worst_environment", "worst environment"),
-                                               ("worst_seed", "worst seed"), ("seeds_below", "seeds below 0.95")]),
+                                               ("worst_seed", "worst seed"), ("seeds_below", "seeds below 0.95"),
+                                               ("target", "target")]),
             "", "Targets (10 seeds): fastslam2 at 50 landmarks >= 0.995 pooled and >= 0.99 in every environment; "
-            "at 75 >= 0.98 in every environment.", "",
+            "at 75 >= 0.98 in every environment.  " + TARGET_NOTE, "",
             f"### B. Clutter, lambda = 0.5, p = 0, unknown association (`original`, last lap, {seeds} seeds)", "",
             md_table(clut.to_dict("records"), [("proposal", "proposal"), ("confirm_hits", "confirm_hits (of 3)"),
                                                 ("seeds", "seeds"), ("pooled_error", "pooled error (m)"),
                                                 ("dead_reckoning", "dead reckoning (m)"),
                                                 ("layouts_below_dead_reckoning", "layouts below dead reckoning"),
-                                                ("worst_layout", "worst layout (m)"), ("accuracy", "accuracy")]),
+                                                ("worst_layout", "worst layout (m)"), ("accuracy", "accuracy"),
+                                                ("target", "target")]),
             "", "Targets (10 seeds): below dead reckoning on every layout; <= 1.0 m pooled with fastslam2 and "
-            "tentative landmarks.", "",
+            "tentative landmarks.  " + TARGET_NOTE, "",
             "### C. Last-lap error against N (static world, known association, p = 0, "
             f"{curve_seeds} seeds per environment)", "",
             md_table([{"particles": int(n), **{p: n_le(p, n) for p in PROPOSALS}} for n in counts],

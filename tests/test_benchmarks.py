@@ -65,3 +65,48 @@ def test_the_profiles_instrumented_copy_still_fits_the_kernel(tmp_path):
     compile(copy, "kernel.py", "exec")
     assert '"prof"))' in (tmp_path / "fastslam_lite" / "slam" / "state.py").read_text()
     assert "prof=PHASE_CYCLES" in (tmp_path / "fastslam_lite" / "slam" / "filter.py").read_text()
+
+
+def _bench_fastslam2():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import bench_fastslam2
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    return bench_fastslam2
+
+
+def test_subset_pass_rate_matches_every_subset_counted():
+    # 2 environments x 6 seeds, subsets of 3: the share of all 20 subsets on which the worst
+    # environment's mean stays below 0.5, counted one by one, against the random draws (binomial bound).
+    import itertools
+
+    import numpy as np
+
+    bench = _bench_fastslam2()
+    values = {"x": np.array([[0.1, 0.9, 0.3, 0.7, 0.2, 0.8], [0.4, 0.1, 0.9, 0.2, 0.6, 0.3]])}
+    exact = np.mean([values["x"][:, list(c)].mean(axis=1).max() < 0.5 for c in itertools.combinations(range(6), 3)])
+    assert 0.0 < exact < 1.0
+    draws = 20_000
+    rate = bench.subset_pass_rate(values, lambda sums: (sums["x"] / 3).max(axis=1) < 0.5, k=3, draws=draws)
+    assert abs(rate - exact) <= 4 * math.sqrt(exact * (1 - exact) / draws)
+    # Seeded: the same draws again.
+    assert rate == bench.subset_pass_rate(values, lambda sums: (sums["x"] / 3).max(axis=1) < 0.5, k=3, draws=draws)
+
+
+def test_the_targets_read_as_the_issue_states_them():
+    import numpy as np
+
+    bench = _bench_fastslam2()
+    # 50 landmarks: pooled >= 0.995 and every environment >= 0.99; 75: every environment >= 0.98.
+    sums = {"correct": np.array([[995.0, 995.0], [999.0, 989.0], [985.0, 985.0]]),
+            "all": np.full((3, 2), 1000.0)}
+    assert bench.accuracy_passes(50)(sums).tolist() == [True, False, False]
+    assert bench.accuracy_passes(75)(sums).tolist() == [True, True, True]
+    sums["correct"][2] = [979.0, 1000.0]
+    assert not bench.accuracy_passes(75)(sums)[2]
+    # Clutter: below dead reckoning in every layout and a pooled mean <= 1.0 m (sums of 10 seeds each).
+    n = np.full((3, 2), 10.0)
+    original = np.array([[9.0, 10.0], [9.0, 12.0], [11.0, 10.5]])
+    dead = np.array([[14.0, 14.0], [14.0, 11.0], [14.0, 14.0]])
+    assert bench.clutter_passes({"original": original, "dead_reckoning": dead, "n": n}).tolist() == [True, False, False]
