@@ -89,43 +89,48 @@ def subset_pass_rate(values, passes, k=TARGET_SEEDS, draws=10_000, seed=0):
     Parameters
     ----------
     values : dict of str -> (E, S) ndarray
-        Per environment and seed quantities that add up over seeds (counts, errors).
+        Per environment and seed quantities (counts, errors).
     passes : callable
-        Takes the dict of their sums over each draw's seeds, (D, E) arrays, and returns the (D,) bool
-        outcomes of the target.
+        Takes the dict of their means over each draw's seeds, (D, E) arrays, and returns the (D,)
+        bool outcomes of the target.
     """
     rng = np.random.default_rng(seed)
     n_seeds = next(iter(values.values())).shape[1]
     chosen = rng.random((draws, n_seeds)).argsort(axis=1)[:, :k]
     mask = np.zeros((draws, n_seeds))
-    np.put_along_axis(mask, chosen, 1.0, axis=1)
+    np.put_along_axis(mask, chosen, 1.0 / k, axis=1)
     return float(np.mean(passes({name: mask @ a.T for name, a in values.items()})))
 
-
-TARGET_NOTE = (f"*Target*: on a row of the issue's {TARGET_SEEDS} seeds, whether they meet it; on a row of "
-               f"more seeds, the share of 10,000 random draws of {TARGET_SEEDS} of them (the same seeds in every "
-               "environment) that would, which says how much the verdict of 10 seeds hangs on which 10.")
 
 #: The issue's accuracy targets: landmarks -> (pooled at least, every environment at least).
 ACCURACY_TARGETS = {50: (0.995, 0.99), 75: (0.0, 0.98)}
 #: The issue's clutter target: pooled last-lap error at most (m), below dead reckoning on every layout.
 CLUTTER_TARGET = 1.0
 
+TARGET_NOTE = (f"*Target*: on a row of the issue's {TARGET_SEEDS} seeds, whether they meet it; on a row of "
+               f"more seeds, the share of 10,000 random draws of {TARGET_SEEDS} of them (the same seeds in every "
+               "environment) that would, which says how much the verdict of 10 seeds hangs on which 10.")
+ACCURACY_NOTE = (f"Targets ({TARGET_SEEDS} seeds): fastslam2 at 50 landmarks >= {ACCURACY_TARGETS[50][0]} pooled and "
+                 f">= {ACCURACY_TARGETS[50][1]} in every environment; at 75 >= {ACCURACY_TARGETS[75][1]} in every "
+                 "environment.  " + TARGET_NOTE)
+CLUTTER_NOTE = (f"Targets ({TARGET_SEEDS} seeds): below dead reckoning on every layout; <= {CLUTTER_TARGET} m pooled "
+                "with fastslam2 and tentative landmarks.  " + TARGET_NOTE)
+
 
 def accuracy_passes(landmarks):
-    """The accuracy target at ``landmarks`` on per-environment sums of correct and all associations."""
+    """The accuracy target at ``landmarks`` on per-environment means of correct and all associations."""
     pooled_min, every_min = ACCURACY_TARGETS[landmarks]
 
-    def passes(sums):
-        pooled = sums["correct"].sum(axis=1) / sums["all"].sum(axis=1)
-        return (pooled >= pooled_min) & ((sums["correct"] / sums["all"]).min(axis=1) >= every_min)
+    def passes(means):
+        pooled = means["correct"].sum(axis=1) / means["all"].sum(axis=1)
+        return (pooled >= pooled_min) & ((means["correct"] / means["all"]).min(axis=1) >= every_min)
     return passes
 
 
-def clutter_passes(sums):
-    """The clutter target on per-environment sums of the last-lap errors (equal seeds per layout)."""
-    below = (sums["original"] < sums["dead_reckoning"]).all(axis=1)
-    return below & (sums["original"].sum(axis=1) / (sums["n"].sum(axis=1)) <= CLUTTER_TARGET)
+def clutter_passes(means):
+    """The clutter target on per-environment means of the last-lap errors."""
+    below = (means["original"] < means["dead_reckoning"]).all(axis=1)
+    return below & (means["original"].mean(axis=1) <= CLUTTER_TARGET)
 
 
 def _by_environment(g, columns):
@@ -136,7 +141,7 @@ def _by_environment(g, columns):
 def _target_column(values, passes, n_seeds):
     """Whether these seeds meet the target (the issue's 10), or how many 10-seed draws of them do."""
     if n_seeds <= TARGET_SEEDS:
-        return "met" if passes({k: v.sum(axis=1)[None, :] for k, v in values.items()})[0] else "not met"
+        return "met" if passes({k: v.mean(axis=1)[None, :] for k, v in values.items()})[0] else "not met"
     return f"{100 * subset_pass_rate(values, passes):.0f} % of draws"
 
 
@@ -180,7 +185,7 @@ def _clutter_summary(per_seed):
                     "layouts_below_dead_reckoning":
                         f"{int((env['original'] < env['dead_reckoning']).sum())} of {len(env)}",
                     "worst_layout": env["original"].max(), "accuracy": (env["correct"] / env["all"]).mean(),
-                    "target": _target_column(_by_environment(g.assign(n=1.0), ("original", "dead_reckoning", "n")),
+                    "target": _target_column(_by_environment(g, ("original", "dead_reckoning")),
                                              clutter_passes, g["seed"].nunique())})
     return out
 
@@ -302,8 +307,7 @@ def main(argv=None):
                                                ("pooled", "pooled"), ("worst_environment", "worst environment"),
                                                ("worst_seed", "worst seed"), ("seeds_below", "seeds below 0.95"),
                                                ("target", "target")]),
-            "", "Targets (10 seeds): fastslam2 at 50 landmarks >= 0.995 pooled and >= 0.99 in every environment; "
-            "at 75 >= 0.98 in every environment.  " + TARGET_NOTE, "",
+            "", ACCURACY_NOTE, "",
             f"### B. Clutter, lambda = 0.5, p = 0, unknown association (`original`, last lap, {seeds} seeds)", "",
             md_table(clut.to_dict("records"), [("proposal", "proposal"), ("confirm_hits", "confirm_hits (of 3)"),
                                                 ("seeds", "seeds"), ("pooled_error", "pooled error (m)"),
@@ -311,8 +315,7 @@ def main(argv=None):
                                                 ("layouts_below_dead_reckoning", "layouts below dead reckoning"),
                                                 ("worst_layout", "worst layout (m)"), ("accuracy", "accuracy"),
                                                 ("target", "target")]),
-            "", "Targets (10 seeds): below dead reckoning on every layout; <= 1.0 m pooled with fastslam2 and "
-            "tentative landmarks.  " + TARGET_NOTE, "",
+            "", CLUTTER_NOTE, "",
             "### C. Last-lap error against N (static world, known association, p = 0, "
             f"{curve_seeds} seeds per environment)", "",
             md_table([{"particles": int(n), **{p: n_le(p, n) for p in PROPOSALS}} for n in counts],

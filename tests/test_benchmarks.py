@@ -88,10 +88,10 @@ def test_subset_pass_rate_matches_every_subset_counted():
     exact = np.mean([values["x"][:, list(c)].mean(axis=1).max() < 0.5 for c in itertools.combinations(range(6), 3)])
     assert 0.0 < exact < 1.0
     draws = 20_000
-    rate = bench.subset_pass_rate(values, lambda sums: (sums["x"] / 3).max(axis=1) < 0.5, k=3, draws=draws)
+    rate = bench.subset_pass_rate(values, lambda means: means["x"].max(axis=1) < 0.5, k=3, draws=draws)
     assert abs(rate - exact) <= 4 * math.sqrt(exact * (1 - exact) / draws)
     # Seeded: the same draws again.
-    assert rate == bench.subset_pass_rate(values, lambda sums: (sums["x"] / 3).max(axis=1) < 0.5, k=3, draws=draws)
+    assert rate == bench.subset_pass_rate(values, lambda means: means["x"].max(axis=1) < 0.5, k=3, draws=draws)
 
 
 def test_the_targets_read_as_the_issue_states_them():
@@ -99,14 +99,13 @@ def test_the_targets_read_as_the_issue_states_them():
 
     bench = _bench_fastslam2()
     # 50 landmarks: pooled >= 0.995 and every environment >= 0.99; 75: every environment >= 0.98.
-    sums = {"correct": np.array([[995.0, 995.0], [999.0, 989.0], [985.0, 985.0]]),
-            "all": np.full((3, 2), 1000.0)}
-    assert bench.accuracy_passes(50)(sums).tolist() == [True, False, False]
-    assert bench.accuracy_passes(75)(sums).tolist() == [True, True, True]
-    sums["correct"][2] = [979.0, 1000.0]
-    assert not bench.accuracy_passes(75)(sums)[2]
-    # Clutter: below dead reckoning in every layout and a pooled mean <= 1.0 m (sums of 10 seeds each).
-    n = np.full((3, 2), 10.0)
-    original = np.array([[9.0, 10.0], [9.0, 12.0], [11.0, 10.5]])
-    dead = np.array([[14.0, 14.0], [14.0, 11.0], [14.0, 14.0]])
-    assert bench.clutter_passes({"original": original, "dead_reckoning": dead, "n": n}).tolist() == [True, False, False]
+    means = {"correct": np.array([[995.0, 995.0], [999.0, 989.0], [985.0, 985.0]]),
+             "all": np.full((3, 2), 1000.0)}
+    assert bench.accuracy_passes(50)(means).tolist() == [True, False, False]
+    assert bench.accuracy_passes(75)(means).tolist() == [True, True, True]
+    means["correct"][2] = [979.0, 1000.0]
+    assert not bench.accuracy_passes(75)(means)[2]
+    # Clutter: below dead reckoning in every layout and a pooled mean <= 1.0 m.
+    original = np.array([[0.9, 1.0], [0.9, 1.2], [1.1, 1.05]])
+    dead = np.array([[1.4, 1.4], [1.4, 1.1], [1.4, 1.4]])
+    assert bench.clutter_passes({"original": original, "dead_reckoning": dead}).tolist() == [True, False, False]
