@@ -167,8 +167,8 @@ def environments_figure(worlds, titles=None, ncols=3, sensor: SensorParams = Sen
     nrows = math.ceil(len(worlds) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size * ncols, panel_size * nrows), squeeze=False,
                              layout="constrained")
-    for ax, world, title in zip(axes.flat, worlds, titles):
-        draw_world(ax, world, sensor=sensor, title=title)
+    for ax, world, panel_title in zip(axes.flat, worlds, titles):
+        draw_world(ax, world, sensor=sensor, title=panel_title)
     for ax in list(axes.flat)[len(worlds):]:
         ax.set_visible(False)
     handles, labels = axes.flat[0].get_legend_handles_labels()

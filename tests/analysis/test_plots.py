@@ -192,6 +192,19 @@ def test_ratio_ticks_keep_one_and_never_crowd(low, high):
     assert np.all(gaps >= math.log(high / low) / 9 - 1e-12), ticks
 
 
+@pytest.mark.parametrize("title", [None, "Thesis figure 2: environment 5 at the three densities"])
+def test_the_environments_figure_keeps_its_own_title_and_each_panel_its_own(title):
+    # The figure's title is the one asked for (or the default naming the worlds), never a panel's.
+    from fastslam_lite.model import environments
+
+    worlds = [environments.make_world("5", d) for d in environments.DENSITIES]
+    panel_titles = [f"environment 5, {d} landmarks" for d in environments.DENSITIES]
+    fig = plots.environments_figure(worlds, titles=panel_titles, title=title)
+    assert [ax.get_title() for ax in fig.axes] == panel_titles
+    assert fig.get_suptitle() == (title or f"{len(worlds)} worlds: path, landmarks and the sensor's field of view")
+    plots.plt.close(fig)
+
+
 def test_the_map_figure_has_a_panel_per_run_whose_title_counts_its_final_map():
     # One panel per run with its kept and pruned counts in the title (taken from the final map
     # computed here), one legend for the whole figure and none per panel.
