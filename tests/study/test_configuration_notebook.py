@@ -4,13 +4,18 @@ import json
 import re
 from pathlib import Path
 
+import base64
+import io
+
 import nbformat
 import pandas as pd
 import papermill as pm
 import pytest
+from PIL import Image
 
+from fastslam_lite.analysis import plots
 from fastslam_lite.experiment import records
-from fastslam_lite.experiment.config import VARIANTS, ExperimentConfig
+from fastslam_lite.experiment.config import VARIANTS, ExperimentConfig, load_world
 from fastslam_lite.experiment.run import run_configuration
 
 NOTEBOOK = Path(__file__).resolve().parents[2] / "notebooks" / "10_configuration.ipynb"
@@ -49,6 +54,23 @@ def test_default_output_is_named_after_the_configuration_and_prunes_are_printed(
     df = pd.read_parquet(default)
     expected = {v: str(int(n)) for v, n in df.groupby("variant")["pruned"].sum().items()}
     assert printed == expected and set(printed) == set(VARIANTS)
+
+
+@pytest.mark.slow
+def test_the_figures_are_shown_whole_as_laid_out(tmp_path):
+    # Each figure inline is its whole canvas (drawn once), not cropped to its ink: the pixel sizes
+    # are those of the same figures drawn here, at the inline backend's 100 dpi.
+    nb = _run(tmp_path, "figures")
+    shown = [Image.open(io.BytesIO(base64.b64decode(o["data"]["image/png"]))).size
+             for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
+    config = ExperimentConfig(**TINY)
+    df, result = run_configuration(config, return_result=True)
+    figures = [plots.error_over_time(df, seed=config.first_seed),
+               plots.map_figure(load_world(config), df, result, config, seed=config.first_seed)]
+    for fig in figures:
+        fig.set_dpi(100)
+    assert shown == [fig.canvas.get_width_height() for fig in figures]
+    plots.plt.close("all")
 
 
 def test_the_suggested_threshold_changes_the_result_and_0_3_does_not():
