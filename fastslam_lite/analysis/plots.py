@@ -80,7 +80,9 @@ FIGURE4_VARIANTS = ("original-nomiss", "counter", "ellipse")
 TITLE_SIZE, LABEL_SIZE = 12, 10
 
 
-def _style(variant):
+def variant_style(variant):
+    """``(colour, marker)`` of a variant in every figure: :data:`VARIANT_STYLES`, a reference's grey,
+    or a spare style by a stable hash of the name."""
     if variant in VARIANT_STYLES:
         return VARIANT_STYLES[variant]
     if variant in REFERENCE_STYLES:
@@ -91,11 +93,11 @@ def _style(variant):
 
 
 def _colour(variant):
-    return _style(variant)[0]
+    return variant_style(variant)[0]
 
 
 def _marker(variant):
-    return _style(variant)[1]
+    return variant_style(variant)[1]
 
 
 def _title(fig, text):
@@ -220,8 +222,9 @@ def run_label(variant: str, association: str, runs) -> str:
     return f"{variant} ({association})" if several and association in ("known", "unknown") else variant
 
 
-def _run_line(variant, association):
-    """Colour and line style of a run: references grey, unknown association dashed."""
+def run_style(variant, association):
+    """Colour and line style of a run in every figure: the variant's colour (references grey),
+    unknown association dashed."""
     if variant in REFERENCE_STYLES:
         return REFERENCE_STYLES[variant]
     return _colour(variant), ASSOCIATION_LINES.get(association, "-")
@@ -257,7 +260,7 @@ def error_over_time(df, seed=None, runs=None, value="position_error", reference=
     context = [(v, a) for v, a in runs if v in REFERENCE_STYLES]
     modes = list(dict.fromkeys(a for v, a in runs if v not in REFERENCE_STYLES)) or ["known"]
     has_reference = any(v == reference for v, _ in runs)
-    handles = _error_legend(runs, modes, context)
+    handles = run_legend(runs, modes, context)
     rows = math.ceil(len(handles) / 6)
     margins = {**GRID_MARGINS, "left": 0.8, "bottom": 0.55 + 0.22 * rows, "across": 0.3, "down": 0.2}
     width = (9.0 if len(modes) == 1 else 10.0) - margins["left"] - margins["right"]
@@ -273,7 +276,7 @@ def error_over_time(df, seed=None, runs=None, value="position_error", reference=
         ax = axes[0, k]
         mine = [(v, a) for v, a in runs if a == mode and v not in REFERENCE_STYLES]
         for variant, association in mine + context:
-            colour, ls = _run_line(variant, association)
+            colour, ls = run_style(variant, association)
             t, y = series(variant, association)
             ax.plot(t, y, lw=1.1, color=colour, ls=ls, label=variant if variant not in REFERENCE_STYLES else
                     f"{variant} (reference)")
@@ -287,7 +290,7 @@ def error_over_time(df, seed=None, runs=None, value="position_error", reference=
             for variant, association in mine:
                 if variant == reference:
                     continue
-                colour, ls = _run_line(variant, association)
+                colour, ls = run_style(variant, association)
                 t, y = series(variant, association)
                 if len(y) == len(base):
                     diff_ax.plot(t, y - base, lw=1.1, color=colour, ls=ls)
@@ -310,8 +313,9 @@ def error_over_time(df, seed=None, runs=None, value="position_error", reference=
     return fig
 
 
-def _error_legend(runs, modes, context):
-    """The error figure's one legend: a method's colour and marker, the association's line style, the references."""
+def run_legend(runs, modes, context):
+    """Handles of a figure's one legend of runs: each method's colour and marker, each association
+    mode's line style (when ``modes`` hold several), each reference of ``context`` in its grey."""
     from matplotlib.lines import Line2D
 
     handles = [Line2D([], [], color=_colour(v), marker=_marker(v), lw=1.5, label=v)

@@ -8,7 +8,8 @@
 * :func:`per_minute` - each run's position RMSE per minute of the drive;
 * :func:`headline_for_inference` - the metrics in the columns :mod:`fastslam_lite.analysis.inference`
   reads (a recording is a cluster, its seeds the runs);
-* figures: :func:`error_over_time`, :func:`map_figure`, :func:`detection_figure`.
+* figures: :func:`error_over_time` (:func:`error_figure` for several robots), :func:`map_figure`,
+  :func:`detection_figure`.
 
 Position error is taken at the scans (the filter estimates there); over a long gap between camera
 images the error grows unseen until the next scan, which is where it is then measured.
@@ -25,12 +26,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from fastslam_lite.analysis import plots
 from fastslam_lite.experiment import records
 from fastslam_lite.model.datasets.gps import rigid_fit
 
-#: Colours of the variants and references in every figure of the study.
-COLOURS = {"original": "#1f77b4", "counter": "#d62728", "ellipse": "#2ca02c", "existence": "#9467bd",
-           "true-map": "0.2", "dead-reckoning": "#ff7f0e"}
 #: The runs' key columns.
 RUN_COLUMNS = ("environment", "variant", "association", "seed")
 
@@ -173,67 +172,132 @@ def headline_for_inference(metrics: pd.DataFrame, value: str, association: str) 
 
 
 # --------------------------------------------------------------------------- figures
+#
+# Drawn as every other figure of the package (:mod:`fastslam_lite.analysis.plots`): a method's
+# colour and marker, unknown association dashed, the references grey, one legend and a title per
+# figure.
 
 
-def error_over_time(df: pd.DataFrame, seed: int, runs, ax=None, title: str = ""):
-    """Position error over the drive of each ``(variant, association)`` run of one seed, with the
-    scans' reference (Vicon or GPS); ticks at the bottom mark the scans with a detection."""
-    if ax is None:
-        fig, ax = plt.subplots(figsize=(10, 3.6), layout="constrained")
-    else:
-        fig = ax.figure
+def _scan_handle():
+    from matplotlib.lines import Line2D
+
+    return Line2D([], [], color="0.6", marker="|", ms=8, ls="none", label="scan with a detection")
+
+
+def _run_handles(runs):
+    """The one legend of a figure of ``runs``: :func:`fastslam_lite.analysis.plots.run_legend`."""
+    context = [(v, a) for v, a in runs if v in plots.REFERENCE_STYLES]
+    modes = list(dict.fromkeys(a for v, a in runs if v not in plots.REFERENCE_STYLES)) or ["known"]
+    return plots.run_legend(runs, modes, context)
+
+
+def _draw_errors(ax, df, seed, runs):
+    """Each run's position error over the drive on ``ax``, and the scans with a detection at 0."""
     run0 = df[df["seed"] == seed]
     for variant, mode in runs:
         r = run0[(run0["variant"] == variant) & (run0["association"] == mode)]
         if r.empty:
             continue
-        label = variant if mode in ("known", "none") else f"{variant} ({mode})"
-        ax.plot(r["time"], r["position_error"], lw=1.0, color=COLOURS.get(variant, "0.5"), label=label,
-                ls="-" if mode != "unknown" else "--")
+        colour, ls = plots.run_style(variant, mode)
+        ax.plot(r["time"], r["position_error"], lw=1.0, color=colour, ls=ls)
     seen = run0[(run0["observed"] > 0)].drop_duplicates("step")["time"]
-    ax.plot(seen, np.zeros(len(seen)), "|", color="0.6", ms=4, label="scan with a detection")
+    ax.plot(seen, np.zeros(len(seen)), "|", color="0.6", ms=4)
+    ax.set_ylim(bottom=0)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("position error (m)")
-    ax.set_title(title)
-    ax.legend(fontsize=8, ncol=3, loc="upper left")
+
+
+def error_over_time(df: pd.DataFrame, seed: int, runs, title: str = ""):
+    """Position error over the drive of each ``(variant, association)`` run of one seed, against
+    the scans' reference (Vicon or GPS); ticks at the bottom mark the scans with a detection.  A
+    figure with one legend, titled ``title`` or by the recording."""
+    fig, ax = plt.subplots(figsize=(10, 4.2), layout="constrained")
+    _draw_errors(ax, df, seed, runs)
+    handles = _run_handles(runs) + [_scan_handle()]
+    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 5), frameon=False, fontsize=9)
+    recording = df["environment"].iloc[0] if len(df) else ""
+    fig.suptitle(title or f"Position error over the drive, {recording}, seed {seed}", fontsize=plots.TITLE_SIZE)
+    return fig
+
+
+def error_figure(tables: dict, seed: int, runs, panel_height: float = 2.6):
+    """:func:`error_over_time` of several recordings (``tables``: recording -> tidy table), a panel
+    each, stacked on one time axis per panel, with one legend and a title."""
+    keys = list(tables)
+    if not keys:
+        raise ValueError("tables: at least one recording is needed")
+    fig, axes = plt.subplots(len(keys), 1, figsize=(10, panel_height * len(keys) + 0.9), layout="constrained",
+                             squeeze=False)
+    for ax, key in zip(axes[:, 0], keys):
+        _draw_errors(ax, tables[key], seed, runs)
+        ax.set_title(key, fontsize=plots.LABEL_SIZE)
+    handles = _run_handles(runs) + [_scan_handle()]
+    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 5), frameon=False, fontsize=9)
+    fig.suptitle(f"Position error over each robot's drive, seed {seed}", fontsize=plots.TITLE_SIZE)
     return fig
 
 
 def map_figure(df: pd.DataFrame, meta: dict, seed: int, runs, panel_size: float = 4.5):
     """One panel per run: the reference path (grey), the estimated path, the true landmarks (+),
-    the best particle's final map (dots) and the true landmarks pruned at least once (red rings)."""
+    the best particle's final map (the method's marker) and the true landmarks pruned at least once
+    (rings, larger for more prunes); its title counts the kept and pruned landmarks.  One legend
+    and a title for the figure."""
+    from matplotlib.lines import Line2D
+
     maps = {(m["variant"], m["association"], m["seed"]): m for m in meta.get("final_maps", [])}
     landmarks = np.asarray(meta["landmarks"]) if meta.get("landmarks") is not None else None
     ncols = min(len(runs), 4)
     nrows = math.ceil(len(runs) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size * ncols, panel_size * nrows * 0.75), squeeze=False,
-                             layout="constrained")
+    fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size * ncols, panel_size * nrows * 0.75 + 0.8),
+                             squeeze=False, layout="constrained")
+    ring = plots.OKABE_ITO["sky blue"]
+    any_pruned = False
     for ax, (variant, mode) in zip(axes.flat, runs):
         run = df[(df["seed"] == seed) & (df["variant"] == variant) & (df["association"] == mode)]
         fm = maps.get((variant, mode, seed))
-        ax.plot(run["x_true"], run["y_true"], "-", color="0.65", lw=0.8, label="reference path")
-        ax.plot(run["x_est"], run["y_est"], "-", color=COLOURS.get(variant, "0.5"), lw=0.7, label="estimate")
+        colour, ls = plots.run_style(variant, mode)
+        ax.plot(run["x_true"], run["y_true"], "-", color="0.65", lw=0.8)
+        ax.plot(run["x_est"], run["y_est"], color=colour, ls=ls, lw=0.7)
         if landmarks is not None:
-            ax.plot(landmarks[:, 0], landmarks[:, 1], "k+", ms=7, label="true landmarks")
+            ax.plot(landmarks[:, 0], landmarks[:, 1], "k+", ms=7)
+        counts = ""
         if fm is not None:
-            ax.plot(fm["x"], fm["y"], "o", ms=3, color=COLOURS.get(variant, "0.5"), ls="none",
-                    label=f"final map ({len(fm['x'])})")
+            ax.plot(fm["x"], fm["y"], plots.variant_style(variant)[1], ms=3.5, color=colour, ls="none")
+            counts = f": kept {len(fm['x'])}"
             pruned = np.asarray(fm["pruned"])
             if landmarks is not None and (pruned > 0).any():
+                any_pruned = True
                 k = np.flatnonzero(pruned > 0)
                 ax.scatter(landmarks[k, 0], landmarks[k, 1], s=25 + 100 * pruned[k] / pruned.max(),
-                           facecolors="none", edgecolors="red", lw=0.8, label=f"pruned ({len(k)})")
+                           facecolors="none", edgecolors=ring, lw=1.0)
+                counts += f", pruned {len(k)}"
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_title(f"{variant} ({mode}), seed {seed}", fontsize=9)
-        ax.legend(fontsize=6, loc="best")
+        ax.set_title(f"{plots.run_label(variant, mode, runs)}, seed {seed}{counts}", fontsize=9)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
     for ax in list(axes.flat)[len(runs):]:
         ax.axis("off")
+    handles = [Line2D([], [], color="0.65", lw=0.8, label="reference path"),
+               Line2D([], [], color="0.2", lw=0.8, label="estimated path (the run's colour)"),
+               Line2D([], [], color="k", marker="+", ms=7, ls="none", label="true landmarks"),
+               Line2D([], [], color="0.2", marker="o", ms=3.5, ls="none", label="kept by the best particle")]
+    if any_pruned:
+        handles.append(Line2D([], [], marker="o", ms=8, mfc="none", mec=ring, mew=1.0, ls="none",
+                              label="pruned at least once (larger: more prunes)"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False, fontsize=9)
+    recording = df["environment"].iloc[0] if len(df) else ""
+    fig.suptitle(f"Final maps of the best particle, {recording}, seed {seed}", fontsize=plots.TITLE_SIZE)
     return fig
 
 
+#: A colour and a marker per recording of the detection figure, in the recordings' order.
+RECORDING_STYLES = tuple(zip((plots.OKABE_ITO[c] for c in ("blue", "vermillion", "bluish green", "reddish purple",
+                                                              "orange", "sky blue", "black")), "os^DvPX"))
+
+
 def detection_figure(models_by_recording: dict):
-    """Fitted per-image detection probability against range, one line per robot and bearing bin
-    (the documented table of each run file's ``models.detection_table``)."""
+    """Fitted per-image detection probability against range, one line per robot, pooled over the
+    bearing bins (the documented table of each run file's ``models.detection_table``)."""
     fig, ax = plt.subplots(figsize=(7, 3.6), layout="constrained")
     for i, (key, models) in enumerate(models_by_recording.items()):
         table = models.get("detection_table")
@@ -243,12 +307,13 @@ def detection_figure(models_by_recording: dict):
         centre = 0.5 * (edges[1:] + edges[:-1])
         pd_, trials = np.asarray(table["pd"]), np.asarray(table["trials"])
         pooled = (pd_ * trials).sum(axis=1) / np.maximum(trials.sum(axis=1), 1)
-        ax.plot(centre, pooled, "o-", color=plt.cm.tab10(i), label=key)
+        colour, marker = RECORDING_STYLES[i % len(RECORDING_STYLES)]
+        ax.plot(centre, pooled, "-", marker=marker, color=colour, label=key)
     ax.set_xlabel("range (m)")
     ax.set_ylabel("Pd per image")
     ax.set_ylim(0, 1)
     ax.legend(fontsize=8)
-    ax.set_title("Detection probability in the field of view, pooled over bearing")
+    fig.suptitle("Detection probability in the field of view, pooled over bearing", fontsize=plots.TITLE_SIZE)
     return fig
 
 
