@@ -903,8 +903,10 @@ def scenario_boxes(frame, value="ratio", ylabel="method / original", log=True, s
             ax.plot(np.full(inside.size, pos), inside, ".", ms=2.5, color="0.35", ls="none")
             k = int(round(pos))
             beyond[k] = beyond.get(k, 0) + int(np.sum((f < lo) | (f > hi)))
-        ax.set_xticks(range(len(methods)), [n + (f"\n({beyond[i]} off axis)" if beyond.get(i) else "")
-                                            for i, n in enumerate(names)], fontsize=9)
+        # Slanted and on one line, so that five method names fit a panel a third of the figure wide.
+        ax.set_xticks(range(len(methods)), [n + (f" ({beyond[i]} off axis)" if beyond.get(i) else "")
+                                            for i, n in enumerate(names)], fontsize=9, rotation=35, ha="right",
+                      rotation_mode="anchor")
         if log:
             _ratio_axis(ax, lo, hi)
         else:

@@ -156,6 +156,55 @@ def test_scenario_boxes_reflow_and_leave_out_what_never_happens():
     assert high - low < 10  # vanish keeps its own axis, not clutter's -300
 
 
+def _label_corners(text, renderer):
+    """The four corners (display pixels) of a tick label's rotated text box: its box unrotated,
+    turned by its rotation about the anchor point it is aligned to."""
+    angle = math.radians(text.get_rotation())
+    rotation = text.get_rotation()
+    text.set_rotation(0)
+    box = text.get_window_extent(renderer)
+    text.set_rotation(rotation)
+    w, h = box.width, box.height
+    x0 = {"right": -w, "center": -w / 2, "left": 0.0}[text.get_ha()]
+    y0 = {"top": -h, "center": -h / 2, "baseline": -h, "bottom": 0.0, "center_baseline": -h / 2}[text.get_va()]
+    anchor = text.get_transform().transform(text.get_position())
+    corners = np.array([[x0, y0], [x0 + w, y0], [x0 + w, y0 + h], [x0, y0 + h]])
+    turn = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    return anchor + corners @ turn.T
+
+
+def _overlap(a, b):
+    """Whether two convex quadrilaterals overlap (no separating axis among their edges' normals)."""
+    for poly in (a, b):
+        for k in range(4):
+            edge = poly[(k + 1) % 4] - poly[k]
+            normal = np.array([-edge[1], edge[0]])
+            pa, pb = a @ normal, b @ normal
+            if pa.max() <= pb.min() or pb.max() <= pa.min():
+                return False
+    return True
+
+
+def test_scenario_boxes_method_names_never_overlap():
+    # The dynamic study's five methods, with off-axis counts under some names, in a panel a third of
+    # the figure wide: no two tick labels may touch (each label's rotated box, computed here).
+    rng = np.random.default_rng(1)
+    methods = ("counter", "ellipse", "existence", "weigh", "existence+weigh")
+    rows = [{"scenario": sc, "association": a, "method": m, "spurious": float(v)}
+            for sc in ("static", "vanish", "dropout") for a in ("known", "unknown") for m in methods
+            for v in np.concatenate([rng.integers(-2, 2, 30), [-40, 35]])]
+    fig = plots.scenario_boxes(pd.DataFrame(rows), value="spurious", ylabel="spurious", log=False)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    drawn = [ax for ax in fig.axes if ax.axison]
+    assert len(drawn) == 3 and any("off axis" in t.get_text() for t in drawn[0].get_xticklabels())
+    for ax in drawn:
+        boxes = [_label_corners(t, renderer) for t in ax.get_xticklabels() if t.get_text()]
+        assert len(boxes) == len(methods)
+        assert not any(_overlap(a, b) for a, b in zip(boxes, boxes[1:])), ax.get_title()
+    plots.plt.close(fig)
+
+
 def test_the_defaults_are_marked_in_the_sensitivity_figure():
     rows = []
     for param, values in (("counter_threshold", (0.5, 1.0, 2.0)), ("ellipse_threshold", (0.1, 0.5, 2.0)),
