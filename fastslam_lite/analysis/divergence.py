@@ -53,6 +53,10 @@ def first_difference(steps, reference="original", columns=DIFFERENCE_COLUMNS):
     missing = [c for c in (*PAIR_KEYS, "variant", "step", "time", "lap", "pruned", *columns) if c not in steps.columns]
     if missing:
         raise ValueError(f"steps lacks column(s) {missing}")
+    # A run file's frame carries its configuration in ``attrs``, which pandas deep-copies into each
+    # of the thousands of groups and selections below (half the aggregate notebook's time).
+    steps = steps.copy(deep=False)
+    steps.attrs = {}
     keys = list(PAIR_KEYS)
     rows = []
     for run, part in steps.groupby(keys, sort=True):
