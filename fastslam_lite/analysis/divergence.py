@@ -53,37 +53,75 @@ def first_difference(steps, reference="original", columns=DIFFERENCE_COLUMNS):
     missing = [c for c in (*PAIR_KEYS, "variant", "step", "time", "lap", "pruned", *columns) if c not in steps.columns]
     if missing:
         raise ValueError(f"steps lacks column(s) {missing}")
-    # A run file's frame carries its configuration in ``attrs``, which pandas deep-copies into each
-    # of the thousands of groups and selections below (half the aggregate notebook's time).
-    steps = steps.copy(deep=False)
-    steps.attrs = {}
     keys = list(PAIR_KEYS)
-    rows = []
-    for run, part in steps.groupby(keys, sort=True):
-        part = part.sort_values(["variant", "step"], kind="stable")
-        ref = part[part["variant"] == reference]
-        if ref.empty:
-            raise ValueError(f"run {run}: no {reference!r} run to compare with")
-        ref_steps, ref_values = ref["step"].to_numpy(), ref[columns].to_numpy(dtype=float)
-        for variant, g in part[part["variant"] != reference].groupby("variant", sort=False):
-            if not np.array_equal(g["step"].to_numpy(), ref_steps):
-                raise ValueError(f"run {run}, {variant!r}: its observation steps are not the {reference!r} run's")
-            values = g[columns].to_numpy(dtype=float)
-            same = (values == ref_values) | (np.isnan(values) & np.isnan(ref_values))
-            differs = ~same.all(axis=1)
-            pruned = g["pruned"].to_numpy() > 0
-            i = int(np.argmax(differs)) if differs.any() else None
-            j = int(np.argmax(pruned)) if pruned.any() else None
-            step, time, lap = (g[c].to_numpy() for c in ("step", "time", "lap"))
-            rows.append({**dict(zip(keys, run)), "variant": variant,
-                         "first_diff_step": step[i] if i is not None else np.nan,
-                         "first_diff_time": time[i] if i is not None else np.nan,
-                         "first_diff_lap": lap[i] if i is not None else np.nan,
-                         "first_prune_step": step[j] if j is not None else np.nan,
-                         "first_prune_lap": lap[j] if j is not None else np.nan,
-                         "steps_before_prune": j - i if i is not None and j is not None else np.nan,
-                         "before_prune": i is not None and (j is None or i < j)})
-    return pd.DataFrame(rows)
+    # Vectorised over the runs: the rows sorted by run, variant and step, so that each (run,
+    # variant) is one block, compared row by row with its run's reference block.
+    run = steps.groupby(keys, sort=True).ngroup().to_numpy()
+    names, variant = np.unique(steps["variant"].to_numpy(dtype=object), return_inverse=True)
+    step_all = steps["step"].to_numpy()
+    order = np.lexsort((step_all, variant, run))
+    run, variant = run[order], variant[order]
+    starts = np.flatnonzero(np.r_[True, (run[1:] != run[:-1]) | (variant[1:] != variant[:-1])])
+    lengths = np.diff(np.r_[starts, len(run)])
+    block_run, block_variant = run[starts], variant[starts]
+    ref_code = int(np.searchsorted(names, reference)) if reference in set(names) else -1
+    is_ref = block_variant == ref_code
+    ref_block = np.full(run.max() + 1 if len(run) else 0, -1)
+    ref_block[block_run[is_ref]] = np.flatnonzero(is_ref)
+    key_rows = steps[keys].iloc[order[starts]].reset_index(drop=True)
+
+    def where(b):
+        """Block b's run, as its key values."""
+        return tuple(x.item() if isinstance(x, np.generic) else x for x in key_rows.iloc[b])
+
+    others = np.flatnonzero(~is_ref)
+    alone = np.flatnonzero(ref_block[block_run] < 0)
+    if len(alone):
+        raise ValueError(f"run {where(alone[0])}: no {reference!r} run to compare with")
+    if not len(others):
+        return pd.DataFrame([])
+    refs = ref_block[block_run[others]]
+    sorted_steps = step_all[order]
+    for b, r in zip(others, refs):
+        if lengths[b] != lengths[r] or not np.array_equal(sorted_steps[starts[b]:starts[b] + lengths[b]],
+                                                           sorted_steps[starts[r]:starts[r] + lengths[r]]):
+            raise ValueError(f"run {where(b)}, {names[block_variant[b]]!r}: its observation steps are not the "
+                             f"{reference!r} run's")
+    # Row i of block b against row i of its reference block.
+    rows = np.concatenate([np.arange(starts[b], starts[b] + lengths[b]) for b in others])
+    ref_rows = np.concatenate([np.arange(starts[r], starts[r] + lengths[r]) for r in refs])
+    values = steps[columns].to_numpy(dtype=float)[order]
+    a, ref = values[rows], values[ref_rows]
+    differs = ~((a == ref) | (np.isnan(a) & np.isnan(ref))).all(axis=1)
+    pruned = steps["pruned"].to_numpy()[order][rows] > 0
+    # The first differing and the first pruning position of each block (its length when none).
+    offsets = np.r_[0, np.cumsum(lengths[others])[:-1]]
+    position = np.arange(len(rows)) - np.repeat(offsets, lengths[others])
+    big = np.iinfo(np.int64).max
+    first_i = np.minimum.reduceat(np.where(differs, position, big), offsets)
+    first_j = np.minimum.reduceat(np.where(pruned, position, big), offsets)
+    has_i, has_j = first_i < big, first_j < big
+    at_i = starts[others] + np.where(has_i, first_i, 0)
+    at_j = starts[others] + np.where(has_j, first_j, 0)
+
+    def pick(column, at, has):
+        """The column at the given rows, NaN where there is none (kept integer when none is missing,
+        as a frame made from the rows' values would be)."""
+        v = steps[column].to_numpy()[order][at]
+        return v if has.all() else np.where(has, v, np.nan)
+
+    gap = first_j - first_i
+    out = key_rows.iloc[others].reset_index(drop=True)
+    out["variant"] = names[block_variant[others]]
+    out["first_diff_step"] = pick("step", at_i, has_i)
+    out["first_diff_time"] = np.where(has_i, steps["time"].to_numpy(dtype=float)[order][at_i], np.nan)
+    out["first_diff_lap"] = pick("lap", at_i, has_i)
+    out["first_prune_step"] = pick("step", at_j, has_j)
+    out["first_prune_lap"] = pick("lap", at_j, has_j)
+    both = has_i & has_j
+    out["steps_before_prune"] = gap if both.all() else np.where(both, gap, np.nan)
+    out["before_prune"] = has_i & (~has_j | (first_i < first_j))
+    return out
 
 
 def first_difference_summary(first):
