@@ -76,6 +76,9 @@ ASSOCIATION_HATCH = {"known": None, "unknown": "////"}
 VERDICT_MARKERS = {"helps": ("v", True), "hurts": ("^", True), "equivalent": ("D", True), "inconclusive": ("o", False)}
 #: The variants of the thesis's figure 4, in its order.
 FIGURE4_VARIANTS = ("original-nomiss", "counter", "ellipse")
+#: The final-map figures' true or reference path (grey), true landmarks' marker size and the rings
+#: of pruned landmarks (colour, line width).
+MAP_PATH, MAP_LANDMARK_SIZE, MAP_RING = "0.6", 6, (OKABE_ITO["sky blue"], 1.2)
 #: Font sizes: figures are drawn about 10 inches wide, so at 1,024 px text stays at 9 px or more.
 TITLE_SIZE, LABEL_SIZE = 12, 10
 
@@ -257,10 +260,9 @@ def error_over_time(df, seed=None, runs=None, value="position_error", reference=
     run = df[df["seed"] == seed]
     if run.empty:
         raise ValueError(f"seed: no rows for seed {seed}; available: {sorted(pd.unique(df['seed']))}")
-    context = [(v, a) for v, a in runs if v in REFERENCE_STYLES]
-    modes = list(dict.fromkeys(a for v, a in runs if v not in REFERENCE_STYLES)) or ["known"]
+    context, modes = split_runs(runs)
     has_reference = any(v == reference for v, _ in runs)
-    handles = run_legend(runs, modes, context)
+    handles = run_legend(runs)
     rows = math.ceil(len(handles) / 6)
     margins = {**GRID_MARGINS, "left": 0.8, "bottom": 0.55 + 0.22 * rows, "across": 0.3, "down": 0.2}
     width = (9.0 if len(modes) == 1 else 10.0) - margins["left"] - margins["right"]
@@ -313,11 +315,20 @@ def error_over_time(df, seed=None, runs=None, value="position_error", reference=
     return fig
 
 
-def run_legend(runs, modes, context):
+def split_runs(runs):
+    """``(context, modes)`` of ``(variant, association)`` runs: the references among them, and the
+    association modes of the filter runs in order of appearance (``["known"]`` when there are none)."""
+    context = [(v, a) for v, a in runs if v in REFERENCE_STYLES]
+    modes = list(dict.fromkeys(a for v, a in runs if v not in REFERENCE_STYLES)) or ["known"]
+    return context, modes
+
+
+def run_legend(runs):
     """Handles of a figure's one legend of runs: each method's colour and marker, each association
-    mode's line style (when ``modes`` hold several), each reference of ``context`` in its grey."""
+    mode's line style (when the runs hold several), each reference in its grey (:func:`split_runs`)."""
     from matplotlib.lines import Line2D
 
+    context, modes = split_runs(runs)
     handles = [Line2D([], [], color=_colour(v), marker=_marker(v), lw=1.5, label=v)
                for v in dict.fromkeys(v for v, _ in runs if v not in REFERENCE_STYLES)]
     if len(modes) > 1:
@@ -325,6 +336,22 @@ def run_legend(runs, modes, context):
                     for m in modes]
     return handles + [Line2D([], [], color=REFERENCE_STYLES[v][0], ls=REFERENCE_STYLES[v][1], label=v)
                       for v, _ in context]
+
+
+def map_legend(path_label, pruned):
+    """Handles of a final-map figure's one legend: the path (``path_label``), the estimated path, the
+    true landmarks, the kept entries and, when ``pruned``, the rings of the pruned landmarks; drawn
+    with :data:`MAP_PATH`, :data:`MAP_LANDMARK_SIZE` and :data:`MAP_RING`."""
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=MAP_PATH, lw=0.8, label=path_label),
+               Line2D([], [], color="0.2", lw=0.8, label="estimated path (the run's colour)"),
+               Line2D([], [], color="k", marker="+", ms=MAP_LANDMARK_SIZE, ls="none", label="true landmarks"),
+               Line2D([], [], color="0.2", marker="o", ms=3.5, ls="none", label="kept by the best particle")]
+    if pruned:
+        handles.append(Line2D([], [], marker="o", ms=8, mfc="none", mec=MAP_RING[0], mew=MAP_RING[1], ls="none",
+                              label="pruned at least once (larger: more prunes)"))
+    return handles
 
 
 def final_map(result, config, seed, variant, association=None):
@@ -384,8 +411,6 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
     a legend per panel placed at its emptiest corner, and then the constrained layout, cost a
     dynamic configuration's 12 panels 1.5 s and 0.5 s of drawing.
     """
-    from matplotlib.lines import Line2D
-
     seed = config.first_seed if seed is None else seed
     runs = list(config.runs) if runs is None else list(runs)
     ncols = min(len(runs), 2)
@@ -398,9 +423,9 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
     for ax, (variant, association) in zip(axes.flat, runs):
         run = df[(df["seed"] == seed) & (df["variant"] == variant) & (df["association"] == association)]
         fm = final_map(result, config, seed, variant, association)
-        ax.plot(run["x_true"], run["y_true"], "-", color="0.6", lw=0.8)
+        ax.plot(run["x_true"], run["y_true"], "-", color=MAP_PATH, lw=0.8)
         ax.plot(run["x_est"], run["y_est"], color=_colour(variant), ls=ASSOCIATION_LINES.get(association, "-"), lw=0.8)
-        ax.plot(world.landmarks[:, 0], world.landmarks[:, 1], "k+", ms=6)
+        ax.plot(world.landmarks[:, 0], world.landmarks[:, 1], "k+", ms=MAP_LANDMARK_SIZE)
         ax.plot(fm["x_est"], fm["y_est"], _marker(variant), color=_colour(variant), ms=3.5, ls="none")
         # Rings at the true positions, so only true landmarks (ids above are false detections).
         pr = fm[(fm["pruned"] > 0) & (fm["landmark"] < world.n_landmarks)]
@@ -408,7 +433,7 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
             any_pruned = True
             size = 20 + 80 * pr["pruned"] / pr["pruned"].max()
             ax.scatter(world.landmarks[pr["landmark"], 0], world.landmarks[pr["landmark"], 1], s=size,
-                       facecolors="none", edgecolors=OKABE_ITO["sky blue"], lw=1.2)
+                       facecolors="none", edgecolors=MAP_RING[0], lw=MAP_RING[1])
         ax.set_aspect("equal", adjustable="datalim")
         counts = f"kept {int(fm['kept'].sum())}" + (f", pruned {len(pr)}" if len(pr) else "")
         ax.set_title(f"{run_label(variant, association, runs)}, seed {seed}: {counts}", fontsize=10)
@@ -416,14 +441,7 @@ def map_figure(world, df, result, config, seed=None, runs=None, panel_size=5.0):
         ax.set_ylabel("y (m)")
     for ax in list(axes.flat)[len(runs):]:
         ax.set_visible(False)
-    handles = [Line2D([], [], color="0.6", lw=0.8, label="true path"),
-               Line2D([], [], color="0.2", lw=0.8, label="estimated path (the run's colour)"),
-               Line2D([], [], color="k", marker="+", ms=6, ls="none", label="true landmarks"),
-               Line2D([], [], color="0.2", marker="o", ms=3.5, ls="none", label="kept by the best particle")]
-    if any_pruned:
-        handles.append(Line2D([], [], marker="o", ms=8, mfc="none", mec=OKABE_ITO["sky blue"], mew=1.2, ls="none",
-                              label="pruned at least once (larger: more prunes)"))
-    _grid_legend(fig, handles, 3)
+    _grid_legend(fig, map_legend("true path", any_pruned), 3)
     _grid_title(fig, f"Final maps of the best particle, environment {config.label}, {world.n_landmarks} landmarks, "
                 f"seed {seed}")
     return fig

@@ -178,17 +178,15 @@ def headline_for_inference(metrics: pd.DataFrame, value: str, association: str) 
 # figure.
 
 
-def _scan_handle():
+def _finish_errors(fig, runs, title):
+    """An error figure's one legend (:func:`fastslam_lite.analysis.plots.run_legend` and the scan
+    ticks) and its title."""
     from matplotlib.lines import Line2D
 
-    return Line2D([], [], color="0.6", marker="|", ms=8, ls="none", label="scan with a detection")
-
-
-def _run_handles(runs):
-    """The one legend of a figure of ``runs``: :func:`fastslam_lite.analysis.plots.run_legend`."""
-    context = [(v, a) for v, a in runs if v in plots.REFERENCE_STYLES]
-    modes = list(dict.fromkeys(a for v, a in runs if v not in plots.REFERENCE_STYLES)) or ["known"]
-    return plots.run_legend(runs, modes, context)
+    handles = plots.run_legend(runs) + [Line2D([], [], color="0.6", marker="|", ms=8, ls="none",
+                                               label="scan with a detection")]
+    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 5), frameon=False, fontsize=9)
+    fig.suptitle(title, fontsize=plots.TITLE_SIZE)
 
 
 def _draw_errors(ax, df, seed, runs):
@@ -213,10 +211,8 @@ def error_over_time(df: pd.DataFrame, seed: int, runs, title: str = ""):
     figure with one legend, titled ``title`` or by the recording."""
     fig, ax = plt.subplots(figsize=(10, 4.2), layout="constrained")
     _draw_errors(ax, df, seed, runs)
-    handles = _run_handles(runs) + [_scan_handle()]
-    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 5), frameon=False, fontsize=9)
     recording = df["environment"].iloc[0] if len(df) else ""
-    fig.suptitle(title or f"Position error over the drive, {recording}, seed {seed}", fontsize=plots.TITLE_SIZE)
+    _finish_errors(fig, runs, title or f"Position error over the drive, {recording}, seed {seed}")
     return fig
 
 
@@ -231,9 +227,7 @@ def error_figure(tables: dict, seed: int, runs, panel_height: float = 2.6):
     for ax, key in zip(axes[:, 0], keys):
         _draw_errors(ax, tables[key], seed, runs)
         ax.set_title(key, fontsize=plots.LABEL_SIZE)
-    handles = _run_handles(runs) + [_scan_handle()]
-    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 5), frameon=False, fontsize=9)
-    fig.suptitle(f"Position error over each robot's drive, seed {seed}", fontsize=plots.TITLE_SIZE)
+    _finish_errors(fig, runs, f"Position error over each robot's drive, seed {seed}")
     return fig
 
 
@@ -241,25 +235,22 @@ def map_figure(df: pd.DataFrame, meta: dict, seed: int, runs, panel_size: float 
     """One panel per run: the reference path (grey), the estimated path, the true landmarks (+),
     the best particle's final map (the method's marker) and the true landmarks pruned at least once
     (rings, larger for more prunes); its title counts the kept and pruned landmarks.  One legend
-    and a title for the figure."""
-    from matplotlib.lines import Line2D
-
+    and a title for the figure (:func:`fastslam_lite.analysis.plots.map_legend`)."""
     maps = {(m["variant"], m["association"], m["seed"]): m for m in meta.get("final_maps", [])}
     landmarks = np.asarray(meta["landmarks"]) if meta.get("landmarks") is not None else None
     ncols = min(len(runs), 4)
     nrows = math.ceil(len(runs) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size * ncols, panel_size * nrows * 0.75 + 0.8),
                              squeeze=False, layout="constrained")
-    ring = plots.OKABE_ITO["sky blue"]
     any_pruned = False
     for ax, (variant, mode) in zip(axes.flat, runs):
         run = df[(df["seed"] == seed) & (df["variant"] == variant) & (df["association"] == mode)]
         fm = maps.get((variant, mode, seed))
         colour, ls = plots.run_style(variant, mode)
-        ax.plot(run["x_true"], run["y_true"], "-", color="0.65", lw=0.8)
+        ax.plot(run["x_true"], run["y_true"], "-", color=plots.MAP_PATH, lw=0.8)
         ax.plot(run["x_est"], run["y_est"], color=colour, ls=ls, lw=0.7)
         if landmarks is not None:
-            ax.plot(landmarks[:, 0], landmarks[:, 1], "k+", ms=7)
+            ax.plot(landmarks[:, 0], landmarks[:, 1], "k+", ms=plots.MAP_LANDMARK_SIZE)
         counts = ""
         if fm is not None:
             ax.plot(fm["x"], fm["y"], plots.variant_style(variant)[1], ms=3.5, color=colour, ls="none")
@@ -269,7 +260,7 @@ def map_figure(df: pd.DataFrame, meta: dict, seed: int, runs, panel_size: float 
                 any_pruned = True
                 k = np.flatnonzero(pruned > 0)
                 ax.scatter(landmarks[k, 0], landmarks[k, 1], s=25 + 100 * pruned[k] / pruned.max(),
-                           facecolors="none", edgecolors=ring, lw=1.0)
+                           facecolors="none", edgecolors=plots.MAP_RING[0], lw=plots.MAP_RING[1])
                 counts += f", pruned {len(k)}"
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(f"{plots.run_label(variant, mode, runs)}, seed {seed}{counts}", fontsize=9)
@@ -277,13 +268,7 @@ def map_figure(df: pd.DataFrame, meta: dict, seed: int, runs, panel_size: float 
         ax.set_ylabel("y (m)")
     for ax in list(axes.flat)[len(runs):]:
         ax.axis("off")
-    handles = [Line2D([], [], color="0.65", lw=0.8, label="reference path"),
-               Line2D([], [], color="0.2", lw=0.8, label="estimated path (the run's colour)"),
-               Line2D([], [], color="k", marker="+", ms=7, ls="none", label="true landmarks"),
-               Line2D([], [], color="0.2", marker="o", ms=3.5, ls="none", label="kept by the best particle")]
-    if any_pruned:
-        handles.append(Line2D([], [], marker="o", ms=8, mfc="none", mec=ring, mew=1.0, ls="none",
-                              label="pruned at least once (larger: more prunes)"))
+    handles = plots.map_legend("reference path", any_pruned)
     fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False, fontsize=9)
     recording = df["environment"].iloc[0] if len(df) else ""
     fig.suptitle(f"Final maps of the best particle, {recording}, seed {seed}", fontsize=plots.TITLE_SIZE)
