@@ -58,8 +58,7 @@ def first_difference(steps, reference="original", columns=DIFFERENCE_COLUMNS):
     # variant) is one block, compared row by row with its run's reference block.
     run = steps.groupby(keys, sort=True).ngroup().to_numpy()
     names, variant = np.unique(steps["variant"].to_numpy(dtype=object), return_inverse=True)
-    step_all = steps["step"].to_numpy()
-    order = np.lexsort((step_all, variant, run))
+    order = np.lexsort((steps["step"].to_numpy(), variant, run))
     run, variant = run[order], variant[order]
     starts = np.flatnonzero(np.r_[True, (run[1:] != run[:-1]) | (variant[1:] != variant[:-1])])
     lengths = np.diff(np.r_[starts, len(run)])
@@ -74,6 +73,10 @@ def first_difference(steps, reference="original", columns=DIFFERENCE_COLUMNS):
         """Block b's run, as its key values."""
         return tuple(x.item() if isinstance(x, np.generic) else x for x in key_rows.iloc[b])
 
+    def unmatched(b):
+        return ValueError(f"run {where(b)}, {names[block_variant[b]]!r}: its observation steps are not the "
+                          f"{reference!r} run's")
+
     others = np.flatnonzero(~is_ref)
     alone = np.flatnonzero(ref_block[block_run] < 0)
     if len(alone):
@@ -81,40 +84,42 @@ def first_difference(steps, reference="original", columns=DIFFERENCE_COLUMNS):
     if not len(others):
         return pd.DataFrame([])
     refs = ref_block[block_run[others]]
-    sorted_steps = step_all[order]
-    for b, r in zip(others, refs):
-        if lengths[b] != lengths[r] or not np.array_equal(sorted_steps[starts[b]:starts[b] + lengths[b]],
-                                                           sorted_steps[starts[r]:starts[r] + lengths[r]]):
-            raise ValueError(f"run {where(b)}, {names[block_variant[b]]!r}: its observation steps are not the "
-                             f"{reference!r} run's")
-    # Row i of block b against row i of its reference block.
-    rows = np.concatenate([np.arange(starts[b], starts[b] + lengths[b]) for b in others])
-    ref_rows = np.concatenate([np.arange(starts[r], starts[r] + lengths[r]) for r in refs])
-    values = steps[columns].to_numpy(dtype=float)[order]
+    unequal = np.flatnonzero(lengths[others] != lengths[refs])
+    if len(unequal):
+        raise unmatched(others[unequal[0]])
+    # Row p of each block against row p of its run's reference block, as rows of ``steps``.
+    size = lengths[others]
+    offsets = np.r_[0, np.cumsum(size)[:-1]]
+    position = np.arange(size.sum()) - np.repeat(offsets, size)
+    rows = order[np.repeat(starts[others], size) + position]
+    ref_rows = order[np.repeat(starts[refs], size) + position]
+    step = steps["step"].to_numpy()
+    moved = np.flatnonzero(step[rows] != step[ref_rows])
+    if len(moved):
+        raise unmatched(others[np.searchsorted(offsets, moved[0], side="right") - 1])
+    values = steps[columns].to_numpy(dtype=float)
     a, ref = values[rows], values[ref_rows]
     differs = ~((a == ref) | (np.isnan(a) & np.isnan(ref))).all(axis=1)
-    pruned = steps["pruned"].to_numpy()[order][rows] > 0
-    # The first differing and the first pruning position of each block (its length when none).
-    offsets = np.r_[0, np.cumsum(lengths[others])[:-1]]
-    position = np.arange(len(rows)) - np.repeat(offsets, lengths[others])
+    pruned = steps["pruned"].to_numpy()[rows] > 0
+    # The first differing and the first pruning position of each block (none: ``big``).
     big = np.iinfo(np.int64).max
     first_i = np.minimum.reduceat(np.where(differs, position, big), offsets)
     first_j = np.minimum.reduceat(np.where(pruned, position, big), offsets)
     has_i, has_j = first_i < big, first_j < big
-    at_i = starts[others] + np.where(has_i, first_i, 0)
-    at_j = starts[others] + np.where(has_j, first_j, 0)
+    at_i = rows[offsets + np.where(has_i, first_i, 0)]
+    at_j = rows[offsets + np.where(has_j, first_j, 0)]
 
     def pick(column, at, has):
-        """The column at the given rows, NaN where there is none (kept integer when none is missing,
+        """The column at rows ``at``, NaN where there is none (kept integer when none is missing,
         as a frame made from the rows' values would be)."""
-        v = steps[column].to_numpy()[order][at]
+        v = steps[column].to_numpy()[at]
         return v if has.all() else np.where(has, v, np.nan)
 
     gap = first_j - first_i
     out = key_rows.iloc[others].reset_index(drop=True)
     out["variant"] = names[block_variant[others]]
     out["first_diff_step"] = pick("step", at_i, has_i)
-    out["first_diff_time"] = np.where(has_i, steps["time"].to_numpy(dtype=float)[order][at_i], np.nan)
+    out["first_diff_time"] = np.where(has_i, steps["time"].to_numpy(dtype=float)[at_i], np.nan)
     out["first_diff_lap"] = pick("lap", at_i, has_i)
     out["first_prune_step"] = pick("step", at_j, has_j)
     out["first_prune_lap"] = pick("lap", at_j, has_j)
