@@ -37,9 +37,16 @@ def _stdout(nb):
                    for c in nb.cells if c.cell_type == "code" for o in c.outputs)
 
 
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    """The notebook run once at the tiny defaults: its folder and the executed notebook."""
+    folder = tmp_path_factory.mktemp("configuration")
+    return folder, _run(folder, "a")
+
+
 @pytest.mark.slow
-def test_default_output_is_named_after_the_configuration_and_prunes_are_printed(tmp_path):
-    first = _run(tmp_path, "a")
+def test_default_output_is_named_after_the_configuration_and_prunes_are_printed(default_run):
+    tmp_path, first = default_run
     _run(tmp_path, "b", ellipse_threshold=0.05)
     files = sorted((tmp_path / "data" / "runs" / "lab").glob("*.parquet"))
     assert len(files) == 2, "a tweaked configuration overwrote the other one's file"
@@ -57,10 +64,10 @@ def test_default_output_is_named_after_the_configuration_and_prunes_are_printed(
 
 
 @pytest.mark.slow
-def test_the_figures_are_shown_whole_as_laid_out(tmp_path):
+def test_the_figures_are_shown_whole_as_laid_out(default_run):
     # Each figure inline is its whole canvas (drawn once), not cropped to its ink: the pixel sizes
     # are those of the same figures drawn here, at the inline backend's 100 dpi.
-    nb = _run(tmp_path, "figures")
+    _, nb = default_run
     shown = [Image.open(io.BytesIO(base64.b64decode(o["data"]["image/png"]))).size
              for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
     config = ExperimentConfig(**TINY)
