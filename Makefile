@@ -77,7 +77,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench.py
 
 # bench-profile: the kernel's cycles phase by phase (noise, predict, ..., resample), from an
-# instrumented copy of the package in a temporary folder (about 3 minutes).
+# instrumented copy of the package in a temporary folder, and the C library's share by perf (about 5 minutes).
 bench-profile: $(STAMP)
 	$(BIN)/python benchmarks/bench_profile.py
 

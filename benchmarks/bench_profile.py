@@ -23,12 +23,20 @@ Phases (in the order of a step; ``docs/protocol.md``):
     resample   the particles' maps copied in place (when due)
     map size   the map-size record
 
+The second table asks what the C library's functions cost, which the counters cannot separate
+from the kernels' own code: each workload runs again in a child under ``perf record`` (when perf is
+installed and allowed to sample), its filter calls alone sampled (perf's control fifo enables the
+events around each call), and the samples of the main thread are split by library and symbol:
+the compiled kernels (``[JIT]``), glibc's ``sin``/``cos``/``sincos``, ``atan2``, ``exp``, ``log``,
+numpy's bit generator and the rest.  ``time x (1 - share)`` bounds what functions of the kernels'
+own could give (issue 22's re-baseline): no function costs less than nothing.
+
 Workloads: the rows 1 and 2 of ``bench.py`` (one run, N = 100 x 25 landmarks; one thesis
 configuration, 4 variants x 10 seeds at 50 landmarks), and one dynamic-study configuration
 (environment 5, 75 landmarks, ``vanish``, the six methods, 3 seeds) with known and with unknown
 association, for each proposal.  Each is run once untimed, then once counted.
 
-    .venv/bin/python benchmarks/bench_profile.py          # about 3 minutes (one compilation); writes
+    .venv/bin/python benchmarks/bench_profile.py          # about 5 minutes (one compilation); writes
                                                           # the section *bench_profile* of results.md
     .venv/bin/python benchmarks/bench_profile.py --quick  # tiny cases; printed, nothing written
 """
@@ -189,6 +197,142 @@ def run_child(package_root: Path, workloads, cache: Path | None = None) -> list[
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+# --------------------------------------------------------------------------- the C library's share, by perf
+
+#: The child of :func:`library_shares`: the workload (JSON in argv[1]) once untimed, then its filter
+#: calls repeated, each between an ``enable`` and a ``disable`` sent to perf's control fifo (argv[2],
+#: its acknowledgements in argv[3]), so that perf samples the engine calls alone.
+PERF_CHILD = r'''
+import json, os, sys, time
+from fastslam_lite.experiment.config import ExperimentConfig
+from fastslam_lite.experiment.run import run_configuration
+from fastslam_lite.slam import filter as F
+from fastslam_lite.study.dynamic import DYNAMIC_METHODS
+kw, ctl_path, ack_path, least = json.loads(sys.argv[1]), sys.argv[2], sys.argv[3], float(sys.argv[4])
+if kw.get("variants") == "DYNAMIC":
+    kw["variants"] = list(DYNAMIC_METHODS)
+config = ExperimentConfig(**kw)
+F.warm_up()
+run_configuration(config)
+ctl, ack = open(ctl_path, "w"), open(ack_path)
+def send(word):
+    ctl.write(word + "\n"); ctl.flush(); ack.readline()
+def engine(*args, **kwargs):
+    send("enable")
+    try:
+        return F.run_batch(*args, **kwargs)
+    finally:
+        send("disable")
+seconds, repeats = 0.0, 0
+while seconds < least:
+    seconds += run_configuration(config, engine=engine).attrs["seconds"]
+    repeats += 1
+print(json.dumps({"pid": os.getpid(), "seconds": seconds / repeats, "repeats": repeats}))
+'''
+
+#: The C library's functions the kernels call, as perf names them (glibc's ``__sin_fma`` etc.), by group.
+LIBM_GROUPS = (("sin, cos", ("sin", "cos", "sincos")), ("atan2", ("atan2",)), ("exp", ("exp",)), ("log", ("log", "log1p")))
+
+
+def _libm_group(symbol: str) -> str:
+    """The :data:`LIBM_GROUPS` label of a libm symbol (``__ieee754_atan2_fma`` -> atan2), else 'other libm'."""
+    core = symbol.removeprefix("__ieee754_").removeprefix("__w_").strip("_").split("@")[0].removesuffix("_fma")
+    return next((label for label, names in LIBM_GROUPS if core in names), "other libm")
+
+
+def _perf_shares(data: Path, tid: int) -> dict:
+    """Shares of the samples of thread ``tid`` in ``data``: the compiled kernels (perf's ``[JIT]``),
+    each :data:`LIBM_GROUPS` group, numpy's random generator, the interpreter and numpy (the engine's
+    Python around its kernel calls) and the rest."""
+    out = subprocess.run(["perf", "report", "-i", str(data), "--stdio", "--no-children", "--sort", "dso,sym", "-q",
+                          "--tid", str(tid), "-t", "\t", "--percent-limit", "0"], capture_output=True, text=True,
+                         check=True).stdout
+    return shares_from_report(out)
+
+
+def shares_from_report(report: str) -> dict:
+    """The shares of :func:`_perf_shares` from the text of ``perf report -t '\\t' --sort dso,sym``
+    (lines ``percent%<TAB>dso<TAB>[.] symbol``), normalised to sum to 1."""
+    shares: dict[str, float] = {}
+    for line in report.splitlines():
+        parts = [p.strip() for p in line.split("\t")]
+        if len(parts) < 3 or not parts[0].endswith("%"):
+            continue
+        pct, dso, sym = float(parts[0][:-1]), parts[1], parts[2].removeprefix("[.] ").removeprefix("[k] ")
+        if dso.startswith("[JIT]"):
+            key = "kernels"
+        elif dso.startswith("libm.so"):
+            key = _libm_group(sym)
+        elif "pcg64" in dso or "_generator" in dso:
+            key = "random"
+        elif dso.startswith("libpython") or "_multiarray_umath" in dso:
+            key = "python"
+        else:
+            key = "other"
+        shares[key] = shares.get(key, 0.0) + pct
+    total = sum(shares.values())
+    return {k: v / total for k, v in shares.items()} if total else {}
+
+
+def library_shares(workloads, least: float) -> list[dict] | None:
+    """For each workload, perf's shares of its filter calls (:data:`PERF_CHILD`, repeated for at
+    least ``least`` seconds) and its filter seconds; None where perf cannot sample here (not
+    installed, or ``kernel.perf_event_paranoid`` forbids it)."""
+    if shutil.which("perf") is None:
+        return None
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-perf-") as tmp:
+        tmp = Path(tmp)
+        for label, kw in workloads:
+            ctl, ack, data = tmp / "ctl", tmp / "ack", tmp / "perf.data"
+            for fifo in (ctl, ack):
+                fifo.unlink(missing_ok=True)
+                os.mkfifo(fifo)
+            out = subprocess.run(["perf", "record", "-q", "-F", "2000", "-D", "-1", "--control",
+                                  f"fifo:{ctl},{ack}", "-o", str(data), "--", sys.executable, "-c", PERF_CHILD,
+                                  json.dumps(kw), str(ctl), str(ack), str(least)],
+                                 capture_output=True, text=True, env=C.child_env(), check=False)
+            if out.returncode:
+                print(f"bench_profile: perf record failed, no library shares:\n{out.stderr[-2000:]}", file=sys.stderr)
+                return None
+            child = json.loads(out.stdout.strip().splitlines()[-1])
+            rows.append({"label": label, **child, "shares": _perf_shares(data, child["pid"])})
+    return rows
+
+
+def library_table(rows: list[dict]) -> str:
+    """The section's second table: the shares of :func:`library_shares` and the filter's time if the
+    C library's calls cost nothing (a bound on any faster function of the kernels' own)."""
+    groups = [label for label, _ in LIBM_GROUPS] + ["other libm"]
+    table = []
+    for r in rows:
+        sh = r["shares"]
+        trig, libm = sh.get("sin, cos", 0.0), sum(sh.get(g, 0.0) for g in groups)
+        row = {"workload": r["label"], "seconds": r["seconds"], "repeats": r["repeats"],
+               "kernels": f"{100 * sh.get('kernels', 0.0):.1f} %", "random": f"{100 * sh.get('random', 0.0):.1f} %",
+               "python": f"{100 * sh.get('python', 0.0):.1f} %", "other": f"{100 * sh.get('other', 0.0):.1f} %", "libm": f"{100 * libm:.1f} %",
+               "free_trig": r["seconds"] * (1 - trig), "free_libm": r["seconds"] * (1 - libm)}
+        row.update({g: f"{100 * sh.get(g, 0.0):.1f} %" for g in groups})
+        table.append(row)
+    columns = ([("workload", "workload"), ("seconds", "filter s"), ("repeats", "repeats"), ("kernels", "kernels"),
+                ("libm", "libm")] + [(g, g) for g in groups]
+               + [("random", "numpy's generator"), ("python", "Python, numpy"), ("other", "other"), ("free_trig", "s if sin, cos cost nothing"),
+                  ("free_libm", "s if all libm cost nothing")])
+    return C.md_table(table, columns)
+
+
+def library_section(library: list[dict] | None) -> str:
+    """The second part of the section: what the C library's functions cost (or why it is not measured)."""
+    if library is None:
+        return "\nperf could not sample on this machine: no shares of the C library's functions.\n"
+    return ("\nThe C library's share (perf, sampling each workload's filter calls alone, 2,000 samples/s of the "
+            "main thread; the calls repeated for at least 3 s): *kernels* is the compiled code itself, *libm* "
+            "glibc's functions it calls, *numpy's generator* the bit generator behind the noise and resampling "
+            "draws, *Python, numpy* the engine's code around its kernel calls.  The last two columns bound what faster functions of the kernels' own (shared with the "
+            "oracle, one re-baseline of every table) could give: the filter's time if those calls cost "
+            "nothing.\n\n" + library_table(library))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="tiny cases; printed, nothing written")
@@ -203,6 +347,8 @@ def main(argv=None) -> int:
         counted = run_child(copy, workloads, tmp / "numba-copy")
         plain = run_child(HERE.parent, workloads)
         C.sample_load()
+    library = library_shares(workloads, 0.2 if args.quick else 3.0)
+    C.sample_load()
     same = all(a["x_est"] == b["x_est"] for a, b in zip(counted, plain))
     rows = []
     for c, p in zip(counted, plain):
@@ -218,7 +364,7 @@ def main(argv=None) -> int:
             "`kernel.run_group` (an instrumented copy of the package; see the script's docstring), one counted run "
             "after one untimed run; the µs column is the package's own filter time in a second process.  "
             f"The instrumented copy gave the package's numbers bit for bit: **{'yes' if same else 'NO'}**.\n\n"
-            + C.md_table(rows, columns) + "\n")
+            + C.md_table(rows, columns) + "\n" + library_section(library))
     print(body)
     if not same:
         print("bench_profile: the instrumented copy's numbers differ from the package's", file=sys.stderr)

@@ -67,6 +67,51 @@ def test_the_profiles_instrumented_copy_still_fits_the_kernel(tmp_path):
     assert "prof=PHASE_CYCLES" in (tmp_path / "fastslam_lite" / "slam" / "filter.py").read_text()
 
 
+def _bench_profile():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import bench_profile
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    return bench_profile
+
+
+def test_the_profiles_library_shares_group_perfs_symbols():
+    # A perf report as perf 6 prints it with -t '\t': the kernels' JIT addresses, glibc's symbol
+    # variants of one function, numpy's generator, the interpreter; shares renormalised to 1.
+    bench_profile = _bench_profile()
+    report = "\n".join([
+        " 40.00%  \t[JIT] tid 7                 \t[.] 0x00007f53dc795059",
+        " 10.00%  \t[JIT] tid 7                 \t[.] 0x00007f53dc795069",
+        " 12.00%  \tlibm.so.6                   \t[.] __sincos_fma",
+        "  8.00%  \tlibm.so.6                   \t[.] __sin_fma",
+        "  4.00%  \tlibm.so.6                   \t[.] __ieee754_atan2_fma",
+        "  2.00%  \tlibm.so.6                   \t[.] exp@GLIBC_2.2.5",
+        "  1.00%  \tlibm.so.6                   \t[.] __ieee754_exp_fma",
+        "  1.00%  \tlibm.so.6                   \t[.] __w_log1p",
+        "  1.00%  \tlibm.so.6                   \t[.] hypot@@GLIBC_2.35",
+        "  5.00%  \t_pcg64.cpython-311-x86_64-linux-gnu.so\t[.] __pyx_f_pcg64_uint64",
+        "  4.00%  \tlibpython3.11.so.1.0        \t[.] _PyEval_EvalFrameDefault",
+        "  2.00%  \t[kernel.kallsyms]           \t[k] exc_page_fault",
+        "",
+        "# a comment line perf may print",
+    ])
+    shares = bench_profile.shares_from_report(report)
+    total = 90.0
+    expected = {"kernels": 50 / total, "sin, cos": 20 / total, "atan2": 4 / total, "exp": 3 / total,
+                "log": 1 / total, "other libm": 1 / total, "random": 5 / total, "python": 4 / total,
+                "other": 2 / total}
+    assert shares.keys() == expected.keys()
+    for key, value in expected.items():
+        assert abs(shares[key] - value) < 1e-12, key
+    # The bound column: the filter's time less the share of the calls that would cost nothing.
+    table = bench_profile.library_table([{"label": "w", "seconds": 2.0, "repeats": 3, "shares": shares}])
+    row = table.splitlines()[2].split("|")
+    assert float(row[-3]) == round(2.0 * (1 - 20 / total), 2)
+    assert float(row[-2]) == round(2.0 * (1 - 29 / total), 2)
+    assert bench_profile.shares_from_report("") == {}
+
+
 def _bench_fastslam2():
     sys.path.insert(0, str(ROOT / "benchmarks"))
     try:
