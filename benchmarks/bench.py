@@ -15,7 +15,9 @@ rows of the table:
    summary) against a ``python -c`` process that runs the same configuration with
    ``run_configuration(config, engine=oracle.run_batch)``; wall seconds of each whole process (from
    start to exit, seen from here).  MAP: environment 5's waypoints and 45 of its 75 landmarks
-   (every 75/45-th, :func:`map_45`), written into a temporary folder.
+   (every 75/45-th, :func:`map_45`), written into a temporary folder.  A third job, the same
+   command on one run of N = 1 particle over 2 laps, measures a process's fixed cost (interpreter,
+   imports, numba loading the kernels, writing the file): no filter makes the ratio smaller than it.
 4. **memory**: peak RSS (``ru_maxrss``) of a fresh process that runs one run of N = 10,000
    particles x 75 landmarks (environment 5, ``original``, seed 0, 3 laps) on the compiled engine.
 5. **association**: the cost per particle-step of ``association="unknown"`` over ``"known"``,
@@ -265,23 +267,32 @@ def row_process(s: Sizes, tmp: Path) -> dict:
            "--variants", ",".join(s.process_variants), "--particles", str(s.process_particles),
            "--laps", str(s.process_laps), "--out", str(out)]
     numpy_cmd = [sys.executable, "-c", NUMPY_PROCESS, json.dumps(fields)]
-    times, stdout = interleave({"compiled": process_job(cli, tmp), "numpy": process_job(numpy_cmd, tmp)},
-                               s.process_repeats, s.warm)
+    # The same command on the least work it accepts: what a process costs before its filter (the
+    # interpreter, the imports, numba loading the kernels, the map, writing the file).
+    fixed = cli[:2] + ["--map", str(csv), "--seeds", "1", "--variants", "original", "--particles", "1",
+                       "--laps", "2", "--out", str(tmp / "fixed.parquet")]
+    times, stdout = interleave({"compiled": process_job(cli, tmp), "numpy": process_job(numpy_cmd, tmp),
+                                "fixed": process_job(fixed, tmp)}, s.process_repeats, s.warm)
     import pandas as pd
 
     sec = {e: min(t) for e, t in times.items()}
     runs = s.process_seeds * len(s.process_variants)
+    runs_of = {"compiled": runs, "numpy": runs, "fixed": 1}
+    labels = {"compiled": "compiled: whole process", "numpy": "numpy: whole process",
+              "fixed": "compiled: 1 run, N = 1, 2 laps (fixed cost)"}
     return {
         "key": "process",
         "workload": f"whole process, {s.process_seeds} seeds x {len(s.process_variants)} variants on a 45-landmark "
                     f"map (env 5), N = {s.process_particles}, {s.process_laps} laps: `fastslam-lite run` against a "
                     "numpy `python -c` process",
-        "values": {"compiled_s": sec["compiled"], "numpy_s": sec["numpy"], "ratio": sec["compiled"] / sec["numpy"]},
+        "values": {"compiled_s": sec["compiled"], "numpy_s": sec["numpy"], "ratio": sec["compiled"] / sec["numpy"],
+                   "fixed_s": sec["fixed"], "fixed_ratio": sec["fixed"] / sec["numpy"]},
         "measured": f"`fastslam-lite run` {sec['compiled']:.2f} s, numpy process {sec['numpy']:.2f} s; "
-                    f"ratio **{sec['compiled'] / sec['numpy']:.3f}**",
+                    f"ratio **{sec['compiled'] / sec['numpy']:.3f}**; the same command on one run of N = 1 "
+                    f"(its fixed cost) {sec['fixed']:.2f} s, {sec['fixed'] / sec['numpy']:.3f} of the numpy process",
         "target": f"ratio ≤ {TARGET_PROCESS_RATIO}", "met": sec["compiled"] / sec["numpy"] <= TARGET_PROCESS_RATIO,
         "identical": digest(pd.read_parquet(out)) == stdout["numpy"].strip().splitlines()[-1],
-        "details": [spread("3", f"{e}: whole process", runs, t, "s") for e, t in times.items()],
+        "details": [spread("3", labels[e], runs_of[e], t, "s") for e, t in times.items()],
     }
 
 

@@ -17,7 +17,7 @@ RESULTS = ROOT / "benchmarks" / "results.md"
 ROWS = {
     "run": {"compiled_us", "numpy_us", "ratio"},
     "configuration": {"compiled_s", "numpy_s", "ratio"},
-    "process": {"compiled_s", "numpy_s", "ratio"},
+    "process": {"compiled_s", "numpy_s", "ratio", "fixed_s", "fixed_ratio"},
     "memory": {"peak_rss_mib", "before_run_mib", "run_s", "estimate_mib"},
     "association": {"known_us", "unknown_us", "ratio"},
 }
