@@ -1,6 +1,7 @@
 """``benchmarks/bench.py --quick`` (the smoke run of ``make bench``) produces every row of the table with
 finite numbers and writes nothing.  A structure and sanity check: no speed is asserted."""
 
+import importlib
 import json
 import math
 import os
@@ -48,14 +49,19 @@ def test_quick_bench_gives_every_row(tmp_path):
     assert (RESULTS.read_bytes() if RESULTS.exists() else None) == before
 
 
+def _benchmark(name: str):
+    """The script ``benchmarks/<name>.py`` as a module (imported with its folder on the path)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+
+
 def test_the_profiles_instrumented_copy_still_fits_the_kernel(tmp_path):
     # bench_profile.py patches run_group's phases by text: every pattern must still match the kernel
     # once, and the copy must count each of the eight phases; the package itself stays untouched.
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import bench_profile
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+    bench_profile = _benchmark("bench_profile")
     kernel = (ROOT / "fastslam_lite" / "slam" / "kernel.py").read_text()
     bench_profile.instrumented_copy(tmp_path)
     copy = (tmp_path / "fastslam_lite" / "slam" / "kernel.py").read_text()
@@ -67,19 +73,10 @@ def test_the_profiles_instrumented_copy_still_fits_the_kernel(tmp_path):
     assert "prof=PHASE_CYCLES" in (tmp_path / "fastslam_lite" / "slam" / "filter.py").read_text()
 
 
-def _bench_profile():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import bench_profile
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
-    return bench_profile
-
-
 def test_the_profiles_library_shares_group_perfs_symbols():
     # A perf report as perf 6 prints it with -t '\t': the kernels' JIT addresses, glibc's symbol
     # variants of one function, numpy's generator, the interpreter; shares renormalised to 1.
-    bench_profile = _bench_profile()
+    bench_profile = _benchmark("bench_profile")
     report = "\n".join([
         " 40.00%  \t[JIT] tid 7                 \t[.] 0x00007f53dc795059",
         " 10.00%  \t[JIT] tid 7                 \t[.] 0x00007f53dc795069",
@@ -112,15 +109,6 @@ def test_the_profiles_library_shares_group_perfs_symbols():
     assert bench_profile.shares_from_report("") == {}
 
 
-def _bench_fastslam2():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import bench_fastslam2
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
-    return bench_fastslam2
-
-
 def test_subset_pass_rate_matches_every_subset_counted():
     # 2 environments x 6 seeds, subsets of 3: the share of all 20 subsets on which the worst
     # environment's mean stays below 0.5, counted one by one, against the random draws (binomial bound).
@@ -128,7 +116,7 @@ def test_subset_pass_rate_matches_every_subset_counted():
 
     import numpy as np
 
-    bench = _bench_fastslam2()
+    bench = _benchmark("bench_fastslam2")
     values = {"x": np.array([[0.1, 0.9, 0.3, 0.7, 0.2, 0.8], [0.4, 0.1, 0.9, 0.2, 0.6, 0.3]])}
     exact = np.mean([values["x"][:, list(c)].mean(axis=1).max() < 0.5 for c in itertools.combinations(range(6), 3)])
     assert 0.0 < exact < 1.0
@@ -142,7 +130,7 @@ def test_subset_pass_rate_matches_every_subset_counted():
 def test_the_targets_read_as_the_issue_states_them():
     import numpy as np
 
-    bench = _bench_fastslam2()
+    bench = _benchmark("bench_fastslam2")
     # 50 landmarks: pooled >= 0.995 and every environment >= 0.99; 75: every environment >= 0.98.
     means = {"correct": np.array([[995.0, 995.0], [999.0, 989.0], [985.0, 985.0]]),
              "all": np.full((3, 2), 1000.0)}
