@@ -601,6 +601,55 @@ def run_batch(inp: BatchInput, motion_rngs, resample_rngs, vehicle: VehicleParam
     return BatchResult(records=records, pruned_ids=pruned_ids, final=final, best=np.argmax(final.logw, axis=1))
 
 
+def localise(start_pose, odometry, obs_step, z, detected, landmarks, rngs, n_particles: int,
+             vehicle: VehicleParams = VehicleParams(), sensor: SensorParams = SensorParams(),
+             neff_fraction: float = 0.5):
+    """Monte Carlo localisation with a known map and known association, compiled
+    (:func:`fastslam_lite.slam.kernel.localise_run`, one call per run).
+
+    Parameters
+    ----------
+    start_pose : (3,) ndarray
+    odometry : (S, T, 2) ndarray
+    obs_step : (J,) int ndarray
+        Control steps after which each scan comes, increasing from at least 1.
+    z : (J, S, M, 2) ndarray
+    detected : (J, S, M) bool ndarray
+    landmarks : (J, S, M, 2) ndarray
+        The true landmark positions at each step of each run.
+    rngs : sequence of S numpy.random.Generator
+        Each run's stream: per observation interval of K steps a ``(2, N, K)`` standard-normal
+        block, then N uniforms when it resamples.
+
+    Returns
+    -------
+    est : (J, S, 7) ndarray
+        Best particle's x, y, heading; the weighted mean x, y and circular heading; Neff.
+    cloud : (J, S, 9) ndarray
+        The weighted covariance of the particle poses about the mean, row-major.
+    resampled : (J, S) bool ndarray
+    """
+    S = odometry.shape[0]
+    obs_step = np.asarray(obs_step, dtype=np.int64)
+    intervals = np.diff(obs_step, prepend=0)
+    if len(intervals) and intervals.min() < 1:
+        raise ValueError(f"obs_step: must increase from at least 1, got {obs_step[:5].tolist()}...")
+    J, M = len(obs_step), detected.shape[2]
+    settings = make_settings(vehicle, sensor, FilterParams(n_particles=n_particles), 0, False)
+    log_norm = -math.log(2 * math.pi * sensor.sigma_range * sensor.sigma_bearing)
+    r_inv = 1.0 / np.array([sensor.sigma_range, sensor.sigma_bearing]) ** 2
+    est, cloud = np.zeros((S, J, 7)), np.zeros((S, J, 9))
+    resampled = np.zeros((S, J), dtype=bool)
+    for s in range(S):
+        poses = np.tile(np.asarray(start_pose, dtype=float), (1, n_particles, 1))
+        # Writable copies, one type per input: numba would compile the kernel again for read-only ones.
+        kernel.localise_run(rngs[s], poses, np.array(odometry[s], dtype=float), intervals,
+                            np.array(z[:, s], dtype=float), np.array(detected[:, s], dtype=bool),
+                            np.array(landmarks[:, s], dtype=float), settings, log_norm, r_inv,
+                            float(neff_fraction), est[s], cloud[s], resampled[s])
+    return est.transpose(1, 0, 2), cloud.transpose(1, 0, 2), resampled.T
+
+
 def _start_with_map(ps: ParticleSet, initial_map, n_true: int, any_unknown: bool):
     """Every particle of ``ps`` holds the landmarks ``initial_map = (means (n_true, 2), sigma)`` in
     their id's slots, seen once, with the covariance ``sigma^2 I`` (known association only)."""
@@ -677,4 +726,6 @@ def warm_up():
         unknown_association=np.array([False, True, False]))
     run_batch(inp, [rng], [np.random.default_rng(1) for _ in range(3)], params=FilterParams(n_particles=4),
               truth_landmarks=np.zeros((M, 2)))
+    localise(np.zeros(3), inp.odometry, inp.obs_step, inp.z, inp.detected[:, :1],
+             np.tile([[[[6.0, 1.0]]]], (J, 1, M, 1)), [rng], 4)
     return time.perf_counter() - tic

@@ -36,7 +36,8 @@ oracle's numpy calls on a machine without AVX-512 (``docs/architecture.md``).  T
 All compiled code of the filter lives in this one module on purpose: numba's on-disk cache
 (``cache=True``) is invalidated by changes to the file of the function compiled, not to the files of
 the functions it calls.  The evaluation of the snapshots (GOSPA, spurious and missing entries) runs
-after the kernel, in :mod:`fastslam_lite.slam.evaluation_kernel`.
+after the kernel, in :mod:`fastslam_lite.slam.evaluation_kernel`.  :func:`localise_run`, the
+``true-map`` pose reference (localisation with the true map), reuses the filter's prediction and sums.
 
 State and inputs are the named tuples of :mod:`fastslam_lite.slam.state`; shapes there.
 """
@@ -1820,3 +1821,111 @@ def run_group(ps, policies, inputs, settings, motion_rng, draws, scratch, rec, s
             rec.map_size[j, v] = total / N
         done += K
     return J, done
+
+
+# --------------------------------------------------------------------------- true-map localisation
+
+
+@njit(cache=True)
+def localise_run(rng, poses, odometry, intervals, z, detected, landmarks, settings, log_norm, r_inv, neff_fraction,
+                 est, cloud, resampled):
+    """Monte Carlo localisation of one run with the true map and known association (the
+    ``true-map`` reference, :func:`fastslam_lite.experiment.baselines.localise`), in place.
+
+    Per observation step j: every particle of ``poses`` (1, N, 3) moves through the interval's K
+    control steps like FastSLAM's (:func:`predict_row`, a ``(2, N, K)`` standard-normal block from
+    ``rng``) and is weighted by the detected landmarks at their true places ``landmarks[j]`` (M, 2)::
+
+        log w_n += sum_m [detected_m] (log_norm - (v_r^2 / s_r^2 + v_b^2 / s_b^2) / 2)
+
+    with ``v = z[j, m] - h(x_n, l_m)``, range by ``hypot``, bearings wrapped, ``r_inv`` = ``1 / s^2``;
+    the sum over all M ids in numpy's pairwise order, the undetected adding exact zeros.  Then the
+    log-sum-exp normalisation, the estimates into ``est[j]`` (best particle's x, y, heading; the
+    weighted mean x, y and circular heading; Neff = 1 / sum w^2), the cloud's covariance about the
+    mean into ``cloud[j]`` (:func:`estimate`'s order), and, when ``Neff < neff_fraction N``, a
+    stratified resampling with N uniforms from ``rng``: ancestors by ``searchsorted(cumsum(w), (i +
+    u_i) / N)`` (side 'left', capped at N - 1), weights reset to 1/N.
+    """
+    N = poses.shape[1]
+    J, M = detected.shape
+    K_max = 1
+    for j in range(J):
+        K_max = max(K_max, intervals[j])
+    noise = np.empty(2 * N * K_max)
+    work = np.empty(4 * K_max)
+    ll = np.empty(M)
+    logw = np.full(N, -math.log(N))
+    shifted, w, sums, cdf = np.empty(N), np.empty(N), np.empty(N), np.empty(N)
+    sin_h, cos_h = np.empty(N), np.empty(N)
+    picked = np.empty((N, 3))
+    r_inv0, r_inv1 = r_inv[0], r_inv[1]
+    start = 0
+    for j in range(J):
+        K = intervals[j]
+        draw_noise(rng, noise, 2 * N * K)
+        predict_row(poses, 0, odometry, start, K, noise, settings, work)
+        start += K
+        for n in range(N):
+            x, y, phi = poses[0, n, 0], poses[0, n, 1], poses[0, n, 2]
+            for m in range(M):
+                if detected[j, m]:
+                    dx, dy = landmarks[j, m, 0] - x, landmarks[j, m, 1] - y
+                    v0 = z[j, m, 0] - math.hypot(dx, dy)
+                    v1 = wrap(z[j, m, 1] - wrap(math.atan2(dy, dx) - phi))
+                    ll[m] = log_norm - 0.5 * (v0 * v0 * r_inv0 + v1 * v1 * r_inv1)
+                else:
+                    ll[m] = 0.0
+            logw[n] = logw[n] + pairwise_sum(ll, 0, M)
+        top = logw[0]
+        for n in range(1, N):
+            top = max(top, logw[n])
+        for n in range(N):
+            shifted[n] = logw[n] - top
+            w[n] = math.exp(shifted[n])
+        log_sum = math.log(pairwise_sum(w, 0, N))
+        best = 0
+        for n in range(N):
+            logw[n] = shifted[n] - log_sum
+            w[n] = math.exp(logw[n])
+            if logw[n] > logw[best]:
+                best = n
+        est[j, 0], est[j, 1], est[j, 2] = poses[0, best, 0], poses[0, best, 1], poses[0, best, 2]
+        mx, my = 0.0, 0.0
+        for n in range(N):
+            mx += w[n] * poses[0, n, 0]
+            my += w[n] * poses[0, n, 1]
+            sin_h[n] = w[n] * math.sin(poses[0, n, 2])
+            cos_h[n] = w[n] * math.cos(poses[0, n, 2])
+        mh = math.atan2(pairwise_sum(sin_h, 0, N), pairwise_sum(cos_h, 0, N))
+        est[j, 3], est[j, 4], est[j, 5] = mx, my, mh
+        for n in range(N):
+            sums[n] = w[n] * w[n]
+        neff = 1.0 / pairwise_sum(sums, 0, N)
+        est[j, 6] = neff
+        for i in range(9):
+            cloud[j, i] = 0.0
+        for n in range(N):
+            d = (poses[0, n, 0] - mx, poses[0, n, 1] - my, wrap(poses[0, n, 2] - mh))
+            for a in range(3):
+                wd = w[n] * d[a]
+                for b in range(3):
+                    cloud[j, 3 * a + b] += wd * d[b]
+        resampled[j] = neff < neff_fraction * N
+        if resampled[j]:
+            cdf[0] = w[0]
+            for n in range(1, N):
+                cdf[n] = cdf[n - 1] + w[n]
+            for i in range(N):
+                point = (i + rng.random()) / N
+                lo, hi = 0, N
+                while lo < hi:
+                    mid = (lo + hi) // 2
+                    if cdf[mid] < point:
+                        lo = mid + 1
+                    else:
+                        hi = mid
+                src = min(lo, N - 1)
+                picked[i, 0], picked[i, 1], picked[i, 2] = poses[0, src, 0], poses[0, src, 1], poses[0, src, 2]
+            for n in range(N):
+                poses[0, n, 0], poses[0, n, 1], poses[0, n, 2] = picked[n, 0], picked[n, 1], picked[n, 2]
+                logw[n] = -math.log(N)
