@@ -365,13 +365,28 @@ def near_detection(zr, r, dx, dy, s_rr, s_bb, d2_max):
     return zr < 0.0 or dx * dx + dy * dy <= d2_max * (s_rr + zr * r * s_bb) * (1.0 + 1e-9) + 1e-12
 
 
+@njit(cache=True, inline="always")
+def search_sorted(values, point, right):
+    """numpy's ``searchsorted`` of ``point`` in the sorted ``values``: the number of values below it
+    (``side='left'``) or not above it (``right``)."""
+    lo, hi = 0, values.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if values[mid] < point or (right and values[mid] == point):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 @njit(cache=True)
-def ancestors_from_weights(w, uniforms, stratified, cdf, out):
+def ancestors_from_weights(w, uniforms, stratified, cdf, out, right=True):
     """Ancestor indices of one row by inverse-CDF resampling; sorted by construction.
 
     Stratified: one point ``(i + u_i) / N`` in every stratum; systematic: ``(i + u_0) / N``.
-    ``out[i]`` is the number of CDF values ``<= point_i`` (numpy's ``searchsorted(side='right')``),
-    capped at ``N - 1`` because rounding can leave ``cdf[-1]`` a hair below 1.
+    ``out[i]`` is the number of CDF values ``<= point_i`` (numpy's ``searchsorted(side='right')``;
+    ``right=False``: ``< point_i``, side 'left'), capped at ``N - 1`` because rounding can leave
+    ``cdf[-1]`` a hair below 1.
     """
     N = w.shape[0]
     cdf[0] = w[0]
@@ -379,14 +394,7 @@ def ancestors_from_weights(w, uniforms, stratified, cdf, out):
         cdf[n] = cdf[n - 1] + w[n]
     for i in range(N):
         point = (i + (uniforms[i] if stratified else uniforms[0])) / N
-        lo, hi = 0, N
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if cdf[mid] <= point:
-                lo = mid + 1
-            else:
-                hi = mid
-        out[i] = min(lo, N - 1)
+        out[i] = min(search_sorted(cdf, point, right), N - 1)
 
 
 # --------------------------------------------------------------------------- prediction
@@ -1855,7 +1863,8 @@ def localise_run(rng, poses, odometry, intervals, z, detected, landmarks, settin
     work = np.empty(4 * K_max)
     ll = np.empty(M)
     logw = np.full(N, -math.log(N))
-    shifted, w, sums, cdf = np.empty(N), np.empty(N), np.empty(N), np.empty(N)
+    shifted, w, sums, cdf, uniforms = np.empty(N), np.empty(N), np.empty(N), np.empty(N), np.empty(N)
+    ancestors = np.empty(N, dtype=np.int64)
     sin_h, cos_h = np.empty(N), np.empty(N)
     picked = np.empty((N, 3))
     r_inv0, r_inv1 = r_inv[0], r_inv[1]
@@ -1912,19 +1921,11 @@ def localise_run(rng, poses, odometry, intervals, z, detected, landmarks, settin
                     cloud[j, 3 * a + b] += wd * d[b]
         resampled[j] = neff < neff_fraction * N
         if resampled[j]:
-            cdf[0] = w[0]
-            for n in range(1, N):
-                cdf[n] = cdf[n - 1] + w[n]
             for i in range(N):
-                point = (i + rng.random()) / N
-                lo, hi = 0, N
-                while lo < hi:
-                    mid = (lo + hi) // 2
-                    if cdf[mid] < point:
-                        lo = mid + 1
-                    else:
-                        hi = mid
-                src = min(lo, N - 1)
+                uniforms[i] = rng.random()
+            ancestors_from_weights(w, uniforms, True, cdf, ancestors, False)
+            for i in range(N):
+                src = ancestors[i]
                 picked[i, 0], picked[i, 1], picked[i, 2] = poses[0, src, 0], poses[0, src, 1], poses[0, src, 2]
             for n in range(N):
                 poses[0, n, 0], poses[0, n, 1], poses[0, n, 2] = picked[n, 0], picked[n, 1], picked[n, 2]

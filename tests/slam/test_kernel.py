@@ -196,6 +196,14 @@ def test_kernel_ancestors_are_numpys_inverse_cdf(stratified):
             got = np.zeros(N, dtype=np.int64)
             kernel.ancestors_from_weights(w, u, stratified, np.zeros(N), got)
             assert np.array_equal(got, want)
+            # side 'left' (the true-map localisation's resampling): numpy's searchsorted, capped.
+            points = (np.arange(N) + (u if stratified else u[0])) / N
+            kernel.ancestors_from_weights(w, u, stratified, np.zeros(N), got, False)
+            assert np.array_equal(got, np.minimum(np.searchsorted(np.cumsum(w), points, side="left"), N - 1))
+            # A point on a CDF value itself: left and right differ by the ties.
+            cdf = np.cumsum(w)
+            assert kernel.search_sorted(cdf, cdf[0], False) == np.searchsorted(cdf, cdf[0], side="left")
+            assert kernel.search_sorted(cdf, cdf[0], True) == np.searchsorted(cdf, cdf[0], side="right")
 
 
 def test_the_kernels_draws_continue_numpys_streams():
