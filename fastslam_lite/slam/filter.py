@@ -642,10 +642,11 @@ def localise(start_pose, odometry, obs_step, z, detected, landmarks, rngs, n_par
     resampled = np.zeros((S, J), dtype=bool)
     for s in range(S):
         poses = np.tile(np.asarray(start_pose, dtype=float), (1, n_particles, 1))
-        # Writable copies, one type per input: numba would compile the kernel again for read-only ones.
-        kernel.localise_run(rngs[s], poses, np.array(odometry[s], dtype=float), intervals,
-                            np.array(z[:, s], dtype=float), np.array(detected[:, s], dtype=bool),
-                            np.array(landmarks[:, s], dtype=float), settings, log_norm, r_inv,
+        # Writable C-ordered copies, one type per input (the one warm_up compiles): numba would compile
+        # the kernel again for read-only or differently laid out arrays (a study's z is not C-ordered).
+        kernel.localise_run(rngs[s], poses, np.array(odometry[s], dtype=float, order="C"), intervals,
+                            np.array(z[:, s], dtype=float, order="C"), np.array(detected[:, s], dtype=bool, order="C"),
+                            np.array(landmarks[:, s], dtype=float, order="C"), settings, log_norm, r_inv,
                             float(neff_fraction), est[s], cloud[s], resampled[s])
     return est.transpose(1, 0, 2), cloud.transpose(1, 0, 2), resampled.T
 

@@ -16,6 +16,7 @@ from fastslam_lite.model.angles import wrap_angle
 from fastslam_lite.model.sensor import SensorParams, observe
 from fastslam_lite.model.vehicle import VehicleParams, propagate
 from fastslam_lite.slam.evaluation import cloud_covariance, nees
+from fastslam_lite.study.dynamic import DYNAMIC_METHODS
 
 FIELDS = ("x_est", "y_est", "heading_est", "x_mean", "y_mean", "heading_mean", "neff", "nees", "resampled")
 
@@ -137,3 +138,20 @@ def test_localisation_refuses_an_empty_interval():
     with pytest.raises(ValueError, match="obs_step"):
         baselines.localise(start, odometry, obs_step, z, detected, landmarks, truth,
                            [np.random.default_rng(0) for _ in range(3)], 10)
+
+
+def test_a_configurations_reference_uses_the_kernel_warm_up_compiled():
+    # warm_up compiles localise_run for C-ordered arrays; a study's inputs (its z is not C-ordered)
+    # must reach the kernel in that layout, or every sweep worker compiles it again (about 6 s).
+    from numba import types
+
+    from fastslam_lite.slam import kernel
+
+    config = ExperimentConfig(environment="5", landmarks=75, seeds=2, particles=10, laps=2, miss_rate=0.0,
+                              scenario="vanish", variants=list(DYNAMIC_METHODS),
+                              references=("unchanged", "true-map", "dead-reckoning"))
+    run_configuration(config)
+    assert kernel.localise_run.signatures
+    for signature in kernel.localise_run.signatures:
+        layouts = [t.layout for t in signature if isinstance(t, types.Array)]
+        assert layouts and set(layouts) == {"C"}, signature
