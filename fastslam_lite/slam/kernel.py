@@ -1518,13 +1518,12 @@ def associate_scan(ps, policies, v, inputs, j, settings, scratch, rec):
 # --------------------------------------------------------------------------- weights and the estimate
 
 
-@njit(cache=True)
-def normalise_weights(logw, v, scratch):
+@njit(cache=True, inline="always")
+def log_normalise(logw, v, shifted, w):
     """Log-sum-exp normalisation of row v, ``logw <- logw - max - log sum exp(logw - max)``
-    (subtracting the maximum first keeps full precision), with ``w = exp(logw)`` and ``w2 = exp(2
-    logw)`` into the scratch; returns ``Neff = 1 / sum w2``."""
+    (subtracting the maximum first keeps full precision), and ``w = exp(logw)``; ``shifted`` is
+    scratch of N doubles."""
     N = logw.shape[1]
-    shifted, w, w2 = scratch.shifted, scratch.w, scratch.w2
     top = logw[v, 0]
     for n in range(1, N):
         top = max(top, logw[v, n])
@@ -1534,9 +1533,55 @@ def normalise_weights(logw, v, scratch):
     log_sum = math.log(pairwise_sum(w, 0, N))
     for n in range(N):
         logw[v, n] = shifted[n] - log_sum
-        w2[n] = math.exp(2.0 * logw[v, n])
         w[n] = math.exp(logw[v, n])
+
+
+@njit(cache=True)
+def normalise_weights(logw, v, scratch):
+    """:func:`log_normalise` of row v, with ``w = exp(logw)`` and ``w2 = exp(2 logw)`` into the
+    scratch; returns ``Neff = 1 / sum w2``."""
+    N = logw.shape[1]
+    w2 = scratch.w2
+    log_normalise(logw, v, scratch.shifted, scratch.w)
+    for n in range(N):
+        w2[n] = math.exp(2.0 * logw[v, n])
     return 1.0 / pairwise_sum(w2, 0, N)
+
+
+@njit(cache=True, inline="always")
+def weighted_pose(poses, v, w, trig, work):
+    """The weighted mean pose of row v: ``sum_n w_n (x_n, y_n)`` in ``einsum``'s order (one term
+    after the other) and the circular mean heading ``atan2(sum w sin phi, sum w cos phi)``, its sums
+    in numpy's pairwise order; ``trig`` (N, 2) holds the headings' cosines and sines, ``work`` is
+    scratch of N doubles.  Returns ``x, y, heading``."""
+    N = poses.shape[1]
+    for n in range(N):
+        work[n] = w[n] * trig[n, 1]
+    sin_sum = pairwise_sum(work, 0, N)
+    for n in range(N):
+        work[n] = w[n] * trig[n, 0]
+    cos_sum = pairwise_sum(work, 0, N)
+    mx, my = 0.0, 0.0
+    for n in range(N):
+        mx += w[n] * poses[v, n, 0]
+        my += w[n] * poses[v, n, 1]
+    return mx, my, math.atan2(sin_sum, cos_sum)
+
+
+@njit(cache=True, inline="always")
+def cloud_about(poses, v, w, mx, my, mh, out):
+    """``out`` (9,) <- the weighted covariance of row v's poses about ``(mx, my, mh)``, row-major:
+    ``sum_n w_n d_n d_n^T``, ``d_n = (x_n - mx, y_n - my, wrap(phi_n - mh))``, each entry in
+    ``einsum("n,ni,nj->ij")``'s order (so not exactly symmetric)."""
+    N = poses.shape[1]
+    for i in range(9):
+        out[i] = 0.0
+    for n in range(N):
+        d = (poses[v, n, 0] - mx, poses[v, n, 1] - my, wrap(poses[v, n, 2] - mh))
+        for a in range(3):
+            wd = w[n] * d[a]
+            for b in range(3):  # einsum multiplies left to right: (w d_a) d_b
+                out[3 * a + b] += wd * d[b]
 
 
 @njit(cache=True)
@@ -1566,28 +1611,10 @@ def estimate(ps, v, j, settings, inputs, scratch, rec, snapshot):
             k = n
     rec.best[j, v] = k
     rec.x_est[j, v], rec.y_est[j, v], rec.heading_est[j, v] = poses[v, k, 0], poses[v, k, 1], poses[v, k, 2]
-    trig = scratch.trig  # the headings' cosines and sines, set for the poses of this step
-    for n in range(N):
-        work[n] = w[n] * trig[n, 1]
-    sin_sum = pairwise_sum(work, 0, N)
-    for n in range(N):
-        work[n] = w[n] * trig[n, 0]
-    cos_sum = pairwise_sum(work, 0, N)
-    mx, my = 0.0, 0.0
-    for n in range(N):
-        mx += w[n] * poses[v, n, 0]
-        my += w[n] * poses[v, n, 1]
-    mh = math.atan2(sin_sum, cos_sum)
+    # scratch.trig: the headings' cosines and sines, set for the poses of this step
+    mx, my, mh = weighted_pose(poses, v, w, scratch.trig, work)
     rec.x_mean[j, v], rec.y_mean[j, v], rec.heading_mean[j, v] = mx, my, mh
-    cloud = rec.cloud
-    for i in range(9):
-        cloud[j, v, i] = 0.0
-    for n in range(N):
-        d = (poses[v, n, 0] - mx, poses[v, n, 1] - my, wrap(poses[v, n, 2] - mh))
-        for a in range(3):
-            wd = w[n] * d[a]
-            for b in range(3):  # einsum("n,ni,nj->ij") multiplies left to right: (w d_a) d_b
-                cloud[j, v, 3 * a + b] += wd * d[b]
+    cloud_about(poses, v, w, mx, my, mh, rec.cloud[j, v])
     unknown = inputs.unknown[v]
     born, hits = ps.born, settings.confirm_hits
     if snapshot >= 0:
@@ -1848,9 +1875,9 @@ def localise_run(rng, poses, odometry, intervals, z, detected, landmarks, settin
 
     with ``v = z[j, m] - h(x_n, l_m)``, range by ``hypot``, bearings wrapped, ``r_inv`` = ``1 / s^2``;
     the sum over all M ids in numpy's pairwise order, the undetected adding exact zeros.  Then the
-    log-sum-exp normalisation, the estimates into ``est[j]`` (best particle's x, y, heading; the
-    weighted mean x, y and circular heading; Neff = 1 / sum w^2), the cloud's covariance about the
-    mean into ``cloud[j]`` (:func:`estimate`'s order), and, when ``Neff < neff_fraction N``, a
+    log-sum-exp normalisation (:func:`log_normalise`), the estimates into ``est[j]`` (best
+    particle's x, y, heading; :func:`weighted_pose`; Neff = 1 / sum w^2), the cloud's covariance
+    about the mean into ``cloud[j]`` (:func:`cloud_about`), and, when ``Neff < neff_fraction N``, a
     stratified resampling with N uniforms from ``rng``: ancestors by ``searchsorted(cumsum(w), (i +
     u_i) / N)`` (side 'left', capped at N - 1), weights reset to 1/N.
     """
@@ -1860,12 +1887,12 @@ def localise_run(rng, poses, odometry, intervals, z, detected, landmarks, settin
     for j in range(J):
         K_max = max(K_max, intervals[j])
     noise = np.empty(2 * N * K_max)
-    work = np.empty(4 * K_max)
+    work = np.empty(max(4 * K_max, N))
     ll = np.empty(M)
-    logw = np.full(N, -math.log(N))
-    shifted, w, sums, cdf, uniforms = np.empty(N), np.empty(N), np.empty(N), np.empty(N), np.empty(N)
+    logw = np.full((1, N), -math.log(N))
+    shifted, w, cdf, uniforms = np.empty(N), np.empty(N), np.empty(N), np.empty(N)
     ancestors = np.empty(N, dtype=np.int64)
-    sin_h, cos_h = np.empty(N), np.empty(N)
+    trig = np.empty((N, 2))
     picked = np.empty((N, 3))
     r_inv0, r_inv1 = r_inv[0], r_inv[1]
     start = 0
@@ -1884,41 +1911,22 @@ def localise_run(rng, poses, odometry, intervals, z, detected, landmarks, settin
                     ll[m] = log_norm - 0.5 * (v0 * v0 * r_inv0 + v1 * v1 * r_inv1)
                 else:
                     ll[m] = 0.0
-            logw[n] = logw[n] + pairwise_sum(ll, 0, M)
-        top = logw[0]
-        for n in range(1, N):
-            top = max(top, logw[n])
-        for n in range(N):
-            shifted[n] = logw[n] - top
-            w[n] = math.exp(shifted[n])
-        log_sum = math.log(pairwise_sum(w, 0, N))
+            logw[0, n] = logw[0, n] + pairwise_sum(ll, 0, M)
+        log_normalise(logw, 0, shifted, w)
         best = 0
-        for n in range(N):
-            logw[n] = shifted[n] - log_sum
-            w[n] = math.exp(logw[n])
-            if logw[n] > logw[best]:
+        for n in range(1, N):
+            if logw[0, n] > logw[0, best]:
                 best = n
         est[j, 0], est[j, 1], est[j, 2] = poses[0, best, 0], poses[0, best, 1], poses[0, best, 2]
-        mx, my = 0.0, 0.0
         for n in range(N):
-            mx += w[n] * poses[0, n, 0]
-            my += w[n] * poses[0, n, 1]
-            sin_h[n] = w[n] * math.sin(poses[0, n, 2])
-            cos_h[n] = w[n] * math.cos(poses[0, n, 2])
-        mh = math.atan2(pairwise_sum(sin_h, 0, N), pairwise_sum(cos_h, 0, N))
+            trig[n, 0], trig[n, 1] = math.cos(poses[0, n, 2]), math.sin(poses[0, n, 2])
+        mx, my, mh = weighted_pose(poses, 0, w, trig, work)
         est[j, 3], est[j, 4], est[j, 5] = mx, my, mh
-        for n in range(N):
-            sums[n] = w[n] * w[n]
-        neff = 1.0 / pairwise_sum(sums, 0, N)
+        for n in range(N):  # w ** 2, as the numpy localisation had it (the filter's Neff uses exp(2 logw))
+            shifted[n] = w[n] * w[n]
+        neff = 1.0 / pairwise_sum(shifted, 0, N)
         est[j, 6] = neff
-        for i in range(9):
-            cloud[j, i] = 0.0
-        for n in range(N):
-            d = (poses[0, n, 0] - mx, poses[0, n, 1] - my, wrap(poses[0, n, 2] - mh))
-            for a in range(3):
-                wd = w[n] * d[a]
-                for b in range(3):
-                    cloud[j, 3 * a + b] += wd * d[b]
+        cloud_about(poses, 0, w, mx, my, mh, cloud[j])
         resampled[j] = neff < neff_fraction * N
         if resampled[j]:
             for i in range(N):
@@ -1929,4 +1937,4 @@ def localise_run(rng, poses, odometry, intervals, z, detected, landmarks, settin
                 picked[i, 0], picked[i, 1], picked[i, 2] = poses[0, src, 0], poses[0, src, 1], poses[0, src, 2]
             for n in range(N):
                 poses[0, n, 0], poses[0, n, 1], poses[0, n, 2] = picked[n, 0], picked[n, 1], picked[n, 2]
-                logw[n] = -math.log(N)
+                logw[0, n] = -math.log(N)
