@@ -158,18 +158,23 @@ def instrumented_copy(root: Path) -> Path:
     return root
 
 
-CHILD = r'''
-import json, sys
+#: What both children start with: the package's imports, its kernels loaded, and ``configuration``,
+#: a workload's ExperimentConfig (``variants="DYNAMIC"``: the dynamic study's methods).
+CHILD_SETUP = r'''
+import json, os, sys
 from fastslam_lite.experiment.config import ExperimentConfig
 from fastslam_lite.experiment.run import run_configuration
 from fastslam_lite.slam import filter as F
 from fastslam_lite.study.dynamic import DYNAMIC_METHODS
 F.warm_up()
+def configuration(kw):
+    return ExperimentConfig(**dict(kw, variants=list(DYNAMIC_METHODS)) if kw.get("variants") == "DYNAMIC" else kw)
+'''
+
+CHILD = CHILD_SETUP + r'''
 out = []
 for label, kw in json.loads(sys.argv[1]):
-    if kw.get("variants") == "DYNAMIC":
-        kw["variants"] = list(DYNAMIC_METHODS)
-    config = ExperimentConfig(**kw)
+    config = configuration(kw)
     run_configuration(config)
     counting = hasattr(F, "PHASE_CYCLES")  # the instrumented copy only
     if counting:
@@ -202,17 +207,9 @@ def run_child(package_root: Path, workloads, cache: Path | None = None) -> list[
 #: The child of :func:`library_shares`: the workload (JSON in argv[1]) once untimed, then its filter
 #: calls repeated, each between an ``enable`` and a ``disable`` sent to perf's control fifo (argv[2],
 #: its acknowledgements in argv[3]), so that perf samples the engine calls alone.
-PERF_CHILD = r'''
-import json, os, sys, time
-from fastslam_lite.experiment.config import ExperimentConfig
-from fastslam_lite.experiment.run import run_configuration
-from fastslam_lite.slam import filter as F
-from fastslam_lite.study.dynamic import DYNAMIC_METHODS
-kw, ctl_path, ack_path, least = json.loads(sys.argv[1]), sys.argv[2], sys.argv[3], float(sys.argv[4])
-if kw.get("variants") == "DYNAMIC":
-    kw["variants"] = list(DYNAMIC_METHODS)
-config = ExperimentConfig(**kw)
-F.warm_up()
+PERF_CHILD = CHILD_SETUP + r'''
+config = configuration(json.loads(sys.argv[1]))
+ctl_path, ack_path, least = sys.argv[2], sys.argv[3], float(sys.argv[4])
 run_configuration(config)
 ctl, ack = open(ctl_path, "w"), open(ack_path)
 def send(word):
@@ -231,7 +228,8 @@ print(json.dumps({"pid": os.getpid(), "seconds": seconds / repeats, "repeats": r
 '''
 
 #: The C library's functions the kernels call, as perf names them (glibc's ``__sin_fma`` etc.), by group.
-LIBM_GROUPS = (("sin, cos", ("sin", "cos", "sincos")), ("atan2", ("atan2",)), ("exp", ("exp",)), ("log", ("log", "log1p")))
+LIBM_GROUPS = (("sin, cos", ("sin", "cos", "sincos")), ("atan2", ("atan2",)), ("exp", ("exp",)),
+               ("log", ("log", "log1p")))
 
 
 def _libm_group(symbol: str) -> str:
@@ -308,29 +306,28 @@ def library_table(rows: list[dict]) -> str:
     for r in rows:
         sh = r["shares"]
         trig, libm = sh.get("sin, cos", 0.0), sum(sh.get(g, 0.0) for g in groups)
-        row = {"workload": r["label"], "seconds": r["seconds"], "repeats": r["repeats"],
-               "kernels": f"{100 * sh.get('kernels', 0.0):.1f} %", "random": f"{100 * sh.get('random', 0.0):.1f} %",
-               "python": f"{100 * sh.get('python', 0.0):.1f} %", "other": f"{100 * sh.get('other', 0.0):.1f} %", "libm": f"{100 * libm:.1f} %",
+        row = {"workload": r["label"], "seconds": r["seconds"], "repeats": r["repeats"], "libm": f"{100 * libm:.1f} %",
                "free_trig": r["seconds"] * (1 - trig), "free_libm": r["seconds"] * (1 - libm)}
-        row.update({g: f"{100 * sh.get(g, 0.0):.1f} %" for g in groups})
+        row.update({g: f"{100 * sh.get(g, 0.0):.1f} %" for g in ("kernels", *groups, "random", "python", "other")})
         table.append(row)
     columns = ([("workload", "workload"), ("seconds", "filter s"), ("repeats", "repeats"), ("kernels", "kernels"),
                 ("libm", "libm")] + [(g, g) for g in groups]
-               + [("random", "numpy's generator"), ("python", "Python, numpy"), ("other", "other"), ("free_trig", "s if sin, cos cost nothing"),
-                  ("free_libm", "s if all libm cost nothing")])
+               + [("random", "numpy's generator"), ("python", "Python, numpy"), ("other", "other"),
+                  ("free_trig", "s if sin, cos cost nothing"), ("free_libm", "s if all libm cost nothing")])
     return C.md_table(table, columns)
 
 
-def library_section(library: list[dict] | None) -> str:
-    """The second part of the section: what the C library's functions cost (or why it is not measured)."""
+def library_section(library: list[dict] | None, least: float) -> str:
+    """The second part of the section: what the C library's functions cost (or why it is not
+    measured); ``least``: the seconds each workload's filter calls were repeated for."""
     if library is None:
         return "\nperf could not sample on this machine: no shares of the C library's functions.\n"
     return ("\nThe C library's share (perf, sampling each workload's filter calls alone, 2,000 samples/s of the "
-            "main thread; the calls repeated for at least 3 s): *kernels* is the compiled code itself, *libm* "
-            "glibc's functions it calls, *numpy's generator* the bit generator behind the noise and resampling "
-            "draws, *Python, numpy* the engine's code around its kernel calls.  The last two columns bound what faster functions of the kernels' own (shared with the "
-            "oracle, one re-baseline of every table) could give: the filter's time if those calls cost "
-            "nothing.\n\n" + library_table(library))
+            f"main thread; the calls repeated for at least {least:g} s): *kernels* is the compiled code itself, "
+            "*libm* glibc's functions it calls, *numpy's generator* the bit generator behind the noise and "
+            "resampling draws, *Python, numpy* the engine's code around its kernel calls.  The last two columns "
+            "bound what faster functions of the kernels' own (shared with the oracle, one re-baseline of every "
+            "table) could give: the filter's time if those calls cost nothing.\n\n" + library_table(library))
 
 
 def main(argv=None) -> int:
@@ -347,7 +344,8 @@ def main(argv=None) -> int:
         counted = run_child(copy, workloads, tmp / "numba-copy")
         plain = run_child(HERE.parent, workloads)
         C.sample_load()
-    library = library_shares(workloads, 0.2 if args.quick else 3.0)
+    least = 0.2 if args.quick else 3.0
+    library = library_shares(workloads, least)
     C.sample_load()
     same = all(a["x_est"] == b["x_est"] for a, b in zip(counted, plain))
     rows = []
@@ -364,7 +362,7 @@ def main(argv=None) -> int:
             "`kernel.run_group` (an instrumented copy of the package; see the script's docstring), one counted run "
             "after one untimed run; the µs column is the package's own filter time in a second process.  "
             f"The instrumented copy gave the package's numbers bit for bit: **{'yes' if same else 'NO'}**.\n\n"
-            + C.md_table(rows, columns) + "\n" + library_section(library))
+            + C.md_table(rows, columns) + "\n" + library_section(library, least))
     print(body)
     if not same:
         print("bench_profile: the instrumented copy's numbers differ from the package's", file=sys.stderr)
