@@ -14,7 +14,8 @@ B. **clutter**, lambda = 0.5 false detections per scan (the dynamic study's ``cl
 C. **particles**: the last-lap error against N = 1 ... 1,000, static world, known association,
    p = 0, ``original``, the six environments x 20 seeds, both proposals (figure
    ``benchmarks/fastslam2_particles.png``), the verdict rule on FastSLAM 2.0 at N = 10 against
-   FastSLAM 1.0 at N = 100, and the NEES of the particle cloud per lap at N = 100.
+   FastSLAM 1.0 at N = 100, in the last lap and in lap 1, the error lap by lap at N = 10 and 100,
+   and the NEES of the particle cloud per lap at N = 100.
 D. **cost**: the filter's seconds per particle-step of each proposal, environment 5, 50 landmarks,
    p = 0.25, the four thesis variants x 10 seeds in one batch, N = 100; the two alternate over the
    repeats and the minimum counts (as in ``bench.py``).
@@ -213,16 +214,24 @@ def particles(envs, seeds, workers, counts):
                  proposal=p) for p in PROPOSALS for n in counts for e in envs]
     rows, nees = [], []
     for job, df in zip(jobs, _runs(jobs, workers)):
-        last = df[df["lap"] == df["lap"].max()]
-        for seed, g in last.groupby("seed"):
+        for (seed, lap), g in df.groupby(["seed", "lap"]):
             rows.append({"proposal": job["proposal"], "particles": job["particles"], "environment": job["environment"],
-                         "seed": seed, "error": g["position_error"].mean()})
+                         "seed": seed, "lap": lap, "error": g["position_error"].mean()})
         if job["particles"] == 100:
             nees.append(df.assign(proposal=job["proposal"])[["proposal", "lap", "nees"]])
-    curve = pd.DataFrame(rows)
+    laps = pd.DataFrame(rows)
+    curve = laps[laps["lap"] == laps["lap"].max()].drop(columns="lap")
     table = curve.groupby(["proposal", "particles"])["error"].agg(["mean", "median"]).reset_index()
     by_lap = pd.concat(nees).groupby(["proposal", "lap"])["nees"].median().unstack("lap")
-    return table, curve, by_lap
+    return table, curve, by_lap, laps
+
+
+def error_by_lap(laps, counts=(10, 100)):
+    """The median over runs of each lap's mean position error, one row per (proposal, N) in
+    ``counts``: whether FastSLAM 2.0's few particles fall behind already while the first lap maps,
+    or only when the later laps close the loop, where FastSLAM relies on the hypotheses it keeps."""
+    g = laps[laps["particles"].isin(counts)]
+    return g.groupby(["proposal", "particles", "lap"])["error"].median().unstack("lap")
 
 
 def few_against_many(curve, few=("fastslam2", 10), many=("fastslam1", 100)):
@@ -253,7 +262,7 @@ def cost(repeats):
     return per, per["fastslam2"] / per["fastslam1"]
 
 
-def figure(curve, path):
+def figure(curve, path, first_lap=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -263,13 +272,17 @@ def figure(curve, path):
     colours = {"fastslam1": "#E69F00", "fastslam2": "#0072B2"}
     for p, g in curve.groupby("proposal"):
         s = g.groupby("particles")["error"]
-        ax.plot(s.median().index, s.median().values, "o-", color=colours[p], label=f"{p} (median)")
+        ax.plot(s.median().index, s.median().values, "o-", color=colours[p], label=f"{p}, last lap (median)")
         ax.fill_between(s.median().index, s.quantile(0.25).values, s.quantile(0.75).values, color=colours[p],
-                        alpha=0.2, label=f"{p} (quartiles)")
+                        alpha=0.2, label=f"{p}, last lap (quartiles)")
+    if first_lap is not None:
+        for p, g in first_lap.groupby("proposal"):
+            s = g.groupby("particles")["error"].median()
+            ax.plot(s.index, s.values, "s--", color=colours[p], alpha=0.7, label=f"{p}, lap 1 (median)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("particles N")
-    ax.set_ylabel("last-lap mean position error (m)")
+    ax.set_ylabel("mean position error (m)")
     ax.set_title("Static world, known association: error against N")
     ax.legend()
     fig.tight_layout()
@@ -289,8 +302,10 @@ def main(argv=None):
     tic = time.perf_counter()
     acc, acc_env = accuracy(envs, seeds, args.workers)
     clut, clut_env = clutter(envs, seeds, args.workers)
-    curve_table, curve, nees = particles(envs, curve_seeds, args.workers, counts)
+    curve_table, curve, nees, laps = particles(envs, curve_seeds, args.workers, counts)
     few = few_against_many(curve)
+    few_lap1 = few_against_many(laps[laps["lap"] == 1].drop(columns="lap"))
+    lap_table = error_by_lap(laps, counts)
     per, ratio = cost(1 if args.quick else 3)
     took = time.perf_counter() - tic
 
@@ -325,6 +340,17 @@ def main(argv=None):
             f"{few['n']} environments as units: ratio {few['ratio']:.3f} [{few['ratio_low']:.3f}, "
             f"{few['ratio_high']:.3f}], **{few['verdict']}** (no worse would be *helps* or *equivalent*).  "
             "Figure: `benchmarks/fastslam2_particles.png`.", "",
+            "The same runs lap by lap (median over runs of each lap's mean position error, m):", "",
+            md_table([{"proposal": p, "particles": int(n), **{f"lap {int(k)}": float(v) for k, v in row.items()}}
+                      for (p, n), row in lap_table.iterrows()],
+                     [("proposal", "proposal"), ("particles", "N")]
+                     + [(f"lap {int(k)}", f"lap {int(k)}") for k in lap_table.columns]),
+            "", f"In lap 1 alone, FastSLAM 2.0 with N = 10 against FastSLAM 1.0 with N = 100: ratio "
+            f"{few_lap1['ratio']:.3f} [{few_lap1['ratio_low']:.3f}, {few_lap1['ratio_high']:.3f}], "
+            f"**{few_lap1['verdict']}**.  Lap 1 maps new ground and its loop closes at its end; its error hardly "
+            "depends on N or the proposal (dashed in the figure).  The later laps re-observe that map, which "
+            "no particle corrects: what they gain over lap 1 is the choice among the lap-1 trajectories the "
+            "cloud still holds at the loop closure.", "",
             "NEES of the weighted particle cloud (median over the steps and runs of each lap, N = 100; 3 is "
             "consistent):", "",
             md_table([{"proposal": p, **{f"lap {int(k)}": float(v) for k, v in row.items()}}
@@ -336,7 +362,7 @@ def main(argv=None):
     text = "\n".join(body)
     print(text)
     if not args.quick:
-        figure(curve, HERE / "fastslam2_particles.png")
+        figure(curve, HERE / "fastslam2_particles.png", first_lap=laps[laps["lap"] == 1])
         write_section("bench_fastslam2", text)
         pd.concat([acc_env.assign(table="accuracy"), clut_env.assign(table="clutter")]).to_csv(
             HERE / "fastslam2_detail.csv", index=False)

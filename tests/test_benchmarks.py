@@ -142,3 +142,21 @@ def test_the_targets_read_as_the_issue_states_them():
     original = np.array([[0.9, 1.0], [0.9, 1.2], [1.1, 1.05]])
     dead = np.array([[1.4, 1.4], [1.4, 1.1], [1.4, 1.4]])
     assert bench.clutter_passes({"original": original, "dead_reckoning": dead}).tolist() == [True, False, False]
+
+
+def test_error_by_lap_is_the_median_of_each_laps_runs():
+    import numpy as np
+    import pandas as pd
+
+    bench = _benchmark("bench_fastslam2")
+    rng = np.random.default_rng(3)
+    rows = [{"proposal": p, "particles": n, "environment": e, "seed": s, "lap": lap, "error": rng.random()}
+            for p in ("fastslam1", "fastslam2") for n in (1, 10, 100) for e in "12" for s in range(3)
+            for lap in (1, 2, 3)]
+    laps = pd.DataFrame(rows)
+    table = bench.error_by_lap(laps)
+    assert sorted(table.index) == [(p, n) for p in ("fastslam1", "fastslam2") for n in (10, 100)]
+    for (p, n), row in table.iterrows():
+        for lap in (1, 2, 3):
+            errors = [r["error"] for r in rows if (r["proposal"], r["particles"], r["lap"]) == (p, n, lap)]
+            assert row[lap] == np.median(errors)
