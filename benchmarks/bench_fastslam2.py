@@ -210,20 +210,25 @@ def clutter(envs, seeds, workers):
 
 
 def particles(envs, seeds, workers, counts):
+    # Dead reckoning integrates the seed's odometry and draws nothing, so one job per environment gives it.
     jobs = [dict(environment=e, landmarks=50, seeds=seeds, variants=("original",), miss_rate=0.0, particles=n,
-                 proposal=p) for p in PROPOSALS for n in counts for e in envs]
-    rows, nees = [], []
+                 proposal=p, references=("dead-reckoning",) if (p, n) == (PROPOSALS[0], counts[0]) else ())
+            for p in PROPOSALS for n in counts for e in envs]
+    rows, dead, nees = [], [], []
     for job, df in zip(jobs, _runs(jobs, workers)):
-        for (seed, lap), g in df.groupby(["seed", "lap"]):
-            rows.append({"proposal": job["proposal"], "particles": job["particles"], "environment": job["environment"],
-                         "seed": seed, "lap": lap, "error": g["position_error"].mean()})
+        for (variant, seed, lap), g in df.groupby(["variant", "seed", "lap"]):
+            row = {"environment": job["environment"], "seed": seed, "lap": lap, "error": g["position_error"].mean()}
+            if variant == "original":
+                rows.append({"proposal": job["proposal"], "particles": job["particles"], **row})
+            else:
+                dead.append(row)
         if job["particles"] == 100:
-            nees.append(df.assign(proposal=job["proposal"])[["proposal", "lap", "nees"]])
+            nees.append(df[df["variant"] == "original"].assign(proposal=job["proposal"])[["proposal", "lap", "nees"]])
     laps = pd.DataFrame(rows)
     curve = laps[laps["lap"] == laps["lap"].max()].drop(columns="lap")
     table = curve.groupby(["proposal", "particles"])["error"].agg(["mean", "median"]).reset_index()
     by_lap = pd.concat(nees).groupby(["proposal", "lap"])["nees"].median().unstack("lap")
-    return table, curve, by_lap, laps
+    return table, curve, by_lap, laps, pd.DataFrame(dead).groupby("lap")["error"].median()
 
 
 def error_by_lap(laps, counts=(10, 100)):
@@ -302,7 +307,7 @@ def main(argv=None):
     tic = time.perf_counter()
     acc, acc_env = accuracy(envs, seeds, args.workers)
     clut, clut_env = clutter(envs, seeds, args.workers)
-    curve_table, curve, nees, laps = particles(envs, curve_seeds, args.workers, counts)
+    curve_table, curve, nees, laps, dead_by_lap = particles(envs, curve_seeds, args.workers, counts)
     few = few_against_many(curve)
     few_lap1 = few_against_many(laps[laps["lap"] == 1].drop(columns="lap"))
     lap_table = error_by_lap(laps, counts)
@@ -347,10 +352,12 @@ def main(argv=None):
                      + [(f"lap {int(k)}", f"lap {int(k)}") for k in lap_table.columns]),
             "", f"In lap 1 alone, FastSLAM 2.0 with N = 10 against FastSLAM 1.0 with N = 100: ratio "
             f"{few_lap1['ratio']:.3f} [{few_lap1['ratio_low']:.3f}, {few_lap1['ratio_high']:.3f}], "
-            f"**{few_lap1['verdict']}**.  Lap 1 maps new ground and its loop closes at its end; its error hardly "
-            "depends on N or the proposal (dashed in the figure).  The later laps re-observe that map, which "
-            "no particle corrects: what they gain over lap 1 is the choice among the lap-1 trajectories the "
-            "cloud still holds at the loop closure.", "",
+            f"**{few_lap1['verdict']}**.  Dead reckoning on the same odometry (median): "
+            + ", ".join(f"lap {int(k)} {fmt(float(v))} m" for k, v in dead_by_lap.items()) + ".  "
+            "Lap 1 maps new ground and its loop closes at its end; its error hardly depends on N or the "
+            "proposal (dashed in the figure).  The later laps re-observe that map, which no particle "
+            "corrects: what they gain over lap 1 is the choice among the lap-1 trajectories the cloud still "
+            "holds at the loop closure.", "",
             "NEES of the weighted particle cloud (median over the steps and runs of each lap, N = 100; 3 is "
             "consistent):", "",
             md_table([{"proposal": p, **{f"lap {int(k)}": float(v) for k, v in row.items()}}
