@@ -14,8 +14,8 @@ B. **clutter**, lambda = 0.5 false detections per scan (the dynamic study's ``cl
 C. **particles**: the last-lap error against N = 1 ... 1,000, static world, known association,
    p = 0, ``original``, the six environments x 20 seeds, both proposals (figure
    ``benchmarks/fastslam2_particles.png``), the verdict rule on FastSLAM 2.0 at N = 10 against
-   FastSLAM 1.0 at N = 100, in the last lap and in lap 1, the error lap by lap at N = 10 and 100,
-   and the NEES of the particle cloud per lap at N = 100.
+   FastSLAM 1.0 at N = 100, in the last lap and in lap 1, the error lap by lap at every N beside
+   dead reckoning's on the same odometry, and the NEES of the particle cloud per lap at N = 100.
 D. **cost**: the filter's seconds per particle-step of each proposal, environment 5, 50 landmarks,
    p = 0.25, the four thesis variants x 10 seeds in one batch, N = 100; the two alternate over the
    repeats and the minimum counts (as in ``bench.py``).
@@ -231,12 +231,18 @@ def particles(envs, seeds, workers, counts):
     return table, curve, by_lap, laps, pd.DataFrame(dead).groupby("lap")["error"].median()
 
 
-def error_by_lap(laps, counts=(10, 100)):
-    """The median over runs of each lap's mean position error, one row per (proposal, N) in
-    ``counts``: whether FastSLAM 2.0's few particles fall behind already while the first lap maps,
-    or only when the later laps close the loop, where FastSLAM relies on the hypotheses it keeps."""
-    g = laps[laps["particles"].isin(counts)]
-    return g.groupby(["proposal", "particles", "lap"])["error"].median().unstack("lap")
+def error_by_lap(laps):
+    """The median over runs of each lap's mean position error, one row per (proposal, N): whether
+    FastSLAM 2.0's few particles fall behind already while the first lap maps, or only when the
+    later laps close the loop, where FastSLAM relies on the hypotheses it keeps."""
+    return laps.groupby(["proposal", "particles", "lap"])["error"].median().unstack("lap")
+
+
+def lap_table(frame, keys):
+    """``frame`` (indexed by the ``keys`` of ``md_table``'s (key, header) pairs, a column per lap) as a
+    pipe table with a column "lap k" for each."""
+    table = frame.rename(columns=lambda k: f"lap {int(k)}").reset_index()
+    return md_table(table.to_dict("records"), keys + [(c, c) for c in table.columns[len(keys):]])
 
 
 def few_against_many(curve, few=("fastslam2", 10), many=("fastslam1", 100)):
@@ -309,8 +315,8 @@ def main(argv=None):
     clut, clut_env = clutter(envs, seeds, args.workers)
     curve_table, curve, nees, laps, dead_by_lap = particles(envs, curve_seeds, args.workers, counts)
     few = few_against_many(curve)
-    few_lap1 = few_against_many(laps[laps["lap"] == 1].drop(columns="lap"))
-    lap_table = error_by_lap(laps, counts)
+    first_lap = laps[laps["lap"] == 1].drop(columns="lap")
+    few_lap1 = few_against_many(first_lap)
     per, ratio = cost(1 if args.quick else 3)
     took = time.perf_counter() - tic
 
@@ -346,10 +352,7 @@ def main(argv=None):
             f"{few['ratio_high']:.3f}], **{few['verdict']}** (no worse would be *helps* or *equivalent*).  "
             "Figure: `benchmarks/fastslam2_particles.png`.", "",
             "The same runs lap by lap (median over runs of each lap's mean position error, m):", "",
-            md_table([{"proposal": p, "particles": int(n), **{f"lap {int(k)}": float(v) for k, v in row.items()}}
-                      for (p, n), row in lap_table.iterrows()],
-                     [("proposal", "proposal"), ("particles", "N")]
-                     + [(f"lap {int(k)}", f"lap {int(k)}") for k in lap_table.columns]),
+            lap_table(error_by_lap(laps), [("proposal", "proposal"), ("particles", "N")]),
             "", f"In lap 1 alone, FastSLAM 2.0 with N = 10 against FastSLAM 1.0 with N = 100: ratio "
             f"{few_lap1['ratio']:.3f} [{few_lap1['ratio_low']:.3f}, {few_lap1['ratio_high']:.3f}], "
             f"**{few_lap1['verdict']}**.  Dead reckoning on the same odometry (median): "
@@ -360,16 +363,14 @@ def main(argv=None):
             "holds at the loop closure.", "",
             "NEES of the weighted particle cloud (median over the steps and runs of each lap, N = 100; 3 is "
             "consistent):", "",
-            md_table([{"proposal": p, **{f"lap {int(k)}": float(v) for k, v in row.items()}}
-                      for p, row in nees.iterrows()],
-                     [("proposal", "proposal")] + [(f"lap {int(k)}", f"lap {int(k)}") for k in nees.columns]),
+            lap_table(nees, [("proposal", "proposal")]),
             "", "### D. Cost (environment 5, 50 landmarks, p = 0.25, 4 variants x 10 seeds, N = 100)", "",
             f"fastslam1 {per['fastslam1']:.4f} µs per particle-step, fastslam2 {per['fastslam2']:.4f}: ratio "
             f"{ratio:.2f} (target <= 2).", ""]
     text = "\n".join(body)
     print(text)
     if not args.quick:
-        figure(curve, HERE / "fastslam2_particles.png", first_lap=laps[laps["lap"] == 1])
+        figure(curve, HERE / "fastslam2_particles.png", first_lap=first_lap)
         write_section("bench_fastslam2", text)
         pd.concat([acc_env.assign(table="accuracy"), clut_env.assign(table="clutter")]).to_csv(
             HERE / "fastslam2_detail.csv", index=False)

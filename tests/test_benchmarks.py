@@ -155,8 +155,16 @@ def test_error_by_lap_is_the_median_of_each_laps_runs():
             for lap in (1, 2, 3)]
     laps = pd.DataFrame(rows)
     table = bench.error_by_lap(laps)
-    assert sorted(table.index) == [(p, n) for p in ("fastslam1", "fastslam2") for n in (10, 100)]
+    assert sorted(table.index) == [(p, n) for p in ("fastslam1", "fastslam2") for n in (1, 10, 100)]
     for (p, n), row in table.iterrows():
         for lap in (1, 2, 3):
             errors = [r["error"] for r in rows if (r["proposal"], r["particles"], r["lap"]) == (p, n, lap)]
             assert row[lap] == np.median(errors)
+    # As a pipe table: one line per (proposal, N), each cell the table's value as md_table writes it.
+    from _common import fmt
+
+    lines = bench.lap_table(table, [("proposal", "proposal"), ("particles", "N")]).splitlines()
+    assert lines[0] == "| proposal | N | lap 1 | lap 2 | lap 3 |"
+    assert lines[1] == "|---|---:|---:|---:|---:|"
+    for line, ((p, n), row) in zip(lines[2:], table.iterrows(), strict=True):
+        assert line == "| " + " | ".join([p, fmt(int(n))] + [fmt(float(row[lap])) for lap in (1, 2, 3)]) + " |"
