@@ -634,7 +634,7 @@ def localise(start_pose, odometry, obs_step, z, detected, landmarks, rngs, n_par
     intervals = np.diff(obs_step, prepend=0)
     if len(intervals) and intervals.min() < 1:
         raise ValueError(f"obs_step: must increase from at least 1, got {obs_step[:5].tolist()}...")
-    J, M = len(obs_step), detected.shape[2]
+    J = len(obs_step)
     settings = make_settings(vehicle, sensor, FilterParams(n_particles=n_particles), 0, False)
     log_norm = -math.log(2 * math.pi * sensor.sigma_range * sensor.sigma_bearing)
     r_inv = 1.0 / np.array([sensor.sigma_range, sensor.sigma_bearing]) ** 2
